@@ -1,0 +1,38 @@
+"""peeropt: synthetic-aperture peering through occlusion.
+
+The public API is what this module re-exports; everything in the underscore modules may change.
+"""
+
+from ._cameras import Camera as Camera
+from ._cameras import Intrinsics as Intrinsics
+from ._cameras import Pose as Pose
+from ._cameras import look_at as look_at
+from ._cameras import pinhole_from_fov as pinhole_from_fov
+from ._cameras import rotation_xyz as rotation_xyz
+from ._errors import MaskError as MaskError
+from ._errors import OutputExistsError as OutputExistsError
+from ._errors import PeeroptError as PeeroptError
+from ._errors import PeeroptWarning as PeeroptWarning
+from ._errors import RecordingError as RecordingError
+from ._errors import SurfaceError as SurfaceError
+from ._integrate import Integral as Integral
+from ._integrate import default_view as default_view
+from ._integrate import focal_stack as focal_stack
+from ._integrate import integrate as integrate
+from ._integrate import integrate_arrays as integrate_arrays
+from ._integrate import pinhole_view as pinhole_view
+from ._integrate import stack_surfaces as stack_surfaces
+from ._integrate import surface_points as surface_points
+from ._integrate import view_camera as view_camera
+from ._recordings import Recording as Recording
+from ._recordings import load_recording as load_recording
+from ._recordings import save_recording as save_recording
+from ._surfaces import Cylinder as Cylinder
+from ._surfaces import HalfSphere as HalfSphere
+from ._surfaces import Plane as Plane
+from ._surfaces import Sphere as Sphere
+from ._surfaces import Surface as Surface
+from ._surfaces import surface_from_dict as surface_from_dict
+from ._surfaces import surface_to_dict as surface_to_dict
+
+__version__ = "0.1.0"

@@ -1,0 +1,367 @@
+"""The synthetic-aperture integrator: average posed images where a virtual camera's rays meet a focal surface.
+
+Convention (docs/conventions.md): for each output pixel of the view, cast its ray, intersect the surface,
+project the point into every recorded image, sample bilinearly between pixel centres (pixel (0, 0) centred at
+(0, 0)), and average with the per-pixel alpha of each image as weight. Points behind a camera or outside the
+hull of its pixel centres contribute nothing. Uncovered output pixels have weight 0 and value 0, never NaN.
+
+Memory grows with the output size, not with the number of images: a `lax.scan` over the images carries only
+the (H, W, C) accumulator.
+"""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Shaped
+
+from ._cameras import MIN_DEPTH, Camera, Intrinsics, Pose
+from ._errors import MaskError, SurfaceError
+from ._masks import check_masks
+from ._recordings import Recording
+from ._surfaces import Plane, Surface, is_concrete
+
+__all__ = [
+    "Integral",
+    "integrate",
+    "integrate_arrays",
+    "focal_stack",
+    "surface_points",
+    "default_view",
+    "resolve_view",
+    "pinhole_view",
+    "view_camera",
+    "stack_surfaces",
+]
+
+
+class Integral(NamedTuple):
+    """An integral image and its coverage.
+
+    Attributes:
+        image: (..., H, W, C) float alpha-weighted mean of the views, 0 where uncovered.
+        weight: (..., H, W) sum of the alphas that contributed (the number of views without masks).
+    """
+
+    image: Float[Array, "... h w c"]
+    weight: Float[Array, "... h w"]
+
+
+def surface_points(surface: Surface, view: Camera) -> tuple[Float[Array, "h w 3"], Bool[Array, "h w"]]:
+    """World points (H, W, 3) where the view's pixel rays meet `surface`, and which rays hit it in front."""
+    dirs_view = view.intrinsics.rays(dtype=view.T_world_camera.rotation.dtype)
+    R, c = view.T_world_camera.rotation, view.T_world_camera.translation
+    if surface.frame == "view":
+        t, hit = surface.intersect(jnp.zeros(3, dirs_view.dtype), dirs_view)
+        points_view = dirs_view * t[..., None]
+        points_world = points_view @ R.T + c
+    else:
+        dirs_world = dirs_view @ R.T
+        t, hit = surface.intersect(c, dirs_world)
+        points_world = c + dirs_world * t[..., None]
+    return points_world, hit
+
+
+def _sample_one(image_flat, width, height, fx, fy, cx, cy, R, t, alpha_flat, points, valid):
+    """Bilinear samples of one image at the projections of `points` (P, 3): (value (P, C), weight (P,))."""
+    p_cam = (points - t) @ R  # X_camera = R_world_camera^T (X_world - t_world_camera)
+    z = p_cam[:, 2]
+    front = z > MIN_DEPTH
+    # Double where: keep u, v (and their gradients) finite for points behind the camera.
+    zs = jnp.where(front, z, 1.0)
+    u = fx * p_cam[:, 0] / zs + cx
+    v = fy * p_cam[:, 1] / zs + cy
+    inside = valid & front & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
+    u = jnp.where(inside, u, 0.0)
+    v = jnp.where(inside, v, 0.0)
+    u0 = jnp.clip(jnp.floor(u), 0, width - 2)
+    v0 = jnp.clip(jnp.floor(v), 0, height - 2)
+    fu = u - u0
+    fv = v - v0
+    i00 = (v0.astype(jnp.int32) * width + u0.astype(jnp.int32))
+    idx = jnp.stack([i00, i00 + 1, i00 + width, i00 + width + 1], axis=0)  # (4, P)
+    w = jnp.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], axis=0)  # (4, P)
+    m = inside.astype(w.dtype)
+    if alpha_flat is not None:
+        w = w * jnp.take(alpha_flat, idx, axis=0)
+    w = w * m
+    g = jnp.take(image_flat, idx, axis=0).astype(w.dtype)  # (4, P, C)
+    value = jnp.einsum("kp,kpc->pc", w, g)
+    # Without masks a view's weight is exactly 1 (the bilinear weights sum to 1 only up to rounding).
+    return value, (m if alpha_flat is None else jnp.sum(w, axis=0))
+
+
+def _accumulate(images, cameras: Camera, alpha, points, valid, chunk: int):
+    """Sum over images of alpha-weighted bilinear samples at `points` (P, 3): (sum (P, C), weight (P,))."""
+    n, h, w, c = images.shape
+    intr = cameras.intrinsics
+    fx, fy, cx, cy = (jnp.broadcast_to(jnp.asarray(a, points.dtype), (n,)) for a in (intr.fx, intr.fy, intr.cx,
+                                                                                      intr.cy))
+    R = cameras.T_world_camera.rotation.astype(points.dtype)
+    t = cameras.T_world_camera.translation.astype(points.dtype)
+    images_flat = images.reshape(n, h * w, c)
+    alpha_flat = None if alpha is None else alpha.reshape(n, h * w).astype(points.dtype)
+    active = jnp.ones((n,), bool)
+    pad = (-n) % chunk
+    if pad:
+        padn = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)], axis=0)
+        images_flat, fx, fy, cx, cy, R, t = (padn(a) for a in (images_flat, fx, fy, cx, cy, R, t))
+        alpha_flat = None if alpha_flat is None else padn(alpha_flat)
+        active = jnp.concatenate([active, jnp.zeros((pad,), bool)])
+    groups = (n + pad) // chunk
+    split = lambda a: a.reshape((groups, chunk) + a.shape[1:])
+    xs = tuple(split(a) for a in (images_flat, fx, fy, cx, cy, R, t, active))
+    xs = xs + ((split(alpha_flat),) if alpha_flat is not None else ())
+
+    def one(img, fx_, fy_, cx_, cy_, R_, t_, act, a_=None):
+        val, wt = _sample_one(img, w, h, fx_, fy_, cx_, cy_, R_, t_, a_, points, valid & act)
+        return val, wt
+
+    def step(carry, x):
+        acc, wsum = carry
+        val, wt = jax.vmap(one)(*x)
+        return (acc + jnp.sum(val, 0), wsum + jnp.sum(wt, 0)), None
+
+    p = points.shape[0]
+    init = (jnp.zeros((p, c), points.dtype), jnp.zeros((p,), points.dtype))
+    (acc, wsum), _ = jax.lax.scan(step, init, xs)
+    return acc, wsum
+
+
+def _normalise(acc, wsum):
+    covered = wsum > 1e-6
+    # Double where: no 0/0 (value or gradient) on uncovered pixels.
+    image = acc / jnp.where(covered, wsum, 1.0)[..., None]
+    return jnp.where(covered[..., None], image, 0.0), jnp.where(covered, wsum, 0.0)
+
+
+@eqx.filter_jit
+def integrate_arrays(
+    images: Shaped[Array, "n h w c"],
+    cameras: Camera,
+    view: Camera,
+    surface: Surface,
+    alpha: Float[Array, "n h w"] | None = None,
+    *,
+    chunk: int = 1,
+) -> Integral:
+    """The jit-compiled core of `integrate` over arrays.
+
+    Args:
+        images: (N, H, W, C) pixels of any real type (uint8 stays uint8 until it is sampled).
+        cameras: batched (N,) cameras of the images (`T_world_camera`, intrinsics with width W, height H).
+        view: the virtual camera (unbatched); its intrinsics set the output size (Hv, Wv).
+        surface: a focal surface, or a batch of surfaces with a leading axis K on every leaf (a focal stack).
+        alpha: optional (N, H, W) alpha in [0, 1].
+        chunk: images sampled per scan step (static).
+
+    Returns:
+        Integral with image (Hv, Wv, C) and weight (Hv, Wv), or (K, Hv, Wv, ...) for a batch of surfaces.
+    """
+    batch = _surface_batch(surface)
+    if batch is None:
+        pts, hit = surface_points(surface, view)
+    else:
+        pts, hit = jax.vmap(surface_points, in_axes=(0, None))(surface, view)
+    shape = hit.shape
+    acc, wsum = _accumulate(images, cameras, alpha, pts.reshape(-1, 3), hit.reshape(-1), chunk)
+    image, weight = _normalise(acc, wsum)
+    return Integral(image.reshape(shape + (images.shape[-1],)), weight.reshape(shape))
+
+
+def _surface_batch(surface: Surface) -> int | None:
+    """The leading batch size of a stacked surface, or None for a single one."""
+    leaves = jax.tree_util.tree_leaves(surface)
+    ranks = [jnp.ndim(x) for x in leaves]
+    expected = _single_ranks(surface)
+    if ranks == expected:
+        return None
+    if ranks == [r + 1 for r in expected]:
+        return int(leaves[0].shape[0])
+    raise SurfaceError(f"{type(surface).__name__}: parameters of ranks {ranks} are neither one surface nor a batch")
+
+
+def _single_ranks(surface: Surface) -> list[int]:
+    """The ranks of a single surface's leaves (vectors such as a normal are rank 1)."""
+    vector_fields = {"normal", "center", "point", "axis"}
+    names = [f for f in surface.__dataclass_fields__ if f != "frame"]
+    return [1 if n in vector_fields else 0 for n in names]
+
+
+def stack_surfaces(surfaces: Sequence[Surface]) -> Surface:
+    """Stack surfaces of one kind and frame into a batched surface (a leading axis on every parameter)."""
+    kinds = {(type(s), s.frame) for s in surfaces}
+    if len(kinds) != 1:
+        raise SurfaceError(f"a focal stack needs surfaces of one kind and frame, got {sorted(map(str, kinds))}")
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *surfaces)
+
+
+# ---------------------------------------------------------------------------------------- high-level API
+
+
+_DEVICE_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _device_arrays(recording: Recording):
+    """Device copies of a recording's images and cameras, kept while the recording lives."""
+    got = _DEVICE_CACHE.get(recording)
+    if got is None:
+        got = (jnp.asarray(recording.images), recording.cameras())
+        _DEVICE_CACHE[recording] = got
+    return got
+
+
+def default_view(recording: Recording) -> Camera:
+    """The virtual camera used when none is given: the middle image's camera (index N // 2)."""
+    return recording.camera(len(recording) // 2)
+
+
+def resolve_view(recording: Recording, view: Camera | int | None) -> Camera:
+    """A view given as None (the middle image), an image index, or a Camera."""
+    if view is None:
+        return default_view(recording)
+    if isinstance(view, Camera):
+        return view
+    if isinstance(view, (int, np.integer)):
+        return recording.camera(int(view))
+    raise TypeError(f"view must be None, an image index or a Camera, not {type(view).__name__}")
+
+
+def _resolve_alpha(recording: Recording, alpha):
+    if alpha is None:
+        alpha = recording.masks
+    if alpha is None or alpha is False:
+        return None
+    if not is_concrete(alpha):
+        return alpha
+    a = np.asarray(alpha, np.float32)
+    expected = (len(recording), recording.height, recording.width)
+    if a.shape != expected:
+        raise MaskError(f"alpha has shape {a.shape}, expected {expected} (one mask per image)")
+    if not np.all(np.isfinite(a)) or a.min() < 0 or a.max() > 1:
+        raise MaskError("alpha values must be finite and lie in [0, 1]")
+    check_masks(a, recording.names)
+    return jnp.asarray(a)
+
+
+def _check_surface(surface: Surface, view: Camera) -> None:
+    if not is_concrete((surface, view)):
+        return
+    surfaces = [surface] if _surface_batch(surface) is None else [
+        jax.tree.map(lambda x: x[k], surface) for k in range(_surface_batch(surface))]
+    for k, s in enumerate(surfaces):
+        s.validate()
+        _, hit = surface_points(s, view)
+        if not bool(jnp.any(hit)):
+            which = "" if len(surfaces) == 1 else f" (layer {k})"
+            raise SurfaceError(
+                f"{type(s).__name__}{which} {s.parameters()} is behind the view or missed by all of its rays"
+            )
+
+
+def _default_chunk() -> int:
+    return 1 if jax.default_backend() == "cpu" else 10
+
+
+def integrate(
+    recording: Recording,
+    surface: Surface,
+    view: Camera | int | None = None,
+    *,
+    alpha=None,
+    chunk: int | None = None,
+) -> Integral:
+    """Integrate a recording on a focal surface as seen from a virtual camera.
+
+    Args:
+        recording: the posed images.
+        surface: the focal surface (frame "view" is the virtual camera's frame).
+        view: the virtual camera: None for the middle image's camera, an image index, or a Camera (any pose,
+            field of view and size).
+        alpha: (N, H, W) alpha in [0, 1] per image pixel; None uses the recording's masks (if any), False
+            ignores them.
+        chunk: images per scan step (default: 1 on the CPU, 10 on accelerators).
+
+    Returns:
+        Integral(image (Hv, Wv, C) float32 in the images' units, weight (Hv, Wv)).
+
+    Raises:
+        SurfaceError: invalid parameters, or a surface behind the view / missed by every ray.
+        MaskError: alpha of the wrong shape or range, or a mask that removes every pixel of an image.
+    """
+    cam_view = resolve_view(recording, view)
+    _check_surface(surface, cam_view)
+    a = _resolve_alpha(recording, alpha)
+    images, cameras = _device_arrays(recording)
+    return integrate_arrays(images, cameras, cam_view, surface, a, chunk=chunk or _default_chunk())
+
+
+def focal_stack(
+    recording: Recording,
+    surfaces_or_distances,
+    view: Camera | int | None = None,
+    *,
+    alpha=None,
+    chunk: int | None = None,
+) -> Integral:
+    """Integrals on K surfaces in one pass over the images.
+
+    Args:
+        surfaces_or_distances: K distances (metres, fronto-parallel view planes), a list of surfaces of one
+            kind, or an already stacked surface.
+
+    Returns:
+        Integral with image (K, Hv, Wv, C) and weight (K, Hv, Wv).
+    """
+    s = surfaces_or_distances
+    if isinstance(s, Surface):
+        stacked = s
+    else:
+        items = list(s)
+        if not items:
+            raise SurfaceError("a focal stack needs at least one surface or distance")
+        if all(isinstance(x, Surface) for x in items):
+            stacked = stack_surfaces(items)
+        else:
+            d = jnp.asarray(np.asarray(items, np.float32))
+            stacked = jax.vmap(Plane.at_distance)(d)
+    if _surface_batch(stacked) is None:
+        stacked = jax.tree.map(lambda x: x[None], stacked)
+    return integrate(recording, stacked, view, alpha=alpha, chunk=chunk)
+
+
+def pinhole_view(
+    recording: Recording, index: int, view: Camera | int | None = None, surface: Surface | None = None
+) -> Integral:
+    """One recorded image alone, reprojected to `view` through `surface` (the reference tool's pinhole mode).
+
+    With `view` None (or equal to `index`) and no surface, the image itself is returned with weight 1.
+    """
+    i = recording._index(index)
+    if surface is None:
+        if view is not None and not (isinstance(view, (int, np.integer)) and int(view) % len(recording) == i):
+            raise SurfaceError("reprojecting an image to another view needs a focal surface")
+        img = jnp.asarray(recording.images[i], jnp.float32)
+        return Integral(img, jnp.ones(img.shape[:2], jnp.float32))
+    one = recording.subset([i])
+    alpha = None if recording.masks is None else recording.masks[i : i + 1]
+    return integrate(one, surface, resolve_view(recording, view), alpha=alpha if alpha is not None else False)
+
+
+def view_camera(
+    T_world_view: Pose, width: int, height: int, fov_deg: float | None = None, intrinsics: Intrinsics | None = None
+) -> Camera:
+    """A virtual camera at `T_world_view` with either a field of view or explicit intrinsics."""
+    from ._cameras import pinhole_from_fov
+
+    if intrinsics is None:
+        if fov_deg is None:
+            raise ValueError("give fov_deg or intrinsics")
+        intrinsics = pinhole_from_fov(fov_deg, width, height)
+    return Camera(intrinsics, T_world_view)
