@@ -1,0 +1,304 @@
+"""The `peeropt` command line: integrate, focal-stack, view, demo, and the commands of the other modules."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import tomllib
+
+from ._errors import PeeroptError
+
+# Modules that add their own subcommands with `register(subparsers)`; imported lazily by name so that a heavy
+# dependency (mujoco) is loaded only when its command runs.
+_COMMAND_MODULES = (
+    "peeropt._simulate_cli",
+    "peeropt._autofocus_cli",
+    "peeropt._robot_cli",
+    "peeropt._plan_cli",
+    "peeropt._figures_cli",
+)
+
+PNG_HELP = (
+    "PNG output is 8-bit: with --normalize auto (default) 8-bit recordings keep their grey levels, 16-bit ones "
+    "are divided by 257, float ones in [0, 1] are scaled by 255 (others min-max); 'minmax' maps the covered "
+    "pixels' range to 0-255, 'percentile' their 1st-99th percentiles. Uncovered pixels are 0. "
+    ".tiff/.tif/.npy output is float32 raw values."
+)
+
+
+# -------------------------------------------------------------------------------------------- arguments
+
+
+def add_recording_args(p: argparse.ArgumentParser, masks: bool = True) -> None:
+    p.add_argument("recording", help="a recording.toml, an AOS poses .json, or a directory holding one")
+    p.add_argument("--poses", help="AOS poses JSON overriding the one found in RECORDING")
+    p.add_argument("--images", help="image folder overriding the one found in RECORDING")
+    p.add_argument("--fov", type=float, help="horizontal field of view in degrees (AOS recordings have none)")
+    if masks:
+        g = p.add_mutually_exclusive_group()
+        g.add_argument("--vdvi", metavar="T,LB,UB",
+                       help="drop vegetation: VDVI masks with the ramp T,LB,UB in [-1, 1] (RGB recordings)")
+        g.add_argument("--masks", metavar="DIR", help="mask files matched by image stem (alpha: 1 keep, 0 drop)")
+
+
+def add_surface_args(p: argparse.ArgumentParser, required: bool = True) -> None:
+    g = p.add_mutually_exclusive_group(required=required)
+    g.add_argument("--distance", type=float, help="fronto-parallel plane at this distance along the view axis (m)")
+    g.add_argument("--world-z", type=float, help="the world plane Z = this value (m), e.g. the ground in AOS data")
+    g.add_argument("--surface", metavar="FILE", help="a TOML/JSON surface (see docs/conventions.md)")
+    p.add_argument("--tilt-x", type=float, default=0.0, help="with --distance: tilt about the view x axis (deg)")
+    p.add_argument("--tilt-y", type=float, default=0.0, help="with --distance: tilt about the view y axis (deg)")
+
+
+def load_from_args(args):
+    from ._masks import parse_ramp, vdvi_alpha
+    from ._recordings import load_recording
+
+    rec = load_recording(args.recording, fov_deg=args.fov, poses=args.poses, images=args.images,
+                         masks=getattr(args, "masks", None), progress=True)
+    if getattr(args, "vdvi", None):
+        T, LB, UB = parse_ramp(args.vdvi)
+        alpha = np.asarray(vdvi_alpha(rec.images, T, LB, UB), np.float32)
+        rec = rec.with_masks(alpha)
+    return rec
+
+
+def surface_from_args(args):
+    from ._surfaces import Plane, surface_from_dict
+
+    if args.distance is not None:
+        if args.distance <= 0:
+            raise PeeroptError(f"--distance must be positive (in front of the view), got {args.distance}")
+        return Plane.at_distance(args.distance, math.radians(args.tilt_x), math.radians(args.tilt_y))
+    if args.world_z is not None:
+        return Plane.world_z(args.world_z)
+    path = Path(args.surface)
+    if not path.is_file():
+        raise PeeroptError(f"{path}: surface file not found")
+    text = path.read_text()
+    try:
+        d = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise PeeroptError(f"{path}: not a readable surface file ({exc})") from exc
+    return surface_from_dict(d.get("surface", d))
+
+
+def view_from_args(rec, args):
+    return None if getattr(args, "view", None) is None else rec._index(args.view)
+
+
+# ---------------------------------------------------------------------------------------------- outputs
+
+
+def to_png8(image: np.ndarray, weight: np.ndarray | None, value_max: float, mode: str = "auto") -> np.ndarray:
+    """8-bit pixels for PNG output (see PNG_HELP)."""
+    img = np.asarray(image, np.float32)
+    covered = np.ones(img.shape[:2], bool) if weight is None else np.asarray(weight) > 0
+    vals = img[covered]
+    if mode == "auto":
+        if value_max == 255.0:
+            out = img
+        elif value_max == 65535.0:
+            out = img / 257.0
+        elif vals.size and vals.min() >= 0 and vals.max() <= 1.0:
+            out = img * 255.0
+        else:
+            mode = "minmax"
+    if mode in ("minmax", "percentile"):
+        if vals.size == 0:
+            lo, hi = 0.0, 1.0
+        elif mode == "minmax":
+            lo, hi = float(vals.min()), float(vals.max())
+        else:
+            lo, hi = (float(x) for x in np.percentile(vals, [1, 99]))
+        out = (img - lo) / max(hi - lo, 1e-12) * 255.0
+    elif mode == "none":
+        out = img
+    elif mode != "auto":
+        raise PeeroptError(f"unknown normalisation '{mode}'")
+    out = np.where(covered[..., None] if out.ndim == 3 else covered, out, 0.0)
+    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+
+
+def write_output(path, image, weight, value_max, *, normalize="auto", force=False) -> None:
+    """Write an integral to PNG (8-bit, normalised) or TIFF/NPY (float32 raw), atomically."""
+    from ._io import atomic_path, write_image
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".png":
+        data = to_png8(image, weight, value_max, normalize)
+    elif suffix in (".tif", ".tiff", ".npy"):
+        data = np.asarray(image, np.float32)
+    else:
+        raise PeeroptError(f"{path}: output must end in .png, .tif, .tiff or .npy")
+    with atomic_path(path, force=force) as tmp:
+        write_image(tmp, data)
+
+
+# --------------------------------------------------------------------------------------------- commands
+
+
+def cmd_integrate(args) -> int:
+    from ._integrate import integrate
+
+    if args.weight_out and Path(args.weight_out).exists() and not args.force:
+        raise PeeroptError(f"{args.weight_out} exists already: pass --force to overwrite it")
+    rec = load_from_args(args)
+    surface = surface_from_args(args)
+    t0 = time.perf_counter()
+    out = integrate(rec, surface, view_from_args(rec, args))
+    image = np.asarray(out.image)
+    weight = np.asarray(out.weight)
+    dt = time.perf_counter() - t0
+    write_output(args.out, image, weight, rec.value_max, normalize=args.normalize, force=args.force)
+    if args.weight_out:
+        write_output(args.weight_out, weight, None, 1.0, normalize="none" if not args.weight_out.endswith(".png")
+                     else "minmax", force=args.force)
+    covered = weight > 0
+    print(f"integrated {len(rec)} images of {rec.width}x{rec.height} in {dt:.2f} s (including compilation); "
+          f"{covered.mean() * 100:.1f}% of pixels covered, up to {weight.max():.0f} views; wrote {args.out}")
+    return 0
+
+
+def cmd_focal_stack(args) -> int:
+    from ._integrate import focal_stack
+    from ._io import atomic_dir
+
+    if not (0 < args.near < args.far):
+        raise PeeroptError(f"need 0 < --near < --far, got near={args.near}, far={args.far}")
+    if args.layers < 1:
+        raise PeeroptError("--layers must be at least 1")
+    out_dir = Path(args.out)
+    if out_dir.exists() and not args.force:
+        raise PeeroptError(f"{out_dir} exists already: pass --force to overwrite it")
+    rec = load_from_args(args)
+    if args.spacing == "inverse":
+        dists = 1.0 / np.linspace(1.0 / args.near, 1.0 / args.far, args.layers)
+    else:
+        dists = np.linspace(args.near, args.far, args.layers)
+    t0 = time.perf_counter()
+    out = focal_stack(rec, dists.tolist(), view_from_args(rec, args))
+    images = np.asarray(out.image)
+    weights = np.asarray(out.weight)
+    dt = time.perf_counter() - t0
+    layers = []
+    with atomic_dir(out_dir, force=args.force) as tmp:
+        for k, d in enumerate(dists):
+            name = f"layer_{k:02d}_{d:.3f}m.{args.format}"
+            write_output(tmp / name, images[k], weights[k], rec.value_max, normalize=args.normalize)
+            layers.append({"index": k, "distance_m": float(d), "file": name,
+                           "covered_fraction": float((weights[k] > 0).mean())})
+        (tmp / "stack.json").write_text(json.dumps({"recording": str(args.recording), "layers": layers,
+                                                     "spacing": args.spacing, "seconds": dt}, indent=2))
+    print(f"{args.layers} layers from {args.near} m to {args.far} m in {dt:.2f} s; wrote {out_dir}")
+    return 0
+
+
+def cmd_view(args) -> int:
+    from ._integrate import pinhole_view
+
+    rec = load_from_args(args)
+    surface = None
+    if args.distance is not None or args.world_z is not None or args.surface is not None:
+        surface = surface_from_args(args)
+    out = pinhole_view(rec, args.index, view_from_args(rec, args), surface)
+    write_output(args.out, np.asarray(out.image), np.asarray(out.weight), rec.value_max,
+                 normalize=args.normalize, force=args.force)
+    print(f"wrote image {args.index} ({rec.names[rec._index(args.index)]}) to {args.out}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from ._demo import run_demo
+
+    return run_demo(Path(args.out), force=args.force)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="peeropt",
+        description="Synthetic-aperture peering: integrate posed images on focal surfaces to see through "
+        "occlusion. Lengths in metres, angles in degrees on the command line.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("integrate", help="integrate a recording on a focal surface",
+                       description="Integrate a recording on a focal surface seen from a virtual view. " + PNG_HELP)
+    add_recording_args(p)
+    p.add_argument("--view", type=int, help="index of the image whose camera is the view (default: the middle one)")
+    add_surface_args(p)
+    p.add_argument("--out", required=True, help="output image (.png, .tiff, .npy)")
+    p.add_argument("--weight-out", help="also write the weight image (views per pixel) here")
+    p.add_argument("--normalize", default="auto", choices=["auto", "none", "minmax", "percentile"],
+                   help="PNG normalisation (see above)")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p.set_defaults(func=cmd_integrate)
+
+    p = sub.add_parser("focal-stack", help="integrals on K planes from near to far",
+                       description="A focal stack: K fronto-parallel planes from --near to --far (metres), "
+                       "spaced uniformly in inverse distance by default. " + PNG_HELP)
+    add_recording_args(p)
+    p.add_argument("--view", type=int, help="index of the image whose camera is the view")
+    p.add_argument("--near", type=float, required=True, help="nearest layer distance (m)")
+    p.add_argument("--far", type=float, required=True, help="farthest layer distance (m)")
+    p.add_argument("--layers", type=int, required=True, help="number of layers K")
+    p.add_argument("--spacing", default="inverse", choices=["inverse", "linear"],
+                   help="layer spacing: uniform in 1/distance (even disparity steps) or in distance")
+    p.add_argument("--format", default="png", choices=["png", "tiff", "npy"], help="layer file format")
+    p.add_argument("--normalize", default="auto", choices=["auto", "none", "minmax", "percentile"])
+    p.add_argument("--out", required=True, help="output directory (layers + stack.json)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
+    p.set_defaults(func=cmd_focal_stack)
+
+    p = sub.add_parser("view", help="write one recorded image (optionally reprojected to another view)",
+                       description="The reference tool's pinhole mode: one image alone. With --view and a "
+                       "surface, it is reprojected to that view through the surface. " + PNG_HELP)
+    add_recording_args(p)
+    p.add_argument("--index", type=int, required=True, help="the image to show")
+    p.add_argument("--view", type=int, help="reproject to this image's camera (needs a surface)")
+    add_surface_args(p, required=False)
+    p.add_argument("--normalize", default="auto", choices=["auto", "none", "minmax", "percentile"])
+    p.add_argument("--out", required=True, help="output image (.png, .tiff, .npy)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output")
+    p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("demo", help="run the end-to-end demo on an embedded default scene",
+                       description="Generate a small occluded scene, integrate it, and write a report.")
+    p.add_argument("--out", required=True, help="a new output directory")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
+    p.set_defaults(func=cmd_demo)
+
+    for name in _COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:
+                continue
+            raise
+        mod.register(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (PeeroptError, FileNotFoundError, IndexError) as exc:
+        print(f"peeropt {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; nothing was overwritten", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
