@@ -1,0 +1,50 @@
+"""Figure 9: the F0 recording: one input image next to integrals on world planes (canopy and ground)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments.common import FIGURES, load_config, save_figure, save_json, shared_data  # noqa: E402
+
+
+def run(config: dict, out_dir: Path = FIGURES) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import peeropt as po
+
+    root = shared_data(config["recording"])
+    if root is None:
+        raise FileNotFoundError(f"the {config['recording']} recording is not in ../shared/data")
+    rec = po.load_recording(root, fov_deg=config["fov_deg"], progress=True)
+    view = int(config["view"])
+    panels = [("input image %d" % view, rec.images[view, ..., 0].astype(np.float32), None)]
+    numbers = {"images": len(rec), "view": view, "planes": []}
+    for z in config["world_z"]:
+        out = po.integrate(rec, po.Plane.world_z(float(z)), view)
+        img, w = np.asarray(out.image[..., 0]), np.asarray(out.weight)
+        panels.append((f"integral of {len(rec)} images, world plane z = {z:g} m", img, w))
+        numbers["planes"].append({"world_z": z, "max_views": float(w.max()), "covered": float((w > 0).mean())})
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4))
+    for ax, (title, img, w) in zip(axes, panels, strict=True):
+        m = np.ones(img.shape, bool) if w is None else w >= 0.5 * w.max()
+        lo, hi = np.percentile(img[m], [1, 99])
+        ax.imshow(np.where(m, img, lo), cmap="gray", vmin=lo, vmax=hi)
+        ax.set_title(title, fontsize=9)
+        ax.axis("off")
+    fig.suptitle("F0 (thermal, airborne): synthetic-aperture integrals reveal the ground under the canopy")
+    out_dir = Path(out_dir)
+    save_figure(fig, out_dir / config["output"])
+    save_json(numbers, out_dir / (Path(config["output"]).stem + ".json"))
+    plt.close(fig)
+    return numbers
+
+
+if __name__ == "__main__":
+    print(run(load_config(sys.argv[1] if len(sys.argv) > 1 else "real_data")))
