@@ -24,7 +24,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
         raise FileNotFoundError(f"the {config['recording']} recording is not in ../shared/data")
     rec = po.load_recording(root, fov_deg=config["fov_deg"], progress=True)
     view = int(config["view"])
-    panels = [("input image %d" % view, rec.images[view, ..., 0].astype(np.float32), None)]
+    panels = [(f"input image {view}", rec.images[view, ..., 0].astype(np.float32), None)]
     numbers = {"images": len(rec), "view": view, "planes": []}
     for z in config["world_z"]:
         out = po.integrate(rec, po.Plane.world_z(float(z)), view)
