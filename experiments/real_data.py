@@ -43,7 +43,8 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     save_figure(fig, out_dir / config["output"])
     save_json(numbers, out_dir / (Path(config["output"]).stem + ".json"))
     plt.close(fig)
-    return numbers
+    key = {f"max views on z = {p['world_z']:g} m": p["max_views"] for p in numbers["planes"]}
+    return {"figure": config["output"], "key_numbers": {"images": len(rec), **key}, **numbers}
 
 
 if __name__ == "__main__":

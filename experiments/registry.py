@@ -1,0 +1,34 @@
+"""The figures of the study: name -> (experiment module, config, caption).
+
+Each module has `run(config: dict, out_dir: Path) -> dict`; the dict may hold `key_numbers` (label -> value)
+that `peeropt figures` writes into figures/README.md under the figure, and `figure` (the PNG's file name).
+"""
+
+from __future__ import annotations
+
+FIGURES: dict[str, tuple[str, str, str]] = {
+    "motions": ("experiments.motions", "motions",
+                "Peering motions on the fence + foliage scene at equal samples: rotation, horizontal, diagonal "
+                "shift and the optimised plan, with SSIM/PSNR against the clean reference."),
+    "density": ("experiments.density_sweep", "density_sweep",
+                "Occlusion density sweep: visibility and SSIM gain of the integral over the centre image for D in "
+                "[0, 0.9], with the statistical model's prediction."),
+    "samples_aperture": ("experiments.samples_aperture", "samples_aperture",
+                         "Quality against the number of samples N and the aperture width, with N_eff marked."),
+    "masking": ("experiments.masking", "masking",
+                "Occlusion masking: none, VDVI, depth and ground-truth masks on RGB and NIR renderings."),
+    "autofocus": ("experiments.autofocus_accuracy", "autofocus",
+                  "Autofocus: score curves with their peaks, and accuracy against occluder density."),
+    "focal_stack": ("experiments.focal_stack", "focal_stack",
+                    "A focal stack of 10 layers from near to far, with its timing."),
+    "reach": ("experiments.reach", "reach",
+              "The robot's reachable camera region with the reference motions and an optimised plan."),
+    "camouflage": ("experiments.camouflage", "camouflage",
+                   "Camouflage breaking: a camouflaged target in a single view and in the focused integral."),
+    "scenes": ("experiments.fig_scenes", "scenes",
+               "Each scene config: centre image, integral focused on the target, clean reference."),
+    "real_data": ("experiments.real_data", "real_data",
+                  "Real data (F0): one input image and integrals of all 382 images on world planes."),
+    "autofocus_f0": ("experiments.autofocus_f0", "autofocus_f0",
+                     "Autofocus on the real F0 recording: score curve and the focused integral."),
+}
