@@ -1,0 +1,145 @@
+"""Helpers of the simulated-scene experiments: scenes by name, quality on covered pixels, the visibility model.
+
+Quality is always measured against `GroundTruth.reference` (the clean centre view) and only on the pixels an
+experiment says are covered; SSIM is skimage's (7 x 7 uniform window), so the mask is eroded by the window's
+radius first: an uncovered pixel (value 0) never leaks into the average.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from experiments.common import REPO
+
+SCENES = REPO / "configs" / "scenes"
+SSIM_WINDOW_PX = 7  # skimage's default window (uniform weights)
+
+
+def load_scene(name: str, **changes):
+    """The scene configs/scenes/NAME.toml (or a path), with top-level fields replaced (`Scene.replace`)."""
+    from peeropt._scenes import load_scene as _load
+
+    p = Path(name)
+    scene = _load(p if p.suffix else SCENES / f"{name}.toml")
+    return scene.replace(**changes) if changes else scene
+
+
+def with_foliage(scene, **changes):
+    """The scene with fields of its foliage replaced (density, near_m, ...)."""
+    import dataclasses
+
+    return scene.replace(foliage=dataclasses.replace(scene.foliage, **changes))
+
+
+def erode(mask: np.ndarray, radius: int) -> np.ndarray:
+    """Boolean erosion by a (2 r + 1)^2 square; outside the image counts as False."""
+    import cv2
+
+    if radius <= 0:
+        return mask.astype(bool)
+    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    padded = np.pad(mask.astype(np.uint8), radius)
+    return cv2.erode(padded, k)[radius:-radius, radius:-radius].astype(bool)
+
+
+def ssim(image: np.ndarray, reference: np.ndarray, mask: np.ndarray, data_range: float) -> float:
+    """Mean SSIM of `image` against `reference` (H, W[, C]) over `mask` (H, W) eroded by the window radius."""
+    from skimage.metrics import structural_similarity
+
+    a = np.asarray(image, np.float64)
+    b = np.asarray(reference, np.float64)
+    if a.ndim == 3 and a.shape[-1] == 1:
+        a, b = a[..., 0], b[..., 0]
+    kw = {"channel_axis": -1} if a.ndim == 3 else {}
+    _, smap = structural_similarity(b, a, data_range=data_range, full=True, win_size=SSIM_WINDOW_PX, **kw)
+    if smap.ndim == 3:
+        smap = smap.mean(axis=-1)
+    m = erode(mask, SSIM_WINDOW_PX // 2)
+    if not m.any():
+        raise ValueError("no covered pixel is left for SSIM after eroding the mask by the window radius")
+    return float(smap[m].mean())
+
+
+def psnr(image: np.ndarray, reference: np.ndarray, mask: np.ndarray, data_range: float) -> float:
+    """PSNR in dB of `image` against `reference` over the pixels of `mask` (H, W)."""
+    a = np.asarray(image, np.float64)[mask]
+    b = np.asarray(reference, np.float64)[mask]
+    mse = float(np.mean((a - b) ** 2))
+    return math.inf if mse == 0 else 10.0 * math.log10(data_range**2 / mse)
+
+
+# --------------------------------------------------------------------------------------- visibility model
+# peeropt._visibility (the statistical model of the library) did not exist when these experiments were written,
+# so its formulas are computed here: a target point is hidden in one view with probability D (the occlusion
+# density); views see independent occluders only once the line of sight has crossed a whole occluder, so the
+# number of independent looks is N_eff = min(N, 1 + A (1 - z_o / z_f) / s) for N views over an aperture A,
+# occluders of size s at depth z_o and focus depth z_f. The per-pixel visible fraction of the integral has
+# mean 1 - D and variance D (1 - D) / N_eff; a point is seen by at least one view with probability
+# 1 - D ** N_eff.
+
+
+def n_eff(samples, aperture_m, occluder_depth_m, focus_depth_m, occluder_size_m):
+    """Effective number of independent views (array-friendly)."""
+    shift = np.asarray(aperture_m) * (1.0 - np.asarray(occluder_depth_m) / np.asarray(focus_depth_m))
+    return np.minimum(np.asarray(samples, np.float64), 1.0 + np.abs(shift) / occluder_size_m)
+
+
+def visible_mean(density):
+    return 1.0 - np.asarray(density, np.float64)
+
+
+def visible_std(density, neff):
+    d = np.asarray(density, np.float64)
+    return np.sqrt(d * (1.0 - d) / np.asarray(neff, np.float64))
+
+
+def seen_by_any(density, neff):
+    """Probability that at least one of N_eff independent looks sees the point."""
+    return 1.0 - np.asarray(density, np.float64) ** np.asarray(neff, np.float64)
+
+
+def foliage_model_geometry(scene) -> tuple[float, float]:
+    """(occluder depth z_o, occluder size s) of the model for a scene's foliage: the mean leaf-layer depth and
+    the median leaf length (metres)."""
+    fol = scene.foliage
+    return float(np.mean(fol.depths_m)), float(fol.leaf_length_m)
+
+
+# -------------------------------------------------------------------------------------------- outputs
+
+
+def save_csv(rows: list[dict], path: Path) -> None:
+    """Rows of equal keys as a CSV file, written atomically."""
+    from peeropt._io import atomic_path
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    with atomic_path(path, force=True) as tmp:
+        tmp.write_text(buf.getvalue())
+
+
+def display(image: np.ndarray, full_scale: float) -> np.ndarray:
+    """An image (H, W, C) in the sensor's units as float [0, 1] for imshow: RGB stays RGB, one band is grey."""
+    x = np.clip(np.asarray(image, np.float64) / full_scale, 0.0, 1.0)
+    if x.ndim == 3 and x.shape[-1] == 1:
+        return x[..., 0]
+    return x[..., :3] if x.ndim == 3 else x
+
+
+def show(ax, image: np.ndarray, title: str, full_scale: float, mask: np.ndarray | None = None) -> None:
+    """One image panel; pixels outside `mask` (uncovered) are drawn black."""
+    x = display(image, full_scale)
+    if mask is not None:
+        x = np.where(mask[..., None] if x.ndim == 3 else mask, x, 0.0)
+    ax.imshow(x, cmap="gray" if x.ndim == 2 else None, vmin=0.0, vmax=1.0, interpolation="nearest")
+    ax.set_title(title, fontsize=8)
+    ax.set_xticks([])
+    ax.set_yticks([])
