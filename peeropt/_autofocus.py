@@ -1,0 +1,666 @@
+"""Autofocus: find the focal surface that makes the target sharpest.
+
+Method (docs/conventions.md for the frames):
+
+1. Evaluation view. The view is cropped to the ROI (if any) and both the view and the recorded images are
+   downsampled by an integer factor `s` (INTER_AREA, intrinsics rescaled with the pixel-centre convention) so
+   that the evaluation view has at most `max_pixels` pixels. Every score below is measured on that view.
+2. Coarse sweep. Fronto-parallel planes (or world planes Z = z for "world-plane") uniform in inverse distance
+   `u = 1 / d` along the view axis, one step = `step_px` pixels of disparity across the aperture at the
+   evaluation resolution: `du = step_px / (f_s A)`, with `f_s` the evaluation focal length in pixels and `A`
+   the aperture, the largest distance between two camera centres projected on the view's image plane (the
+   view frame's x-y plane). The planes are integrated as focal stacks in batches of `batch` and scored with
+   `peeropt._sharpness.focus_measure`: coverage-corrected (noise floor from a per-view noise estimated once
+   on the view's own raw image), normalised by the mean brightness, and evaluated only on pixels covered by
+   at least `min_coverage` times the best-covered pixel of that integral, so a score does not rise just
+   because fewer views overlap near the cameras.
+3. Peaks. Local maxima of the sweep curve, ranked by prominence; the best `peaks` are kept.
+4. Refinement. All kept peaks are refined at once (a `jax.vmap` over the starts of one optimistix solve,
+   `throw=False`, the outcome read from `sol.result`). Inverse distance is searched inside the peak's bracket
+   `[u_(i-1), u_(i+1)]` (clipped to the sweep range); bounded parameters are reparameterised:
+     - "plane", "world-plane": 1 parameter, `optx.GoldenSearch` over t in [0, 1], u = u_lo + t (u_hi - u_lo)
+       (GoldenSearch of optimistix 0.1.0 mislocates brackets that do not start at 0, hence t).
+     - "tilted-plane": (t, tilt_x, tilt_y), u = u_lo + sigmoid(t)(u_hi - u_lo), tilt = max_tilt tanh(.).
+     - "cylinder": (t, log radius, axis angle); the axis lies in the view's x-y plane at `angle` from the
+       view's y axis (0 = vertical), through the point at distance d + r on the ray of the ROI centre, so the
+       front of the cylinder is at depth d there; angle = (pi / 2) tanh(.).
+     - "half-sphere": (t, log sx, log sy, log sz) of `HalfSphere.create(z=d, ...)`, centred on the ROI centre
+       ray.
+   The multi-parameter kinds use `optx.NelderMead` with a simplex built here (the default initial simplex of
+   optimistix 0.1.0 is wrong for 3 or more parameters).
+5. Choice. Occluders in front of the target (foliage, bars) make peaks nearer the camera than the target.
+   `rule="farthest"` (default) takes the farthest refined peak whose score is at least `ratio` times the best
+   refined score; `rule="best"` takes the best score; `rule="nearest"` the nearest peak within `ratio`.
+
+`AutofocusResult.distance` is the depth along the view axis (view-frame z) where the ray through the image
+centre meets the fitted surface (the ROI centre when that ray misses a curved surface).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+
+import cv2
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from ._cameras import Camera, Intrinsics
+from ._errors import SurfaceError
+from ._integrate import integrate_arrays, resolve_view
+from ._recordings import Recording
+from ._sharpness import MEASURES, estimate_view_noise, focus_measure
+from ._surfaces import Cylinder, HalfSphere, Plane, Surface
+
+__all__ = ["AutofocusResult", "Peak", "autofocus", "KINDS", "RULES", "sweep_geometry"]
+
+KINDS = ("plane", "tilted-plane", "world-plane", "cylinder", "half-sphere")
+RULES = ("farthest", "best", "nearest")
+# Number of parameters each kind refines.
+_N_PARAMS = {"plane": 1, "world-plane": 1, "tilted-plane": 3, "cylinder": 3, "half-sphere": 4}
+# Integrals a vmapped solver step computes per start: GoldenSearch evaluates one point; NelderMead evaluates
+# the reflection and one of expansion / contraction, and under vmap its shrink branch (n + 1 vertices) runs as
+# a select on every step.
+_EVALS_PER_STEP = {"plane": 1, "world-plane": 1, "tilted-plane": 6, "cylinder": 6, "half-sphere": 7}
+
+
+@dataclasses.dataclass(frozen=True)
+class Peak:
+    """One peak of the sweep and its refinement.
+
+    Attributes:
+        index: index of the peak in the sweep.
+        sweep_distance: the sweep plane's distance (m, along the view axis).
+        sweep_score: its score in the sweep.
+        prominence: its prominence in the sweep curve (score units).
+        distance: the refined surface's distance along the view axis at the image centre (m).
+        score: the refined surface's score.
+        surface: the refined surface.
+        converged: whether the solver reported success (`sol.result == optx.RESULTS.successful`).
+        steps: solver steps taken.
+    """
+
+    index: int
+    sweep_distance: float
+    sweep_score: float
+    prominence: float
+    distance: float
+    score: float
+    surface: Surface
+    converged: bool
+    steps: int
+
+
+@dataclasses.dataclass(frozen=True)
+class AutofocusResult:
+    """What `autofocus` found.
+
+    Attributes:
+        surface: the fitted surface (frame "view", or "world" for "world-plane").
+        kind: the surface kind that was fitted.
+        distance: depth of the fitted surface along the view axis at the image centre (m).
+        score: its focus score (the measure on the evaluation view).
+        sweep_distances: (K,) distances of the coarse sweep (m, near to far).
+        sweep_scores: (K,) their scores.
+        peaks: the refined peaks, nearest first.
+        chosen_peak: index into `peaks` of the one returned.
+        rule, ratio: the choice rule and its score ratio.
+        reason: why that peak was chosen, in words.
+        evaluations: integrals computed (sweep layers including batch padding, solver evaluations of every
+            vmapped start, and the final scoring of the starts).
+        timings: seconds spent in "prepare", "sweep", "refine" and "total".
+        downsample: the evaluation resolution's downsampling factor s.
+        aperture: the aperture A (m) and `focal_px` the evaluation focal length used for the sweep step.
+        step_inverse_distance: the sweep step in 1 / m.
+        view_noise: the per-view noise (fraction of the mean brightness) used by the coverage correction.
+    """
+
+    surface: Surface
+    kind: str
+    distance: float
+    score: float
+    sweep_distances: np.ndarray
+    sweep_scores: np.ndarray
+    peaks: tuple[Peak, ...]
+    chosen_peak: int
+    rule: str
+    ratio: float
+    reason: str
+    evaluations: int
+    timings: dict
+    downsample: int
+    aperture: float
+    focal_px: float
+    step_inverse_distance: float
+    view_noise: float
+
+    @property
+    def parameters(self) -> dict:
+        return {k: np.asarray(v).tolist() for k, v in self.surface.parameters().items()}
+
+
+# ------------------------------------------------------------------------------------------- geometry
+
+
+def sweep_geometry(recording: Recording, view: Camera) -> tuple[float, float]:
+    """(aperture A in metres, view focal length in pixels) for the one-pixel disparity step `1 / (f A)`.
+
+    A is the largest distance between two camera centres projected on the view's image plane (x-y of the view
+    frame); f is the mean of the view's fx and fy.
+    """
+    R = np.asarray(view.T_world_camera.rotation, np.float64)
+    c = np.asarray(view.T_world_camera.translation, np.float64)
+    xy = ((recording.translation - c) @ R)[:, :2]
+    hull = _hull_points(xy)
+    diff = hull[:, None, :] - hull[None, :, :]
+    aperture = float(np.sqrt(np.max(np.sum(diff**2, -1))))
+    f = 0.5 * (float(view.intrinsics.fx) + float(view.intrinsics.fy))
+    return aperture, f
+
+
+def _hull_points(xy: np.ndarray) -> np.ndarray:
+    """The extreme points of a 2-D point set (a superset of its convex hull's vertices), to keep the pairwise
+    search small for long recordings."""
+    if len(xy) <= 256:
+        return xy
+    angles = np.linspace(0.0, np.pi, 90, endpoint=False)
+    dirs = np.stack([np.cos(angles), np.sin(angles)], -1)
+    proj = xy @ dirs.T
+    idx = np.unique(np.concatenate([proj.argmin(0), proj.argmax(0)]))
+    return xy[idx]
+
+
+def _centre_ray(view: Camera, roi) -> np.ndarray:
+    """View-frame direction (z = 1) of the ray through the ROI centre (the image centre without an ROI)."""
+    intr = view.intrinsics
+    if roi is None:
+        u, v = (intr.width - 1) / 2.0, (intr.height - 1) / 2.0
+    else:
+        x, y, w, h = roi
+        u, v = x + (w - 1) / 2.0, y + (h - 1) / 2.0
+    return np.array([(u - float(intr.cx)) / float(intr.fx), (v - float(intr.cy)) / float(intr.fy), 1.0])
+
+
+def surface_depth(surface: Surface, view: Camera, direction_view: np.ndarray) -> float:
+    """View-frame depth where the view ray along `direction_view` (z = 1) meets `surface`; NaN on a miss."""
+    d = jnp.asarray(direction_view, jnp.float32)
+    if surface.frame == "view":
+        t, hit = surface.intersect(jnp.zeros(3, jnp.float32), d)
+    else:
+        R, c = view.T_world_camera.rotation, view.T_world_camera.translation
+        t, hit = surface.intersect(c, R @ d)
+    return float(t) if bool(hit) else float("nan")
+
+
+# ------------------------------------------------------------------------------------- parameterisations
+
+
+def _sigmoid_u(t, lo, hi):
+    return lo + jax.nn.sigmoid(t) * (hi - lo)
+
+
+def _build_surface(kind: str, y, bracket, aux):
+    """The surface of parameters `y` for a start with inverse-distance bracket (lo, hi).
+
+    aux = (ray (3,) view-frame direction of the ROI centre, z = 1; world-plane gain g and camera z c_z;
+    radius and scale starts; max tilt).
+    """
+    lo, hi = bracket[0], bracket[1]
+    ray, g, cz, r0, max_tilt = aux["ray"], aux["g"], aux["cz"], aux["r0"], aux["max_tilt"]
+    if kind in ("plane", "world-plane"):
+        u = lo + jnp.clip(y, 0.0, 1.0) * (hi - lo)
+        if kind == "plane":
+            return Plane.at_distance(1.0 / u)
+        return Plane.world_z(cz + g / u)
+    d = 1.0 / _sigmoid_u(y[0], lo, hi)
+    if kind == "tilted-plane":
+        return Plane.at_distance(d, max_tilt * jnp.tanh(y[1]), max_tilt * jnp.tanh(y[2]))
+    ray_unit = ray / jnp.linalg.norm(ray)
+    front = ray * d  # the surface point on the ROI centre ray, at depth d
+    if kind == "cylinder":
+        r = r0 * jnp.exp(y[1])
+        angle = 0.5 * math.pi * jnp.tanh(y[2])
+        axis = jnp.stack([jnp.sin(angle), jnp.cos(angle), jnp.zeros_like(angle)])
+        return Cylinder(front + r * ray_unit, axis, r)
+    if kind == "half-sphere":
+        sx, sy, sz = (r0 * jnp.exp(y[k]) for k in (1, 2, 3))
+        return HalfSphere.create(front[2], sx=sx, sy=sy, sz=sz, tx=front[0], ty=front[1])
+    raise SurfaceError(f"unknown surface kind {kind!r}")
+
+
+def _initial(kind: str, n_starts: int):
+    """Start points (K, n) or (K,) and the initial simplex step of each parameter (n,)."""
+    if kind in ("plane", "world-plane"):
+        return jnp.full((n_starts,), 0.5), None
+    n = _N_PARAMS[kind]
+    # Steps: the whole bracket in t (sigmoid(+-1) = 0.27 / 0.73), ~15 degrees of tilt or axis, a factor 2 in
+    # radius / scale.
+    steps = {"tilted-plane": [1.0, 0.3, 0.3], "cylinder": [1.0, math.log(2.0), 0.35],
+             "half-sphere": [1.0, math.log(2.0), math.log(2.0), math.log(2.0)]}[kind]
+    return jnp.zeros((n_starts, n)), jnp.asarray(steps, jnp.float32)
+
+
+# ------------------------------------------------------------------------------------------ evaluation
+
+
+def _score(images, cameras, view, alpha, surface, view_noise, min_coverage, *, measure, extent=False):
+    out = integrate_arrays(images, cameras, view, surface, alpha)
+
+    def one(image, weight):
+        # Relative coverage: only pixels that at least this fraction of the best-covered pixel's views see.
+        threshold = jnp.maximum(1.0, min_coverage * jnp.max(weight))
+        score = focus_measure(image, weight, measure=measure, min_weight=threshold, view_noise=view_noise)
+        if extent:
+            # A curved surface can shrink until only a sharp patch is hit (the measure is a mean over the hit
+            # pixels): weighting by the fraction of pixels it covers makes the score a sum over the view.
+            score = score * jnp.mean((weight >= threshold).astype(score.dtype))
+        return score
+
+    if out.weight.ndim == 3:
+        return jax.vmap(one)(out.image, out.weight)
+    return one(out.image, out.weight)
+
+
+@functools.partial(jax.jit, static_argnames=("kind", "measure"))
+def _sweep_scores(images, cameras, view, alpha, inv_distances, aux, view_noise, min_coverage, *, kind, measure):
+    """Scores (B,) of the sweep planes at inverse distances (B,)."""
+    if kind == "world-plane":
+        surfaces = jax.vmap(Plane.world_z)(aux["cz"] + aux["g"] / inv_distances)
+    else:
+        surfaces = jax.vmap(Plane.at_distance)(1.0 / inv_distances)
+    return _score(images, cameras, view, alpha, surfaces, view_noise, min_coverage, measure=measure)
+
+
+@functools.partial(jax.jit, static_argnames=("kind", "measure", "max_steps", "rtol", "atol"))
+def _refine(images, cameras, view, alpha, y0, offsets, brackets, aux, view_noise, min_coverage, scale, *,
+            kind, measure, max_steps, rtol, atol):
+    """Vmapped multi-start refinement: (y (K, ...), score (K,), result codes (K,), steps (K,))."""
+
+    def objective(y, bracket):
+        surface = _build_surface(kind, y, bracket, aux)
+        s = _score(images, cameras, view, alpha, surface, view_noise, min_coverage, measure=measure,
+                   extent=kind in ("cylinder", "half-sphere"))
+        return -s / scale
+
+    def solve(y_start, bracket):
+        fn = lambda y, args: objective(y, args)  # noqa: E731
+        if kind in ("plane", "world-plane"):
+            solver = optx.GoldenSearch(rtol=rtol, atol=atol)
+            options = {"lower": jnp.asarray(0.0), "upper": jnp.asarray(1.0)}
+            sol = optx.minimise(fn, solver, y_start, bracket, options=options, max_steps=max_steps, throw=False)
+        else:
+            # The parameters as a tuple of scalars, scaled so that one unit is the wanted initial step: with
+            # scalar leaves optimistix 0.1.0 builds a correct initial simplex (vertex i + 1 = start + adelta
+            # along axis i); for one vector leaf of 3 or more entries its simplex is degenerate, and
+            # `y0_simplex` cannot be used with `minimise` (the function is traced on the simplex's shape).
+            solver = optx.NelderMead(rtol=rtol, atol=atol, adelta=1.0, rdelta=0.0)
+            z0 = tuple(y_start[i] / offsets[i] for i in range(y_start.shape[0]))
+            fz = lambda z, args: objective(jnp.stack(z) * offsets, args)  # noqa: E731
+            sol = optx.minimise(fz, solver, z0, bracket, max_steps=max_steps, throw=False)
+            sol = eqx.tree_at(lambda x: x.value, sol, jnp.stack(sol.value) * offsets)
+        y = sol.value
+        return y, -objective(y, bracket) * scale, sol.result._value, sol.stats["num_steps"]
+
+    return jax.vmap(solve)(y0, brackets)
+
+
+# -------------------------------------------------------------------------------------------- helpers
+
+
+def _check_roi(roi, width: int, height: int):
+    if roi is None:
+        return None
+    try:
+        vals = [float(v) for v in roi]
+    except (TypeError, ValueError):
+        raise ValueError(f"roi must be four integers (x, y, w, h) in pixels, got {roi!r}") from None
+    if len(vals) != 4 or any(v != int(v) for v in vals):
+        raise ValueError(f"roi must be four integers (x, y, w, h) in pixels, got {roi!r}")
+    x, y, w, h = (int(v) for v in vals)
+    if w < 8 or h < 8:
+        raise ValueError(f"roi {roi!r} is too small: width and height must be at least 8 pixels")
+    if x < 0 or y < 0 or x + w > width or y + h > height:
+        raise ValueError(f"roi (x={x}, y={y}, w={w}, h={h}) lies outside the view of {width} x {height} pixels "
+                         f"(W x H): need 0 <= x, x + w <= {width}, 0 <= y, y + h <= {height}")
+    return x, y, w, h
+
+
+def _evaluation_setup(recording: Recording, view: Camera, roi, max_pixels: int, downsample):
+    """Downsampled images, cameras, alpha and the cropped, downsampled view."""
+    intr = view.intrinsics
+    if roi is not None:
+        x, y, w, h = roi
+        intr = Intrinsics(intr.fx, intr.fy, intr.cx - x, intr.cy - y, w, h)
+    if downsample is None:
+        downsample = max(1, math.ceil(math.sqrt(intr.width * intr.height / max_pixels)))
+    s = int(downsample)
+    if s < 1:
+        raise ValueError(f"downsample must be a positive integer, got {downsample}")
+    vw, vh = max(8, intr.width // s), max(8, intr.height // s)
+    view_s = Camera(intr.resized(vw, vh) if s > 1 else intr, view.T_world_camera)
+    iw, ih = max(8, recording.width // s), max(8, recording.height // s)
+    if s > 1:
+        imgs = np.stack([cv2.resize(np.asarray(im, np.float32), (iw, ih), interpolation=cv2.INTER_AREA)
+                         for im in recording.images])
+        imgs = imgs.reshape(len(recording), ih, iw, -1)
+        alpha = None if recording.masks is None else np.stack(
+            [cv2.resize(m, (iw, ih), interpolation=cv2.INTER_AREA) for m in recording.masks])
+        cams = recording.cameras()
+        cams = Camera(cams.intrinsics.resized(iw, ih), cams.T_world_camera)
+    else:
+        imgs = np.asarray(recording.images, np.float32)
+        alpha = recording.masks
+        cams = recording.cameras()
+    alpha = None if alpha is None else jnp.asarray(alpha, jnp.float32)
+    return jnp.asarray(imgs), cams, alpha, view_s, s
+
+
+def _raw_view_noise(recording: Recording, view_index: int | None, view_s: Camera, images, cameras, alpha):
+    """Per-view noise of the coverage model, from one raw image at the evaluation resolution (weight 1)."""
+    idx = len(recording) // 2 if view_index is None else view_index
+    img = images[idx]
+    w = jnp.ones(img.shape[:2], jnp.float32) if alpha is None else alpha[idx]
+    return float(_view_noise_jit(img, w))
+
+
+_view_noise_jit = jax.jit(estimate_view_noise)
+
+
+def find_peaks(scores: np.ndarray) -> list[tuple[int, float]]:
+    """Local maxima (index, prominence) of a 1-D curve, most prominent first.
+
+    A plateau counts once (its first index); the ends count when they are higher than their neighbour.
+    Prominence: the height above the higher of the two lowest points separating the peak from higher
+    ground on either side (the curve's minimum where no higher point exists on that side).
+    """
+    s = np.asarray(scores, np.float64)
+    n = len(s)
+    if n == 1:
+        return [(0, float(s[0]))]
+    out = []
+    for i in range(n):
+        left = s[i - 1] if i > 0 else -np.inf
+        right = s[i + 1] if i < n - 1 else -np.inf
+        if s[i] > left and s[i] >= right:
+            j = i - 1
+            lmin = s[i]
+            while j >= 0 and s[j] <= s[i]:
+                lmin = min(lmin, s[j])
+                j -= 1
+            if j < 0:
+                lmin = min(lmin, s[: i + 1].min())
+            k = i + 1
+            rmin = s[i]
+            while k < n and s[k] <= s[i]:
+                rmin = min(rmin, s[k])
+                k += 1
+            if k >= n:
+                rmin = min(rmin, s[i:].min())
+            base = max(lmin if i > 0 else -np.inf, rmin if i < n - 1 else -np.inf)
+            if not np.isfinite(base):
+                base = s.min()
+            out.append((i, float(s[i] - base)))
+    out.sort(key=lambda p: -p[1])
+    return out
+
+
+def choose_peak(distances, scores, rule: str, ratio: float) -> tuple[int, str]:
+    """Index of the chosen peak and the reason, for refined peaks at `distances` with `scores`."""
+    distances = np.asarray(distances, np.float64)
+    scores = np.asarray(scores, np.float64)
+    best = int(np.argmax(scores))
+    if rule == "best" or len(scores) == 1:
+        return best, f"the highest score ({scores[best]:.4g}) of {len(scores)} peak(s)"
+    ok = np.flatnonzero(scores >= ratio * scores[best]) if scores[best] > 0 else np.array([best])
+    pick = int(ok[np.argmax(distances[ok])]) if rule == "farthest" else int(ok[np.argmin(distances[ok])])
+    word = "farthest" if rule == "farthest" else "nearest"
+    if pick == best:
+        return pick, (f"the {word} of the {len(ok)} peak(s) scoring at least {ratio:g} x the best, and itself "
+                      f"the best ({scores[best]:.4g})")
+    return pick, (f"the {word} of the {len(ok)} peak(s) scoring at least {ratio:g} x the best ({scores[best]:.4g} "
+                  f"at {distances[best]:.3f} m): score {scores[pick]:.4g} at {distances[pick]:.3f} m; nearer peaks "
+                  "are taken for occluder layers in front of the target" if rule == "farthest" else
+                  f"the {word} of the {len(ok)} peak(s) scoring at least {ratio:g} x the best")
+
+
+# ---------------------------------------------------------------------------------------------- public
+
+
+def autofocus(
+    recording: Recording,
+    view: Camera | int | None = None,
+    *,
+    surface: str = "plane",
+    roi=None,
+    measure: str = "tenengrad",
+    near: float | None = None,
+    far: float | None = None,
+    peaks: int = 3,
+    rule: str = "farthest",
+    ratio: float = 0.3,
+    step_px: float = 1.0,
+    max_sweep: int = 96,
+    max_pixels: int = 96 * 96,
+    downsample: int | None = None,
+    min_coverage: float = 0.5,
+    view_noise: float | None = None,
+    batch: int = 8,
+    max_tilt_deg: float = 60.0,
+    radius: float | None = None,
+    max_steps: int | None = None,
+    tol: float = 1e-3,
+    progress: bool = False,
+) -> AutofocusResult:
+    """Find the focal surface that makes the view sharpest (see the module docstring for the method).
+
+    Args:
+        recording: the posed images (at least 2, with distinct camera centres).
+        view: the virtual camera: None (the middle image's camera), an image index or a Camera.
+        surface: "plane" (fronto-parallel), "tilted-plane", "world-plane" (Z = z, e.g. airborne ground),
+            "cylinder" or "half-sphere".
+        roi: optional (x, y, w, h) in view pixels (x = column) scored instead of the whole view.
+        measure: a focus measure of `peeropt._sharpness.MEASURES` (or "tenengrad").
+        near, far: sweep range along the view axis (m), 0 < near < far. Defaults: the distances at which the
+            disparity across the aperture is half the evaluation view's width (near; the extreme views then
+            overlap on half the view) and `step_px`
+            pixels (far).
+        peaks: number of peaks refined (K starts of the vmapped solve).
+        rule, ratio: how a peak is chosen (`RULES`): "farthest" peak scoring at least `ratio` x the best
+            (default), the "best" one, or the "nearest" within `ratio`.
+        step_px: sweep step in pixels of disparity across the aperture at the evaluation resolution.
+        max_sweep: at most this many sweep planes; a longer sweep gets a coarser step (recorded in the result).
+        max_pixels: the evaluation view (ROI or view) is downsampled to at most this many pixels.
+        downsample: explicit integer downsampling factor instead of `max_pixels`.
+        min_coverage: score only pixels seen by at least this fraction of the best-covered pixel's views.
+        view_noise: per-view noise of the coverage correction; None estimates it on the view's raw image.
+        batch: sweep planes integrated per focal stack.
+        max_tilt_deg: bound of the tilts ("tilted-plane").
+        radius: start radius (cylinder) or scale (half-sphere) in metres; default the half-width of the
+            view's footprint at the peak distance.
+        max_steps: solver steps per start (default 40 for 1 parameter, 150 for more).
+        tol: solver tolerance (t in [0, 1] and the relative score).
+        progress: show a progress bar on the sweep.
+
+    Returns:
+        AutofocusResult.
+
+    Raises:
+        ValueError: an unknown kind, measure or rule, an ROI outside the view, too few views or no baseline.
+        SurfaceError: a sweep range behind the camera (near <= 0 or far <= near), a view parallel to the world
+            plane ("world-plane").
+    """
+    t_start = time.perf_counter()
+    if surface not in KINDS:
+        raise ValueError(f"unknown surface kind {surface!r}; known: {', '.join(KINDS)}")
+    if measure not in MEASURES and measure != "tenengrad":
+        raise ValueError(f"unknown focus measure {measure!r}; known: {', '.join(sorted(MEASURES))}, tenengrad")
+    if rule not in RULES:
+        raise ValueError(f"unknown peak rule {rule!r}; known: {', '.join(RULES)}")
+    if not 0.0 <= ratio <= 1.0:
+        raise ValueError(f"ratio must lie in [0, 1], got {ratio}")
+    if int(peaks) < 1:
+        raise ValueError(f"peaks must be at least 1, got {peaks}")
+    if len(recording) < 2:
+        raise ValueError(f"autofocus needs at least 2 views with distinct centres, the recording has "
+                         f"{len(recording)}")
+    view_index = view if isinstance(view, (int, np.integer)) else None
+    cam_view = resolve_view(recording, view)
+    if view_index is not None:
+        view_index = recording._index(view_index)
+    roi = _check_roi(roi, cam_view.intrinsics.width, cam_view.intrinsics.height)
+    aperture, f_full = sweep_geometry(recording, cam_view)
+    if aperture <= 1e-9:
+        raise ValueError("autofocus needs a baseline: all camera centres project to one point in the view")
+
+    images, cameras, alpha, view_s, s = _evaluation_setup(recording, cam_view, roi, max_pixels, downsample)
+    f_s = f_full / s
+    du_px = 1.0 / (f_s * aperture)  # inverse distance of one pixel of disparity across the aperture
+    if near is None:
+        near = f_s * aperture / max(4.0 * step_px, view_s.intrinsics.width / 2.0)
+    if far is None:
+        far = f_s * aperture / step_px
+    near, far = float(near), float(far)
+    if not (near > 0 and math.isfinite(near)):
+        raise SurfaceError(f"the sweep range starts behind the camera: near = {near} m must be positive")
+    if not (far > near and math.isfinite(far)):
+        raise SurfaceError(f"the sweep range is empty: far = {far} m must be finite and larger than near = {near} m")
+    u_near, u_far = 1.0 / near, 1.0 / far
+    n_steps = int(math.floor((u_near - u_far) / (step_px * du_px))) + 1
+    n_steps = min(max(n_steps, 3), int(max_sweep))
+    u = np.linspace(u_near, u_far, n_steps)  # near to far
+    step_u = float(abs(u[1] - u[0]))
+
+    ray = _centre_ray(cam_view, roi)
+    R_view = np.asarray(cam_view.T_world_camera.rotation, np.float64)
+    g = float((R_view @ ray)[2])
+    cz = float(cam_view.T_world_camera.translation[2])
+    if surface == "world-plane" and abs(g) < 1e-3:
+        raise SurfaceError("the view axis is parallel to the world plane Z = const: no world plane is in front")
+    if view_noise is None:
+        view_noise = _raw_view_noise(recording, view_index, view_s, images, cameras, alpha)
+    vn = jnp.asarray(view_noise, jnp.float32)
+    mc = jnp.asarray(min_coverage, jnp.float32)
+    aux0 = {"ray": jnp.asarray(ray, jnp.float32), "g": jnp.asarray(g, jnp.float32),
+            "cz": jnp.asarray(cz, jnp.float32)}
+    sweep_kind = "world-plane" if surface == "world-plane" else "plane"
+    t_prepared = time.perf_counter()
+
+    # --- coarse sweep in batches of fixed shape (one compilation)
+    n_batches = math.ceil(n_steps / batch)
+    padded = np.concatenate([u, np.full(n_batches * batch - n_steps, u[-1])]).astype(np.float32)
+    chunks = range(n_batches)
+    if progress:
+        from tqdm import tqdm
+
+        chunks = tqdm(chunks, desc=f"sweep {n_steps} planes", unit="batch")
+    scores = []
+    for b in chunks:
+        sc = _sweep_scores(images, cameras, view_s, alpha, jnp.asarray(padded[b * batch:(b + 1) * batch]),
+                           aux0, vn, mc, kind=sweep_kind, measure=measure)
+        scores.append(np.asarray(sc))
+    sweep_scores = np.concatenate(scores)[:n_steps].astype(np.float64)
+    sweep_scores = np.where(np.isfinite(sweep_scores), sweep_scores, -np.inf)
+    evaluations = n_batches * batch
+    t_swept = time.perf_counter()
+
+    # --- peaks and their refinement
+    found = find_peaks(np.where(np.isfinite(sweep_scores), sweep_scores, np.nanmin(sweep_scores[np.isfinite(
+        sweep_scores)]) if np.isfinite(sweep_scores).any() else 0.0))[: int(peaks)]
+    k = int(peaks)
+    starts = [found[i % len(found)] for i in range(k)]  # fixed K: repeat peaks to keep one compilation
+    idx = np.array([p[0] for p in starts])
+    lo = u[np.clip(idx + 1, 0, n_steps - 1)]  # farther neighbour: smaller inverse distance
+    hi = u[np.clip(idx - 1, 0, n_steps - 1)]
+    brackets = jnp.asarray(np.stack([lo, hi], -1), jnp.float32)
+    d_peak = 1.0 / u[idx]
+    half_width = d_peak * 0.5 * view_s.intrinsics.width / f_s
+    r0 = float(np.median(half_width)) if radius is None else float(radius)
+    aux = dict(aux0, r0=jnp.asarray(r0, jnp.float32),
+               max_tilt=jnp.asarray(math.radians(max_tilt_deg), jnp.float32))
+    y0, offsets = _initial(surface, k)
+    if surface in ("plane", "world-plane"):
+        # t = (u_peak - lo) / (hi - lo): the sweep peak's position inside its bracket.
+        y0 = jnp.asarray(np.where(hi > lo, (u[idx] - lo) / np.maximum(hi - lo, 1e-30), 0.5), jnp.float32)
+    else:
+        t0 = (u[idx] - lo) / np.maximum(hi - lo, 1e-30)
+        t0 = np.clip(np.where(hi > lo, t0, 0.5), 0.05, 0.95)
+        y0 = y0.at[:, 0].set(jnp.asarray(np.log(t0 / (1 - t0)), jnp.float32))
+    if max_steps is None:
+        max_steps = 40 if _N_PARAMS[surface] == 1 else 150
+    best_sweep = float(np.max(sweep_scores)) if np.isfinite(sweep_scores).any() else 1.0
+    scale = jnp.asarray(max(abs(best_sweep), 1e-12), jnp.float32)
+    ys, ref_scores, results, steps = _refine(
+        images, cameras, view_s, alpha, y0, offsets if offsets is not None else jnp.ones((1,)), brackets, aux,
+        vn, mc, scale, kind=surface, measure=measure, max_steps=int(max_steps), rtol=float(tol), atol=float(tol))
+    ys, ref_scores, results, steps = (np.asarray(a) for a in (ys, ref_scores, results, steps))
+    n_par = _N_PARAMS[surface]
+    init_evals = 1 if n_par == 1 else n_par + 1
+    evaluations += k * (init_evals + int(steps.max()) * _EVALS_PER_STEP[surface] + 1)
+    t_refined = time.perf_counter()
+
+    peak_list = []
+    seen = set()
+    for j in range(k):
+        if starts[j][0] in seen:
+            continue
+        seen.add(starts[j][0])
+        surf = _build_surface(surface, jnp.asarray(ys[j]), brackets[j], aux)
+        surf = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), surf)
+        depth = surface_depth(surf, cam_view, _centre_ray(cam_view, None))
+        if not math.isfinite(depth):
+            depth = surface_depth(surf, cam_view, ray)
+        sc = float(ref_scores[j])
+        peak_list.append(Peak(index=int(starts[j][0]), sweep_distance=float(1.0 / u[starts[j][0]]),
+                              sweep_score=float(sweep_scores[starts[j][0]]), prominence=float(starts[j][1]),
+                              distance=depth, score=sc, surface=surf,
+                              converged=bool(results[j] == optx.RESULTS.successful._value),
+                              steps=int(steps[j])))
+    peak_list.sort(key=lambda p: p.distance)
+    dists = np.array([p.distance for p in peak_list])
+    scs = np.array([p.score if math.isfinite(p.score) else -np.inf for p in peak_list])
+    chosen, reason = choose_peak(dists, scs, rule, ratio)
+    if n_steps == int(max_sweep) and (u_near - u_far) / (step_px * du_px) + 1 > max_sweep:
+        reason += f"; the sweep was capped at {max_sweep} planes ({(step_u / du_px):.2f} px per step)"
+    best = peak_list[chosen]
+    t_end = time.perf_counter()
+    timings = {"prepare": t_prepared - t_start, "sweep": t_swept - t_prepared, "refine": t_refined - t_swept,
+               "total": t_end - t_start}
+    return AutofocusResult(
+        surface=best.surface, kind=surface, distance=best.distance, score=best.score,
+        sweep_distances=1.0 / u, sweep_scores=sweep_scores, peaks=tuple(peak_list), chosen_peak=chosen,
+        rule=rule, ratio=float(ratio), reason=reason, evaluations=int(evaluations), timings=timings,
+        downsample=s, aperture=aperture, focal_px=f_s, step_inverse_distance=step_u, view_noise=float(view_noise))
+
+
+def result_to_dict(result: AutofocusResult) -> dict:
+    """A JSON-ready description of an `AutofocusResult`."""
+    from ._surfaces import surface_to_dict
+
+    return {
+        "distance": result.distance,
+        "kind": result.kind,
+        "surface": surface_to_dict(result.surface),
+        "score": result.score,
+        "evaluations": result.evaluations,
+        "chosen_peak": result.chosen_peak,
+        "rule": result.rule,
+        "ratio": result.ratio,
+        "reason": result.reason,
+        "peaks": [{"index": p.index, "sweep_distance": p.sweep_distance, "sweep_score": p.sweep_score,
+                   "prominence": p.prominence, "distance": p.distance, "score": p.score,
+                   "surface": surface_to_dict(p.surface), "converged": p.converged, "steps": p.steps}
+                  for p in result.peaks],
+        "sweep": {"distances": [float(d) for d in result.sweep_distances],
+                  "scores": [float(x) if math.isfinite(x) else None for x in result.sweep_scores],
+                  "step_inverse_distance": result.step_inverse_distance},
+        "downsample": result.downsample,
+        "aperture_m": result.aperture,
+        "focal_px": result.focal_px,
+        "view_noise": result.view_noise,
+        "timings": result.timings,
+    }
