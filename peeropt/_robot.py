@@ -1,0 +1,713 @@
+"""Robot models for peering: config, forward kinematics, batched inverse kinematics and feasibility with MJX.
+
+Convention: the robot's world frame is z up (gravity along -z), metres, radians. The base frame is x
+forward, y left, z up. The camera frame is OpenCV (x right, y down, z forward); `T_world_camera` maps camera
+coordinates to world coordinates. The feet stay at fixed footholds (a stance); a base pose is feasible when
+inverse kinematics puts every foot within `foot_tolerance` of its foothold with every joint inside its limits
+and the centre of mass projects inside the support polygon with `com_margin` to spare.
+
+mujoco and mujoco.mjx are imported inside the functions that need them, so `import peeropt` works without
+them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from ._cameras import Pose, rotation_xyz
+from ._motions import Motion
+
+__all__ = [
+    "RobotConfig",
+    "StanceConfig",
+    "CameraMount",
+    "LimitsConfig",
+    "ReachConfig",
+    "load_robot_config",
+    "Robot",
+    "load_robot",
+    "IKResult",
+    "MotionPlan",
+    "REASON_FOOT",
+    "REASON_JOINT",
+    "REASON_BALANCE",
+]
+
+ASSETS = Path(__file__).parent / "assets"
+IK_STEPS = 16  # LM iterations: feasible stance poses converge to < 1e-6 m in under 10
+CHUNK = 1024  # poses per compiled IK call; every batch is padded to a multiple of this (one compilation)
+
+# Bit flags of `IKResult.reasons`.
+REASON_FOOT = 1
+REASON_JOINT = 2
+REASON_BALANCE = 4
+
+
+# --------------------------------------------------------------------------------------------------- config
+
+
+@dataclasses.dataclass(frozen=True)
+class StanceConfig:
+    base_position: tuple[float, float, float]  # nominal base origin in the world (m, z up)
+    base_rpy_deg: tuple[float, float, float]  # nominal base roll, pitch, yaw (deg): R = Rz Ry Rx
+    feet: tuple[str, ...]  # model sites at the foot contact points
+    footholds: tuple[tuple[float, float, float], ...]  # world positions the feet stay at, one per foot
+    joint_guess: dict  # joint name -> angle (rad): starting point of IK, on the intended knee branch
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraMount:
+    site: str  # model site whose frame is the OpenCV camera frame
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # extra mount translation in the site frame (m)
+    rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # extra mount rotation in the site frame (deg)
+
+
+@dataclasses.dataclass(frozen=True)
+class LimitsConfig:
+    foot_tolerance: float = 1e-3  # m, largest foot-to-foothold distance of a feasible pose
+    com_margin: float = 0.05  # m, distance the centre of mass must keep inside the support polygon
+    joint_margin: float = 0.0  # rad kept clear of every joint limit
+    joint_ranges_deg: dict = dataclasses.field(default_factory=dict)  # joint name -> [lo, hi] deg, overrides
+    max_linear_speed: float = 0.3  # m/s of the base
+    max_linear_accel: float = 1.0  # m/s^2 of the base
+    max_angular_speed: float = 0.6  # rad/s of the base
+    max_angular_accel: float = 2.0  # rad/s^2 of the base
+
+
+@dataclasses.dataclass(frozen=True)
+class ReachConfig:
+    offset_range: tuple[float, float, float] = (0.25, 0.25, 0.25)  # +- m sampled in base x, y, z (world)
+    rpy_range_deg: tuple[float, float, float] = (15.0, 15.0, 15.0)  # +- deg sampled in roll, pitch, yaw
+    samples: int = 10000  # random candidate base poses
+    seed: int = 0
+    rays: int = 48  # directions of the boundary in a camera plane
+    max_radius: float = 0.5  # m, longest ray tried
+    pivot_distance: float = 0.4  # m, pivot of the axial-rotation reference motion behind the camera
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotConfig:
+    name: str  # short robot name
+    model: Path  # MJCF file
+    base_body: str  # body carrying the floating base joint
+    stance: StanceConfig
+    camera: CameraMount
+    limits: LimitsConfig
+    reach: ReachConfig
+    source: Path | None = None  # the TOML file it came from
+
+
+def _tuple(x, n=None, name="value"):
+    t = tuple(float(v) for v in x)
+    if n is not None and len(t) != n:
+        raise ValueError(f"{name} must have {n} numbers, got {len(t)}")
+    return t
+
+
+def load_robot_config(path) -> RobotConfig:
+    """Read a robot config TOML (configs/robots/*.toml). The model path is relative to the file, else to
+    peeropt/assets/."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+    path = Path(path)
+    with open(path, "rb") as f:
+        raw = tomllib.load(f)
+    try:
+        model = Path(raw["model"])
+        if not model.is_absolute():
+            model = (path.parent / model) if (path.parent / model).exists() else ASSETS / model
+        if not model.exists():
+            raise ValueError(f"{path}: model {raw['model']!r} not found next to the config or in {ASSETS}")
+        st = raw["stance"]
+        feet = tuple(st["feet"])
+        footholds = tuple(_tuple(p, 3, "foothold") for p in st["footholds"])
+        if len(footholds) != len(feet):
+            raise ValueError(f"{path}: {len(feet)} feet but {len(footholds)} footholds")
+        stance = StanceConfig(
+            base_position=_tuple(st["base_position"], 3, "base_position"),
+            base_rpy_deg=_tuple(st.get("base_rpy_deg", (0, 0, 0)), 3, "base_rpy_deg"),
+            feet=feet,
+            footholds=footholds,
+            joint_guess={k: float(v) for k, v in st.get("joint_guess", {}).items()},
+        )
+        cam = raw["camera"]
+        camera = CameraMount(
+            site=str(cam["site"]),
+            offset=_tuple(cam.get("offset", (0, 0, 0)), 3, "camera.offset"),
+            rpy_deg=_tuple(cam.get("rpy_deg", (0, 0, 0)), 3, "camera.rpy_deg"),
+        )
+        lim = dict(raw.get("limits", {}))
+        ranges = {
+            k: _tuple(v, 2, f"joint_ranges_deg.{k}") for k, v in lim.pop("joint_ranges_deg", {}).items()
+        }
+        limits = LimitsConfig(**{k: float(v) for k, v in lim.items()}, joint_ranges_deg=ranges)
+        rc = dict(raw.get("reach", {}))
+        for key in ("offset_range", "rpy_range_deg"):
+            if key in rc:
+                rc[key] = _tuple(rc[key], 3, f"reach.{key}")
+        reach = ReachConfig(**rc)
+        return RobotConfig(
+            name=str(raw["name"]),
+            model=model,
+            base_body=str(raw.get("base_body", "base")),
+            stance=stance,
+            camera=camera,
+            limits=limits,
+            reach=reach,
+            source=path,
+        )
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{path}: bad robot config ({type(e).__name__}: {e})") from e
+
+
+# ----------------------------------------------------------------------------------------------- geometry
+
+
+def rotation_to_quaternion(R: Float[Array, "*b 3 3"]) -> Float[Array, "*b 4"]:
+    """(w, x, y, z) unit quaternion of a rotation matrix (Shepperd: pick the best-conditioned of 4 forms)."""
+    tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
+    d = jnp.stack([tr, R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]], -1)
+    k = jnp.argmax(d, -1)
+    # Guard the square roots: each candidate is only used where its radicand is the largest (>= 1/4).
+    s = [
+        jnp.sqrt(jnp.maximum(1.0 + x, 1e-12)) * 2.0
+        for x in (tr, 2 * d[..., 1] - tr, 2 * d[..., 2] - tr, 2 * d[..., 3] - tr)
+    ]
+    cand = [
+        jnp.stack(
+            [
+                s[0] / 4,
+                (R[..., 2, 1] - R[..., 1, 2]) / s[0],
+                (R[..., 0, 2] - R[..., 2, 0]) / s[0],
+                (R[..., 1, 0] - R[..., 0, 1]) / s[0],
+            ],
+            -1,
+        ),
+        jnp.stack(
+            [
+                (R[..., 2, 1] - R[..., 1, 2]) / s[1],
+                s[1] / 4,
+                (R[..., 0, 1] + R[..., 1, 0]) / s[1],
+                (R[..., 0, 2] + R[..., 2, 0]) / s[1],
+            ],
+            -1,
+        ),
+        jnp.stack(
+            [
+                (R[..., 0, 2] - R[..., 2, 0]) / s[2],
+                (R[..., 0, 1] + R[..., 1, 0]) / s[2],
+                s[2] / 4,
+                (R[..., 1, 2] + R[..., 2, 1]) / s[2],
+            ],
+            -1,
+        ),
+        jnp.stack(
+            [
+                (R[..., 1, 0] - R[..., 0, 1]) / s[3],
+                (R[..., 0, 2] + R[..., 2, 0]) / s[3],
+                (R[..., 1, 2] + R[..., 2, 1]) / s[3],
+                s[3] / 4,
+            ],
+            -1,
+        ),
+    ]
+    q = jnp.select([k[..., None] == i for i in range(4)], cand)
+    return q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
+
+
+def _cross2(a, b) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
+def _convex_hull(points: np.ndarray) -> np.ndarray:
+    """Counter-clockwise hull of (K, 2) points (monotone chain)."""
+    p = sorted(map(tuple, np.asarray(points, np.float64)))
+    if len(p) < 3:
+        raise ValueError(f"a support polygon needs at least 3 footholds, got {len(p)}")
+
+    def half(seq):
+        out = []
+        for q in seq:
+            while len(out) >= 2 and _cross2(np.subtract(out[-1], out[-2]), np.subtract(q, out[-2])) <= 0:
+                out.pop()
+            out.append(q)
+        return out[:-1]
+
+    return np.array(half(p) + half(p[::-1]))
+
+
+def polygon_margin(polygon: Float[Array, "k 2"], xy: Float[Array, "*b 2"]) -> Float[Array, " *b"]:
+    """Signed distance (m) from xy to the nearest edge of a CCW convex polygon: positive inside."""
+    a = polygon
+    b = jnp.roll(polygon, -1, axis=0)
+    e = b - a
+    n = jnp.stack([-e[:, 1], e[:, 0]], -1) / jnp.linalg.norm(e, axis=-1, keepdims=True)  # inward normals
+    return jnp.min(jnp.einsum("kj,...kj->...k", n, xy[..., None, :] - a), axis=-1)
+
+
+# ---------------------------------------------------------------------------------------------- results
+
+
+class IKResult(eqx.Module):
+    """Inverse kinematics of a batch (B,) of base poses with the feet at their footholds.
+
+    Attributes:
+        joints: (B, J) solved joint angles (rad), in `Robot.joint_names` order.
+        T_world_base: Pose (B,) requested base poses (world z up).
+        T_world_camera: Pose (B,) camera poses at the solved joints (OpenCV camera axes).
+        foot_error: (B, F) distance (m) of each foot from its foothold.
+        joint_violation: (B, J) how far (rad) each joint is outside its limits (0 inside).
+        com: (B, 3) centre of mass in the world.
+        com_margin: (B,) signed distance (m) of the centre of mass from the support polygon edge (+ inside).
+        feasible: (B,) every check passed.
+        reasons: (B,) bit flags REASON_FOOT | REASON_JOINT | REASON_BALANCE of the failed checks.
+    """
+
+    joints: Float[Array, "b j"]
+    T_world_base: Pose
+    T_world_camera: Pose
+    foot_error: Float[Array, "b f"]
+    joint_violation: Float[Array, "b j"]
+    com: Float[Array, "b 3"]
+    com_margin: Float[Array, " b"]
+    feasible: Bool[Array, " b"]
+    reasons: Array
+
+    def __getitem__(self, index) -> IKResult:
+        return jax.tree_util.tree_map(lambda a: a[index], self)
+
+
+@dataclasses.dataclass(frozen=True)
+class MotionPlan:
+    """A motion checked on a robot: joint trajectory, per-sample verdict and the base's speed needs."""
+
+    motion: Motion
+    ik: IKResult  # batched (N,) over the motion's samples
+    feasible: np.ndarray  # (N,) bool, one verdict per sample
+    reasons: list  # (N,) list of lists of strings (empty for a feasible sample)
+    max_linear_speed: float  # m/s of the base, at the motion's own timing
+    max_linear_accel: float  # m/s^2
+    max_angular_speed: float  # rad/s
+    max_angular_accel: float  # rad/s^2
+    min_duration: float  # s, shortest uniform retiming of the samples within the base's limits
+    min_duration_rest_to_rest: float  # s, bang-bang lower bound along the path, starting and ending at rest
+
+    @property
+    def joints(self) -> np.ndarray:
+        return np.asarray(self.ik.joints)
+
+    @property
+    def all_feasible(self) -> bool:
+        return bool(np.all(self.feasible))
+
+    @property
+    def within_limits(self) -> bool:
+        return self.min_duration <= self.motion.duration * (1 + 1e-6)
+
+
+# ------------------------------------------------------------------------------------------------- robot
+
+
+class Robot:
+    """A loaded robot: MuJoCo model on the host, its MJX copy, and jit-compiled kinematics.
+
+    Build with `load_robot(config_or_path)`. `standing` is the IK solution of the nominal stance.
+    """
+
+    def __init__(self, config: RobotConfig):
+        import mujoco
+        from mujoco import mjx
+
+        self.config = config
+        m = mujoco.MjModel.from_xml_path(str(config.model))
+        self.mj_model = m
+
+        def ident(kind, name):
+            i = mujoco.mj_name2id(m, kind, name)
+            if i < 0:
+                raise ValueError(f"{config.model}: no {kind.name[6:].lower()} named {name!r}")
+            return i
+
+        base = ident(mujoco.mjtObj.mjOBJ_BODY, config.base_body)
+        free = [
+            j
+            for j in range(m.njnt)
+            if m.jnt_bodyid[j] == base and int(m.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE)
+        ]
+        if not free:
+            raise ValueError(f"{config.model}: body {config.base_body!r} has no free joint")
+        self._base_qpos = int(m.jnt_qposadr[free[0]])
+        self.foot_ids = np.array([ident(mujoco.mjtObj.mjOBJ_SITE, s) for s in config.stance.feet])
+        self.camera_id = ident(mujoco.mjtObj.mjOBJ_SITE, config.camera.site)
+
+        # Which feet each body moves: IK variables are the 1-dof joints that move at least one foot.
+        def ancestors(b):
+            out = []
+            while b > 0:
+                out.append(b)
+                b = int(m.body_parentid[b])
+            return out
+
+        foot_chain = [set(ancestors(int(m.site_bodyid[s]))) for s in self.foot_ids]
+        hinge_like = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+        joints = [j for j in range(m.njnt) if int(m.jnt_type[j]) in hinge_like]
+        moves = {j: [f for f, ch in enumerate(foot_chain) if int(m.jnt_bodyid[j]) in ch] for j in joints}
+        self.joint_ids = np.array([j for j in joints if moves[j]])
+        self.joint_names = tuple(
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(j)) for j in self.joint_ids
+        )
+        self.foot_names = tuple(config.stance.feet)
+        self._joint_qpos = m.jnt_qposadr[self.joint_ids].astype(np.int64)
+        # Greedy colouring: joints that move disjoint sets of feet share one Jacobian column evaluation.
+        colours: list[list[int]] = []
+        for k, j in enumerate(self.joint_ids):
+            for c in colours:
+                if not any(set(moves[j]) & set(moves[self.joint_ids[i]]) for i in c):
+                    c.append(k)
+                    break
+            else:
+                colours.append([k])
+        nj, nf = len(self.joint_ids), len(self.foot_ids)
+        self._colours = np.zeros((len(colours), nj), np.float32)
+        self._colour_of = np.zeros(nj, np.int64)
+        for ci, c in enumerate(colours):
+            self._colours[ci, c] = 1.0
+            self._colour_of[c] = ci
+        mask = np.zeros((nf, nj), bool)
+        for k, j in enumerate(self.joint_ids):
+            mask[moves[j], k] = True
+        self._jac_mask = np.repeat(mask, 3, axis=0)  # (3F, J)
+
+        lo, hi = m.jnt_range[self.joint_ids].T.astype(np.float64)
+        limited = (
+            m.jnt_limited[self.joint_ids].astype(bool) if hasattr(m, "jnt_limited") else np.ones(nj, bool)
+        )
+        lo, hi = np.where(limited, lo, -np.inf), np.where(limited, hi, np.inf)
+        for name, (a, b) in config.limits.joint_ranges_deg.items():
+            if name not in self.joint_names:
+                raise ValueError(f"limits.joint_ranges_deg: {name!r} is not one of {self.joint_names}")
+            k = self.joint_names.index(name)
+            lo[k], hi[k] = math.radians(a), math.radians(b)
+        self.joint_lower = lo + config.limits.joint_margin
+        self.joint_upper = hi - config.limits.joint_margin
+
+        self.footholds = np.asarray(config.stance.footholds, np.float64)
+        self.support_polygon = _convex_hull(self.footholds[:, :2])
+        self.total_mass = float(m.body_mass.sum())
+
+        guess = np.array(
+            [
+                config.stance.joint_guess.get(n, 0.5 * (a + b) if np.isfinite(a + b) else 0.0)
+                for n, a, b in zip(self.joint_names, lo, hi)
+            ]
+        )
+        unknown = set(config.stance.joint_guess) - set(self.joint_names)
+        if unknown:
+            raise ValueError(f"stance.joint_guess names unknown joints {sorted(unknown)}")
+        self._q_guess = jnp.asarray(guess, jnp.float32)
+        mount = Pose(
+            jnp.asarray(rotation_xyz(*np.radians(config.camera.rpy_deg)), jnp.float32),
+            jnp.asarray(config.camera.offset, jnp.float32),
+        )
+        self._T_site_camera = mount
+
+        self._mx = mjx.put_model(m)
+        self._d0 = mjx.make_data(self._mx)
+        self._qpos0 = jnp.asarray(m.qpos0, jnp.float32)
+        self._solve = jax.jit(jax.vmap(self._solve_one, in_axes=(None, None, 0, 0)))
+        self._fk = jax.jit(jax.vmap(self._fk_one, in_axes=(None, None, 0, 0)))
+
+        rpy = np.radians(config.stance.base_rpy_deg)
+        self.T_world_base_nominal = Pose(
+            jnp.asarray(rotation_xyz(*rpy), jnp.float32),
+            jnp.asarray(config.stance.base_position, jnp.float32),
+        )
+        stand = self.solve_ik(jax.tree_util.tree_map(lambda a: a[None], self.T_world_base_nominal))
+        if not bool(stand.feasible[0]):
+            raise ValueError(
+                f"{config.source or config.name}: the nominal stance is infeasible: "
+                + "; ".join(self.reasons(stand)[0])
+            )
+        self.standing = stand[0]
+        self.q_standing = stand.joints[0]
+        self.T_world_camera_nominal = stand.T_world_camera[0]
+        # Rigid camera mount at the standing joints: base pose of a requested camera pose.
+        self.T_camera_base = self.T_world_camera_nominal.inverse().compose(self.T_world_base_nominal)
+
+    # ---- kinematics (traced) ----
+
+    def _base_qpos_of(self, T_world_base: Pose):
+        quat = rotation_to_quaternion(T_world_base.rotation)
+        qpos = self._qpos0.at[self._base_qpos : self._base_qpos + 3].set(T_world_base.translation)
+        return qpos.at[self._base_qpos + 3 : self._base_qpos + 7].set(quat)
+
+    def _kin(self, mx, d0, qpos_base, q):
+        from mujoco import mjx
+
+        return mjx.kinematics(mx, d0.replace(qpos=qpos_base.at[self._joint_qpos].set(q)))
+
+    def _fk_one(self, mx, d0, T_world_base: Pose, q):
+        d = self._kin(mx, d0, self._base_qpos_of(T_world_base), q)
+        T_world_site = Pose(d.site_xmat[self.camera_id], d.site_xpos[self.camera_id])
+        com = jnp.einsum("b,bi->i", mx.body_mass, d.xipos) / self.total_mass
+        return d.site_xpos[self.foot_ids], T_world_site.compose(self._T_site_camera), com
+
+    def _solve_one(self, mx, d0, T_world_base: Pose, q0):
+        footholds = jnp.asarray(self.footholds, jnp.float32)
+        qpos_base = self._base_qpos_of(T_world_base)
+
+        def residual(q):
+            return (self._kin(mx, d0, qpos_base, q).site_xpos[self.foot_ids] - footholds).ravel()
+
+        colours = jnp.asarray(self._colours)
+        pick = jnp.asarray(self._colour_of)
+        mask = jnp.asarray(self._jac_mask)
+        nj = colours.shape[1]
+
+        def body(carry, _):
+            q, lam = carry
+            r, cols = jax.vmap(lambda t: jax.jvp(residual, (q,), (t,)), out_axes=(None, 0))(colours)
+            J = jnp.where(mask, cols[pick].T, 0.0)  # column k from the JVP of joint k's colour
+            JtJ = J.T @ J
+            dq = jnp.linalg.solve(JtJ + lam * (jnp.diag(jnp.diag(JtJ)) + 1e-6 * jnp.eye(nj)), -(J.T @ r))
+            r_new = residual(q + dq)
+            better = r_new @ r_new < r @ r
+            return (jnp.where(better, q + dq, q), jnp.where(better, lam * 0.3, lam * 10.0)), None
+
+        (q, _), _ = jax.lax.scan(body, (q0, jnp.float32(1e-3)), None, length=IK_STEPS)
+        feet, T_world_camera, com = self._fk_one(mx, d0, T_world_base, q)
+        lim = self.config.limits
+        args = (self.footholds, self.joint_lower, self.joint_upper, self.support_polygon)
+        checks = _checks(
+            q, feet, com, *(jnp.asarray(a, jnp.float32) for a in args), lim.foot_tolerance, lim.com_margin
+        )
+        foot_error, violation, margin, feasible, reasons = checks
+        return IKResult(
+            q, T_world_base, T_world_camera, foot_error, violation, com, margin, feasible, reasons
+        )
+
+    # ---- public ----
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_ids)
+
+    def forward_kinematics(self, joints, T_world_base: Pose | None = None):
+        """Feet (B, F, 3), `T_world_camera` Pose (B,) and centre of mass (B, 3) for joints (B, J).
+
+        `T_world_base` (B,) defaults to the nominal stance base pose (world z up).
+        """
+        joints = jnp.atleast_2d(jnp.asarray(joints, jnp.float32))
+        b = joints.shape[0]
+        if T_world_base is None:
+            T_world_base = _broadcast_pose(self.T_world_base_nominal, b)
+        return self._fk(self._mx, self._d0, T_world_base, joints)
+
+    def solve_ik(self, T_world_base: Pose, *, progress: bool = False) -> IKResult:
+        """Joint angles putting every foot on its foothold for each base pose in a batch (B,) (world z up).
+
+        Damped Gauss-Newton (Levenberg-Marquardt) on the foot position residuals of `mjx.kinematics`,
+        `IK_STEPS` iterations from the stance guess, vmapped and jit-compiled once for `CHUNK` poses.
+        """
+        b = T_world_base.batch_shape[0]
+        # Host arrays in, so every call hits the one compiled executable (committed device arrays would not).
+        q0 = np.broadcast_to(
+            np.asarray(getattr(self, "q_standing", self._q_guess), np.float32), (CHUNK, self.n_joints)
+        )
+        R_all = np.asarray(T_world_base.rotation, np.float32)
+        t_all = np.asarray(T_world_base.translation, np.float32)
+        outs = []
+        starts = range(0, b, CHUNK)
+        if progress:
+            from tqdm import tqdm
+
+            starts = tqdm(starts, desc="inverse kinematics", unit="chunk")
+        for s in starts:
+            n = min(CHUNK, b - s)
+            chunk = Pose(_pad(R_all[s : s + n], CHUNK), _pad(t_all[s : s + n], CHUNK))
+            out = self._solve(self._mx, self._d0, chunk, q0)
+            outs.append(jax.tree_util.tree_map(lambda a: a[:n], out))
+        return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs)
+
+    def reasons(self, result: IKResult) -> list[list[str]]:
+        """Why each pose of a batched result is infeasible: which foot, which joint, or balance."""
+        lim = self.config.limits
+        fe, jv = np.asarray(result.foot_error), np.asarray(result.joint_violation)
+        q, margin = np.asarray(result.joints), np.asarray(result.com_margin)
+        out = []
+        for i in range(fe.shape[0]):
+            why = []
+            for f in np.flatnonzero(~(fe[i] <= lim.foot_tolerance)):
+                why.append(
+                    f"foot {self.foot_names[f]} is {1e3 * fe[i, f]:.1f} mm from its foothold "
+                    f"(tolerance {1e3 * lim.foot_tolerance:g} mm)"
+                )
+            for j in np.flatnonzero(jv[i] > 0):
+                why.append(
+                    f"joint {self.joint_names[j]} at {q[i, j]:.3f} rad is outside "
+                    f"[{self.joint_lower[j]:.3f}, {self.joint_upper[j]:.3f}]"
+                )
+            if not margin[i] >= lim.com_margin:
+                why.append(
+                    f"balance: centre of mass {100 * margin[i]:.1f} cm inside the support polygon "
+                    f"(needs {100 * lim.com_margin:g} cm)"
+                )
+            out.append(why)
+        return out
+
+    def base_poses(self, offsets) -> Pose:
+        """Base poses (B,) from offsets (B, 6) = (dx, dy, dz, roll, pitch, yaw) about the nominal stance.
+
+        The translation is added in the world frame (z up); the rotation Rz(yaw) Ry(pitch) Rx(roll) turns
+        the nominal base about its own origin.
+        """
+        off = jnp.asarray(offsets, jnp.float32)
+        R = jax.vmap(rotation_xyz)(off[:, 3], off[:, 4], off[:, 5])
+        T0 = self.T_world_base_nominal
+        return Pose(jnp.einsum("bij,jk->bik", R, T0.rotation), T0.translation + off[:, :3])
+
+    def base_poses_for_camera(self, T_world_camera: Pose) -> Pose:
+        """Base poses (B,) that put the rigidly mounted camera at `T_world_camera` (B,)."""
+        return T_world_camera.compose(_broadcast_pose(self.T_camera_base, T_world_camera.batch_shape[0]))
+
+    def check_motion(self, motion: Motion, T_world_start: Pose | None = None) -> MotionPlan:
+        """Joint trajectory, per-sample verdict and speed needs of a camera motion.
+
+        The motion's centre pose is `T_world_start` (default: the nominal standing camera pose). Unreachable
+        samples are reported in `feasible` / `reasons`, never clipped.
+        """
+        if T_world_start is None:
+            T_world_start = self.T_world_camera_nominal
+        T_world_camera = motion.in_world(T_world_start)
+        T_world_base = self.base_poses_for_camera(T_world_camera)
+        ik = self.solve_ik(T_world_base)
+        speeds = base_speeds(T_world_base, motion.times)
+        lim = self.config.limits
+        return MotionPlan(
+            motion=motion,
+            ik=ik,
+            feasible=np.asarray(ik.feasible),
+            reasons=self.reasons(ik),
+            **speeds,
+            **min_durations(T_world_base, motion.times, lim),
+        )
+
+
+def _checks(q, feet, com, footholds, lower, upper, polygon, foot_tolerance, com_margin):
+    """Feasibility of one pose (traced): foot errors, joint violations, balance margin, verdict, flags."""
+    foot_error = jnp.linalg.norm(feet - footholds, axis=-1)
+    violation = jnp.maximum(jnp.maximum(lower - q, q - upper), 0.0)
+    margin = polygon_margin(polygon, com[:2])
+    bad_foot = jnp.any(~(foot_error <= foot_tolerance))  # NaN counts as a failure
+    bad_joint = jnp.any(violation > 0) | jnp.any(~jnp.isfinite(q))
+    bad_balance = ~(margin >= com_margin)
+    reasons = bad_foot * REASON_FOOT + bad_joint * REASON_JOINT + bad_balance * REASON_BALANCE
+    return foot_error, violation, margin, reasons == 0, reasons.astype(jnp.int32)
+
+
+def _broadcast_pose(T: Pose, b: int) -> Pose:
+    return Pose(jnp.broadcast_to(T.rotation, (b, 3, 3)), jnp.broadcast_to(T.translation, (b, 3)))
+
+
+def _pad(a: np.ndarray, n: int) -> np.ndarray:
+    return (
+        np.concatenate([a, np.broadcast_to(a[-1:], (n - a.shape[0],) + a.shape[1:])]) if a.shape[0] < n else a
+    )
+
+
+# ------------------------------------------------------------------------------------------------ speeds
+
+
+def _rotation_angles(T: Pose) -> np.ndarray:
+    """Angles (N-1,) of the relative rotations between consecutive poses."""
+    R = np.asarray(T.rotation, np.float64)
+    rel = np.einsum("nji,njk->nik", R[:-1], R[1:])
+    c = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
+    return np.arccos(c)
+
+
+def _rotvecs(T: Pose) -> np.ndarray:
+    """Rotation vectors (N, 3) of each pose relative to the first (fine for the small turns of peering)."""
+    R = np.asarray(T.rotation, np.float64)
+    rel = np.einsum("ji,njk->nik", R[0], R)
+    angle = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0))
+    axis = np.stack(
+        [rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0], rel[:, 1, 0] - rel[:, 0, 1]], -1
+    )
+    scale = np.where(angle > 1e-9, angle / np.maximum(2 * np.sin(angle), 1e-12), 0.5)
+    return axis * scale[:, None]
+
+
+def base_speeds(T_world_base: Pose, times) -> dict:
+    """Largest base linear/angular speed and acceleration (finite differences) over a sampled motion."""
+    t = np.asarray(times, np.float64)
+    if t.size < 2:
+        return dict(max_linear_speed=0.0, max_linear_accel=0.0, max_angular_speed=0.0, max_angular_accel=0.0)
+    p = np.asarray(T_world_base.translation, np.float64)
+    w = _rotvecs(T_world_base)
+    out = {}
+    for key, x in (("linear", p), ("angular", w)):
+        v = np.gradient(x, t, axis=0)
+        a = np.gradient(v, t, axis=0) if t.size >= 3 else np.zeros_like(v)
+        # One-sided differences at the ends would read the start/stop of a sweep as an acceleration spike.
+        inner = slice(1, -1) if t.size >= 5 else slice(None)
+        out[f"max_{key}_speed"] = float(np.linalg.norm(v, axis=-1).max())
+        out[f"max_{key}_accel"] = float(np.linalg.norm(a[inner], axis=-1).max())
+    return out
+
+
+def _bang_bang(distance: float, v_max: float, a_max: float) -> float:
+    """Shortest rest-to-rest time over `distance` with speed <= v_max and acceleration <= a_max."""
+    if distance <= 0:
+        return 0.0
+    if distance <= v_max**2 / a_max:
+        return 2.0 * math.sqrt(distance / a_max)
+    return distance / v_max + v_max / a_max
+
+
+def min_durations(T_world_base: Pose, times, limits: LimitsConfig) -> dict:
+    """Shortest uniform retiming of a motion within the base limits, and a rest-to-rest lower bound.
+
+    Scaling time by s divides speeds by s and accelerations by s^2, so the uniform bound is
+    T * max(v / v_max, sqrt(a / a_max)) over the linear and angular parts.
+    """
+    t = np.asarray(times, np.float64)
+    duration = float(t[-1] - t[0]) if t.size > 1 else 0.0
+    s = base_speeds(T_world_base, t)
+    scale = max(
+        s["max_linear_speed"] / limits.max_linear_speed,
+        math.sqrt(s["max_linear_accel"] / limits.max_linear_accel),
+        s["max_angular_speed"] / limits.max_angular_speed,
+        math.sqrt(s["max_angular_accel"] / limits.max_angular_accel),
+    )
+    p = np.asarray(T_world_base.translation, np.float64)
+    length = float(np.linalg.norm(np.diff(p, axis=0), axis=-1).sum()) if t.size > 1 else 0.0
+    turn = float(_rotation_angles(T_world_base).sum()) if t.size > 1 else 0.0
+    rest = max(
+        _bang_bang(length, limits.max_linear_speed, limits.max_linear_accel),
+        _bang_bang(turn, limits.max_angular_speed, limits.max_angular_accel),
+    )
+    return dict(min_duration=duration * scale, min_duration_rest_to_rest=rest)
+
+
+@functools.lru_cache(maxsize=8)
+def _load_cached(path: str) -> Robot:
+    return Robot(load_robot_config(path))
+
+
+def load_robot(config) -> Robot:
+    """A Robot from a config path (cached per resolved path: compiled once per process) or a RobotConfig."""
+    if isinstance(config, RobotConfig):
+        return Robot(config)
+    return _load_cached(str(Path(config).resolve()))
