@@ -5,6 +5,8 @@ number of views, or the alpha sum, that covered each pixel; 0 = uncovered) to on
 the image is sharper. All functions are pure, jit-able, vmappable over leading batch axes (`jax.vmap`) and
 differentiable with respect to the image. Options after `*` that change the program (`measure`, `roi`,
 `window`, `noise_correction`) are static under `jax.jit`; `min_weight` and `view_noise` may be traced.
+Filters are 3 x 3 stencils written as sums of shifted slices, which XLA fuses into one pass (about ten times
+faster on CPU than `lax.conv_general_dilated` with one channel); box sums are separable window sums.
 
 Pipeline (shared by `focus_measure` and `focus_map`):
 
