@@ -361,7 +361,7 @@ def reach_figure(robot, description: dict, path, *, force: bool = False) -> Path
     ax1.grid(alpha=0.3)
 
     t = closed(top["boundary"])
-    ax2.plot(t[:, 0], t[:, 1], "k-", lw=1.5, label="boundary (orientation, height fixed)")
+    ax2.plot(t[:, 0], t[:, 1], "k-", lw=1.5, label="boundary (orientation, height fixed; the arc also turns)")
     a = 0.9 * refs["rotation"]["max_aperture"]
     m = motion_by_name("rotation", a, 15, pivot_distance=pivot)
     c = 100 * np.asarray(m.T_start_camera.translation)
