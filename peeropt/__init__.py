@@ -28,6 +28,16 @@ from ._masks import depth_alpha as depth_alpha
 from ._masks import ramp as ramp
 from ._masks import vdvi as vdvi
 from ._masks import vdvi_alpha as vdvi_alpha
+from ._motions import MOTION_NAMES as MOTION_NAMES
+from ._motions import Motion as Motion
+from ._motions import axial_rotation as axial_rotation
+from ._motions import diagonal_shift as diagonal_shift
+from ._motions import horizontal_shift as horizontal_shift
+from ._motions import lissajous as lissajous
+from ._motions import motion_by_name as motion_by_name
+from ._motions import ordered_points as ordered_points
+from ._motions import polyline as polyline
+from ._motions import vertical_shift as vertical_shift
 from ._recordings import Recording as Recording
 from ._recordings import load_recording as load_recording
 from ._recordings import save_recording as save_recording
