@@ -36,7 +36,8 @@ class SceneSpec:
     height: int = 64
     fov_deg: float = 50.0
     texture_px: float = 2.5  # target texture cell size in pixels at the target distance
-    background: float = 0.5  # value of rays that miss a cylinder
+    background: float = 0.0  # > 0: rays that miss a cylinder meet a textured wall at this multiple of `distance`;
+    # 0: they see a uniform grey 0.5
     seed: int = 0
 
 
@@ -96,7 +97,13 @@ def render(spec: SceneSpec) -> tuple[Recording, dict]:
                 d = np.stack([(uu + su - cx) / f, (vv + sv - cy) / f, np.ones_like(uu)], -1)
                 t, a, b, hit = _target_hit(spec, o, d)
                 val = _hash_uniform(np.floor(a / cell), np.floor(b / cell), spec.seed) * 0.8 + 0.1
-                val = np.where(hit, val, spec.background)
+                if spec.background <= 0:
+                    val = np.where(hit, val, 0.5)
+                elif not hit.all():
+                    zb = spec.background * spec.distance
+                    Xb = o + d * ((zb - o[2]) / d[..., 2])[..., None]
+                    wall = _hash_uniform(np.floor(Xb[..., 0] / cell), np.floor(Xb[..., 1] / cell), spec.seed + 999)
+                    val = np.where(hit, val, 0.1 + 0.8 * wall)
                 for k in range(spec.layers - 1, -1, -1):  # far to near: nearer leaves overwrite
                     tz = depths[k]
                     Xo = o + d * tz

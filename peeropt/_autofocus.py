@@ -258,7 +258,7 @@ def _score(images, cameras, view, alpha, surface, view_noise, min_coverage, *, m
         if extent:
             # A curved surface can shrink until only a sharp patch is hit (the measure is a mean over the hit
             # pixels): weighting by the fraction of pixels it covers makes the score a sum over the view.
-            score = score * jnp.mean((weight >= threshold).astype(score.dtype))
+            score = score * jnp.sqrt(jnp.mean((weight >= threshold).astype(score.dtype)))
         return score
 
     if out.weight.ndim == 3:

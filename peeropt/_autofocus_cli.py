@@ -1,0 +1,104 @@
+"""`peeropt autofocus`: find the sharpest focal surface of a recording and write it as JSON."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from ._errors import PeeroptError
+
+
+def _parse_roi(text: str):
+    try:
+        vals = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise PeeroptError(f"--roi must be X,Y,W,H in integer pixels, got {text!r}") from None
+    if len(vals) != 4:
+        raise PeeroptError(f"--roi must be X,Y,W,H (four integers), got {text!r}")
+    return tuple(vals)
+
+
+def _finite(x):
+    """JSON-safe: non-finite floats (a missed surface's distance) become null."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def cmd_autofocus(args) -> int:
+    import numpy as np
+
+    from ._autofocus import autofocus, result_to_dict
+    from ._cli import load_from_args, view_from_args, write_output
+    from ._integrate import integrate
+    from ._io import atomic_path
+
+    outputs = [Path(args.json)] + ([Path(args.image)] if args.image else [])
+    for p in outputs:
+        if p.exists() and not args.force:
+            raise PeeroptError(f"{p} exists already: pass --force to overwrite it")
+    if args.image and Path(args.image).suffix.lower() not in (".png", ".tif", ".tiff", ".npy"):
+        raise PeeroptError(f"{args.image}: --image must end in .png, .tif, .tiff or .npy")
+    if (args.near is None) != (args.far is None):
+        raise PeeroptError("give both --near and --far, or neither")
+    roi = None if args.roi is None else _parse_roi(args.roi)
+    rec = load_from_args(args)
+    view = view_from_args(rec, args)
+    try:
+        result = autofocus(rec, view, surface=args.surface, roi=roi, measure=args.measure, near=args.near,
+                           far=args.far, peaks=args.peaks, rule=args.rule, ratio=args.ratio, progress=True)
+    except ValueError as exc:
+        if isinstance(exc, PeeroptError):
+            raise
+        raise PeeroptError(str(exc)) from exc
+    doc = result_to_dict(result)
+    doc["recording"] = str(args.recording)
+    doc["view"] = view
+    doc["roi"] = None if roi is None else list(roi)
+    doc["measure"] = args.measure
+    text = json.dumps(_finite(doc), indent=2, allow_nan=False)
+    if args.image:
+        out = integrate(rec, result.surface, view)
+        write_output(args.image, np.asarray(out.image), np.asarray(out.weight), rec.value_max,
+                     normalize=args.normalize, force=args.force)
+    with atomic_path(args.json, force=args.force) as tmp:
+        tmp.write_text(text)
+    peaks = ", ".join(f"{p.distance:.3f} m ({p.score:.3g})" for p in result.peaks)
+    print(f"autofocus ({result.kind}): {result.distance:.3f} m, score {result.score:.4g}, "
+          f"{result.evaluations} integrals in {result.timings['total']:.2f} s; peaks: {peaks}; "
+          f"chose {result.chosen_peak}: {result.reason}; wrote {args.json}")
+    return 0
+
+
+def register(subparsers) -> None:
+    from ._autofocus import KINDS, RULES
+    from ._cli import PNG_HELP, add_recording_args
+    from ._sharpness import MEASURES
+
+    p = subparsers.add_parser(
+        "autofocus", help="find the sharpest focal surface (plane, tilted plane, world plane, cylinder, dome)",
+        description="Sweep focal planes uniformly in inverse distance (about one pixel of disparity per step), "
+        "refine the best peaks with optimistix, and pick the farthest peak that scores within --ratio of the "
+        "best (occluders in front of the target make nearer peaks). Writes the surface, the sweep curve and "
+        "the peaks as JSON. " + PNG_HELP)
+    add_recording_args(p)
+    p.add_argument("--view", type=int, help="index of the image whose camera is the view (default: the middle one)")
+    p.add_argument("--surface", default="plane", choices=KINDS, help="surface kind to fit (default: plane)")
+    p.add_argument("--roi", metavar="X,Y,W,H", help="score only this view region (pixels; X = column)")
+    p.add_argument("--measure", default="tenengrad", choices=sorted([*MEASURES, "tenengrad"]),
+                   help="focus measure (default: tenengrad)")
+    p.add_argument("--near", type=float, help="nearest sweep distance along the view axis (m)")
+    p.add_argument("--far", type=float, help="farthest sweep distance along the view axis (m)")
+    p.add_argument("--peaks", type=int, default=3, help="peaks to refine (default: 3)")
+    p.add_argument("--rule", default="farthest", choices=RULES, help="which refined peak to return")
+    p.add_argument("--ratio", type=float, default=0.3, help="score ratio to the best peak for --rule farthest")
+    p.add_argument("--json", required=True, help="output JSON file")
+    p.add_argument("--image", help="also write the focused integral here (.png, .tiff, .npy)")
+    p.add_argument("--normalize", default="auto", choices=["auto", "none", "minmax", "percentile"])
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p.set_defaults(func=cmd_autofocus)
