@@ -10,14 +10,17 @@ variant (the one without coverage), so it is the conservative one.
     .venv/bin/python benchmarks/bench_integrate.py                 # 100 x 512^2 and 300 x 1080^2 RGB
     .venv/bin/python benchmarks/bench_integrate.py --cases 100x512x512 --repeat 5
 
-Prints one table row per case: median seconds after compilation, ms per image, the ratio, and the largest
-difference on pixels that every image covers (grey levels).
+Prints one table row per case: the best of `repeat` wall times after compilation (the three integrators run
+in turn, so load from other processes hits them alike), ms per image, the wall-time ratios, the ratio of
+process CPU time (median; both use every core they can), and the largest difference on pixels that every
+image covers (grey levels).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import platform
 import time
 
@@ -40,7 +43,8 @@ def make_recording(n: int, height: int, width: int, *, distance: float = 20.0, s
         images[i] = np.clip(big, 0, 255).astype(np.uint8)
     side = math.ceil(math.sqrt(n))
     gx, gy = np.meshgrid(np.linspace(-aperture / 2, aperture / 2, side), np.linspace(-aperture / 2, aperture / 2, side))
-    t = np.stack([gx.ravel()[:n], gy.ravel()[:n], rng.uniform(-0.05, 0.05, n)], -1)
+    # Rotated cameras also move along the axis a little; shift-only ones (rotate_deg 0) stay in one plane.
+    t = np.stack([gx.ravel()[:n], gy.ravel()[:n], rng.uniform(-0.05, 0.05, n) * (rotate_deg > 0)], -1)
     angles = np.radians(rng.uniform(-rotate_deg, rotate_deg, size=(n, 3)))
     R = np.stack([np.asarray(po.rotation_xyz(*a)) for a in angles]).astype(np.float64)
     f = (width / 2) / math.tan(math.radians(50.0) / 2)
@@ -80,17 +84,28 @@ def opencv_integrate(images: np.ndarray, Hs: np.ndarray, coverage: bool) -> tupl
     return acc, cnt
 
 
-def median_time(fn, repeat: int) -> float:
-    times = []
+def _cpu_seconds() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def interleaved_times(fns: dict, repeat: int) -> dict:
+    """{name: (best wall seconds, median wall seconds, median process CPU seconds)} of each fn, run in turn so
+    that load from other processes on the machine affects all of them alike."""
+    wall = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        for k, fn in fns.items():
+            c0, t0 = _cpu_seconds(), time.perf_counter()
+            fn()
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(_cpu_seconds() - c0)
+    return {k: (min(wall[k]), float(np.median(wall[k])), float(np.median(cpu[k]))) for k in fns}
 
 
-def run_case(n: int, h: int, w: int, repeat: int, distance: float = 20.0, **integrate_kw) -> dict:
-    rec = make_recording(n, h, w, distance=distance)
+def run_case(n: int, h: int, w: int, repeat: int, distance: float = 20.0, rotate_deg: float = 3.0,
+             **integrate_kw) -> dict:
+    rec = make_recording(n, h, w, distance=distance, rotate_deg=rotate_deg)
     view = n // 2
     Hs = plane_homographies(rec, view, distance)
     plane = po.Plane.at_distance(distance)
@@ -101,34 +116,41 @@ def run_case(n: int, h: int, w: int, repeat: int, distance: float = 20.0, **inte
     t0 = time.perf_counter()
     out = ours()
     first = time.perf_counter() - t0
-    t_ours = median_time(ours, repeat)
-    t_cv = median_time(lambda: opencv_integrate(rec.images, Hs, False), repeat)
-    t_cvc = median_time(lambda: opencv_integrate(rec.images, Hs, True), repeat)
+    times = interleaved_times({"ours": ours, "cv": lambda: opencv_integrate(rec.images, Hs, False),
+                               "cvc": lambda: opencv_integrate(rec.images, Hs, True)}, repeat)
     acc, cnt = opencv_integrate(rec.images, Hs, True)
     weight = np.asarray(out.weight)
     full = (weight == n) & (cnt == n)
     diff = np.abs(np.asarray(out.image) - acc / n)[full]
-    return dict(case=f"{n} x {h}x{w} RGB", ours=t_ours, first=first, cv=t_cv, cvc=t_cvc, ratio=t_ours / t_cv,
-                ratio_c=t_ours / t_cvc, diff=float(diff.max()) if diff.size else float("nan"),
-                covered=float(full.mean()), ms_per_image=1e3 * t_ours / n)
+    kind = "shift only" if rotate_deg == 0 else f"shift + rotation {rotate_deg:g} deg"
+    return dict(case=f"{n} x {h}x{w} RGB, {kind}", first=first, times=times,
+                ratio=times["ours"][0] / times["cv"][0], ratio_c=times["ours"][0] / times["cvc"][0],
+                ratio_cpu=times["ours"][2] / times["cv"][2],
+                diff=float(diff.max()) if diff.size else float("nan"), covered=float(full.mean()))
 
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cases", nargs="+", default=["100x512x512", "300x1080x1080"], help="N x H x W")
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--rotate", type=float, nargs="+", default=[3.0, 0.0],
+                   help="camera rotation in degrees (0: shift-only warps)")
     args = p.parse_args(argv)
     print(f"# {platform.node()} {platform.processor() or platform.machine()}, {jax.device_count()} jax device(s) "
           f"on {jax.default_backend()}, jax {jax.__version__}, OpenCV {cv2.__version__} "
           f"({cv2.getNumThreads()} threads)")
     print("| case | peeropt (s) | ms/image | OpenCV warp+acc (s) | + coverage (s) | ratio | ratio vs + coverage "
-          "| max diff (grey) | fully covered |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| CPU-time ratio | max diff (grey) | fully covered |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for case in args.cases:
         n, h, w = (int(x) for x in case.split("x"))
-        r = run_case(n, h, w, args.repeat)
-        print(f"| {r['case']} | {r['ours']:.3f} | {r['ms_per_image']:.2f} | {r['cv']:.3f} | {r['cvc']:.3f} "
-              f"| {r['ratio']:.2f} | {r['ratio_c']:.2f} | {r['diff']:.3f} | {r['covered']:.0%} |", flush=True)
+        for rot in args.rotate:
+            r = run_case(n, h, w, args.repeat, rotate_deg=rot)
+            t = r["times"]
+            print(f"| {r['case']} | {t['ours'][0]:.3f} | {1e3 * t['ours'][0] / n:.2f} | {t['cv'][0]:.3f} "
+                  f"| {t['cvc'][0]:.3f} | {r['ratio']:.2f} | {r['ratio_c']:.2f} | {r['ratio_cpu']:.2f} "
+                  f"| {r['diff']:.3f} | {r['covered']:.0%} |", flush=True)
+    print(f"# load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":

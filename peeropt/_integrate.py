@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Shaped
 
+from . import _kernels
 from ._cameras import MIN_DEPTH, Camera, Intrinsics, Pose
 from ._errors import MaskError, SurfaceError
 from ._masks import check_masks
@@ -141,29 +142,128 @@ def _normalise(acc, wsum):
     return jnp.where(covered[..., None], image, 0.0), jnp.where(covered, wsum, 0.0)
 
 
+METHODS = ("auto", "shift", "plane", "points", "reference")
+
+
+def _view_points(surface: Surface, view: Camera, dtype):
+    """View-frame points (H, W, 3) where the view's rays meet `surface`, and which rays hit it in front."""
+    dirs_view = view.intrinsics.rays(dtype=dtype)
+    if surface.frame == "view":
+        t, hit = surface.intersect(jnp.zeros(3, dtype), dirs_view)
+    else:
+        R, c = view.T_world_camera.rotation.astype(dtype), view.T_world_camera.translation.astype(dtype)
+        t, hit = surface.intersect(c, dirs_view @ R.T)
+    return dirs_view * t[..., None], hit
+
+
+def _view_plane(plane: Plane, view: Camera, dtype):
+    """(normal, offset) of `plane` in the view frame."""
+    n, d = plane.normal.astype(dtype), jnp.asarray(plane.offset, dtype)
+    if plane.frame == "view":
+        return n, d
+    # n . X_world = d with X_world = R_v X_view + c_v.
+    R, c = view.T_world_camera.rotation.astype(dtype), view.T_world_camera.translation.astype(dtype)
+    return n @ R, d - jnp.dot(n, c)
+
+
+def _integrate_one(src, packed_channels, width, height, cameras, view, surface, alpha, chunk, method, dtype):
+    """Sums (C of (Hv, Wv)) and weight (Hv, Wv) for one surface, by the plane or the points path."""
+    if method == "shift":
+        _, hit = _view_points(surface, view, dtype)
+        n, d = _view_plane(surface, view, dtype)
+        maps = _kernels.plane_maps(cameras, view, n, d, dtype)
+        return _kernels.accumulate_shift(src, packed_channels, maps, hit, width, height, alpha, dtype)
+    if method == "plane":
+        _, hit = _view_points(surface, view, dtype)
+        n, d = _view_plane(surface, view, dtype)
+        maps = _kernels.plane_maps(cameras, view, n, d, dtype)
+        vv, uu = jnp.meshgrid(jnp.arange(hit.shape[0], dtype=dtype), jnp.arange(hit.shape[1], dtype=dtype),
+                              indexing="ij")
+        coords = (uu, vv)
+    else:
+        pts, hit = _view_points(surface, view, dtype)
+        maps = _kernels.point_maps(cameras, view, dtype)
+        coords = (pts[..., 0], pts[..., 1], pts[..., 2])
+    parts = _PARTS
+    if parts == 1 or hit.shape[0] < parts:
+        return _kernels.accumulate(src, packed_channels, maps, coords, hit, width, height, alpha, chunk, dtype,
+                                   method == "plane")
+    # Independent loops over bands of output rows: XLA's CPU runtime may run them on separate cores.
+    bounds = np.linspace(0, hit.shape[0], parts + 1).astype(int)
+    outs = [_kernels.accumulate(src, packed_channels, maps, tuple(q[a:b] for q in coords), hit[a:b], width, height,
+                                alpha, chunk, dtype, method == "plane") for a, b in zip(bounds[:-1], bounds[1:])]
+    sums = tuple(jnp.concatenate([o[0][k] for o in outs], axis=0) for k in range(len(outs[0][0])))
+    return sums, jnp.concatenate([o[1] for o in outs], axis=0)
+
+
+_PARTS = 1
+
+
+def _resolve_method(method: str, surface: Surface) -> str:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "auto":
+        return "plane" if isinstance(surface, Plane) else "points"
+    if method in ("plane", "shift") and not isinstance(surface, Plane):
+        raise SurfaceError(f"method '{method}' needs a Plane, got {type(surface).__name__}")
+    return method
+
+
+def choose_method(recording_or_cameras, surface: Surface, view: Camera, method: str = "auto") -> str:
+    """The sampler `integrate` runs: "shift" when every image is a pure sub-pixel translation of the view on
+    this plane (checked on the host in float64 to 1e-4 pixels), else "plane" for planes and "points" for curved
+    surfaces; an explicit method is returned as is. All of them are differentiable."""
+    method = _resolve_method(method, surface)
+    if method != "plane" or not isinstance(recording_or_cameras, (Recording, Camera)):
+        return method
+    if not is_concrete((recording_or_cameras, surface, view)):
+        return method
+    layers = [surface] if _surface_batch(surface) is None else [
+        jax.tree.map(lambda x: x[k], surface) for k in range(_surface_batch(surface))]
+    with jax.enable_x64(True), jax.default_device(jax.devices("cpu")[0]):
+        to64 = lambda tree: jax.tree.map(lambda x: np.asarray(x, np.float64) if eqx.is_array_like(x) else x, tree)
+        cams = recording_or_cameras
+        cams64 = cams.cameras(jnp.float64) if isinstance(cams, Recording) else to64(cams)
+        view64 = to64(view)
+        for layer in layers:
+            n, d = _view_plane(to64(layer), view64, jnp.float64)
+            maps = _kernels.plane_maps(cams64, view64, n, d, jnp.float64)
+            if not _kernels.is_shift(np.asarray(maps), view.intrinsics.width, view.intrinsics.height):
+                return method
+    return "shift"
+
+
 @eqx.filter_jit
-def integrate_arrays(
-    images: Shaped[Array, "n h w c"],
-    cameras: Camera,
-    view: Camera,
-    surface: Surface,
-    alpha: Float[Array, "n h w"] | None = None,
-    *,
-    chunk: int = 1,
-) -> Integral:
-    """The jit-compiled core of `integrate` over arrays.
+def _integrate_core(src, packed_channels: int, width: int, height: int, cameras: Camera, view: Camera,
+                    surface: Surface, alpha, chunk: int, method: str) -> Integral:
+    dtype = view.T_world_camera.rotation.dtype
+    batch = _surface_batch(surface)
+    a = None if alpha is None else alpha.reshape(alpha.shape[0], -1)
+    run = lambda s: _integrate_one(src, packed_channels, width, height, cameras, view, s, a, chunk, method, dtype)
+    if batch is None:
+        sums, wsum = run(surface)
+    elif method == "shift":
+        # One pass per layer: a vmap would turn the per-image offsets into scatters.
+        outs = [run(jax.tree.map(lambda x, k=k: x[k], surface)) for k in range(batch)]
+        sums = tuple(jnp.stack([o[0][c] for o in outs]) for c in range(len(outs[0][0])))
+        wsum = jnp.stack([o[1] for o in outs])
+    else:
+        sums, wsum = jax.vmap(run)(surface)
+    acc = jnp.stack(sums, axis=-1)
+    image, weight = _normalise(acc, wsum)
+    return Integral(image, weight)
 
-    Args:
-        images: (N, H, W, C) pixels of any real type (uint8 stays uint8 until it is sampled).
-        cameras: batched (N,) cameras of the images (`T_world_camera`, intrinsics with width W, height H).
-        view: the virtual camera (unbatched); its intrinsics set the output size (Hv, Wv).
-        surface: a focal surface, or a batch of surfaces with a leading axis K on every leaf (a focal stack).
-        alpha: optional (N, H, W) alpha in [0, 1].
-        chunk: images sampled per scan step (static).
 
-    Returns:
-        Integral with image (Hv, Wv, C) and weight (Hv, Wv), or (K, Hv, Wv, ...) for a batch of surfaces.
-    """
+def _source(images):
+    """The images as the sampler reads them: packed int32 pixels (uint8, C <= 4) or (N, H * W, C) values."""
+    n, h, w, c = images.shape
+    if _kernels.packable(images):
+        return _kernels.pack_pixels(images), c
+    return images.reshape(n, h * w, c), 0
+
+
+@eqx.filter_jit
+def _integrate_reference(images, cameras, view, surface, alpha, chunk: int) -> Integral:
     batch = _surface_batch(surface)
     if batch is None:
         pts, hit = surface_points(surface, view)
@@ -173,6 +273,43 @@ def integrate_arrays(
     acc, wsum = _accumulate(images, cameras, alpha, pts.reshape(-1, 3), hit.reshape(-1), chunk)
     image, weight = _normalise(acc, wsum)
     return Integral(image.reshape(shape + (images.shape[-1],)), weight.reshape(shape))
+
+
+def integrate_arrays(
+    images: Shaped[Array, "n h w c"],
+    cameras: Camera,
+    view: Camera,
+    surface: Surface,
+    alpha: Float[Array, "n h w"] | None = None,
+    *,
+    chunk: int = 1,
+    method: str = "auto",
+) -> Integral:
+    """The jit-compiled core of `integrate` over arrays.
+
+    Args:
+        images: (N, H, W, C) pixels of any real type (uint8 stays uint8 until it is sampled).
+        cameras: batched (N,) cameras of the images (`T_world_camera`, intrinsics with width W, height H).
+        view: the virtual camera (unbatched); its intrinsics set the output size (Hv, Wv).
+        surface: a focal surface, or a batch of surfaces with a leading axis K on every leaf (a focal stack).
+        alpha: optional (N, H, W) alpha in [0, 1].
+        chunk: images sampled per loop step (static).
+        method: "auto" (the plane path for a Plane, else the points path; `integrate` also detects pure
+            translations on the host and then takes "shift"), "shift" (valid only when every image is a pure
+            translation of the view: gather-free slices), "plane" (one homography per image),
+            "points" (per-pixel surface points projected into every image) or "reference" (the original
+            formulation, kept as the oracle for the others). All give the same integral and all are
+            differentiable in the poses, intrinsics and surface parameters.
+
+    Returns:
+        Integral with image (Hv, Wv, C) and weight (Hv, Wv), or (K, Hv, Wv, ...) for a batch of surfaces.
+    """
+    method = _resolve_method(method, surface)
+    if method == "reference":
+        return _integrate_reference(images, cameras, view, surface, alpha, chunk)
+    n, h, w, c = images.shape
+    src, packed = _source(images)
+    return _integrate_core(src, packed, w, h, cameras, view, surface, alpha, chunk, method)
 
 
 def _surface_batch(surface: Surface) -> int | None:
@@ -209,10 +346,12 @@ _DEVICE_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _device_arrays(recording: Recording):
-    """Device copies of a recording's images and cameras, kept while the recording lives."""
+    """Device copies of a recording's pixels, as the sampler reads them, and its cameras, kept while the
+    recording lives: (source, packed channels or 0, cameras). uint8 images are kept packed only."""
     got = _DEVICE_CACHE.get(recording)
     if got is None:
-        got = (jnp.asarray(recording.images), recording.cameras())
+        src, packed = jax.jit(_source)(jnp.asarray(recording.images))
+        got = (src, int(packed), recording.cameras())
         _DEVICE_CACHE[recording] = got
     return got
 
@@ -276,6 +415,7 @@ def integrate(
     *,
     alpha=None,
     chunk: int | None = None,
+    method: str = "auto",
 ) -> Integral:
     """Integrate a recording on a focal surface as seen from a virtual camera.
 
@@ -286,7 +426,10 @@ def integrate(
             field of view and size).
         alpha: (N, H, W) alpha in [0, 1] per image pixel; None uses the recording's masks (if any), False
             ignores them.
-        chunk: images per scan step (default: 1 on the CPU, 10 on accelerators).
+        chunk: images per loop step (default: 1 on the CPU, 10 on accelerators).
+        method: which sampler runs (see `integrate_arrays`; `choose_method` tells which "auto" picks): "shift"
+            when the plane makes every image a pure translation of the view, else "plane" for a Plane and
+            "points" for curved surfaces. Every method is differentiable.
 
     Returns:
         Integral(image (Hv, Wv, C) float32 in the images' units, weight (Hv, Wv)).
@@ -298,8 +441,13 @@ def integrate(
     cam_view = resolve_view(recording, view)
     _check_surface(surface, cam_view)
     a = _resolve_alpha(recording, alpha)
-    images, cameras = _device_arrays(recording)
-    return integrate_arrays(images, cameras, cam_view, surface, a, chunk=chunk or _default_chunk())
+    chunk = chunk or _default_chunk()
+    m = choose_method(recording, surface, cam_view, method)
+    if m == "reference":
+        return integrate_arrays(jnp.asarray(recording.images), recording.cameras(), cam_view, surface, a,
+                                chunk=chunk, method=m)
+    src, packed, cameras = _device_arrays(recording)
+    return _integrate_core(src, packed, recording.width, recording.height, cameras, cam_view, surface, a, chunk, m)
 
 
 def focal_stack(
@@ -309,6 +457,7 @@ def focal_stack(
     *,
     alpha=None,
     chunk: int | None = None,
+    method: str = "auto",
 ) -> Integral:
     """Integrals on K surfaces in one pass over the images.
 
@@ -333,7 +482,7 @@ def focal_stack(
             stacked = jax.vmap(Plane.at_distance)(d)
     if _surface_batch(stacked) is None:
         stacked = jax.tree.map(lambda x: x[None], stacked)
-    return integrate(recording, stacked, view, alpha=alpha, chunk=chunk)
+    return integrate(recording, stacked, view, alpha=alpha, chunk=chunk, method=method)
 
 
 def pinhole_view(
