@@ -152,3 +152,13 @@ def test_cli_writes_json(plane_scene, tmp_path):
     # Refuses to overwrite without --force.
     assert main(argv) == 2
     assert main(argv + ["--force"]) == 0
+
+
+def test_accuracy_experiment_runs_on_tiny_config(tmp_path):
+    from experiments.autofocus_accuracy import run
+    from experiments.common import load_config
+
+    summary = run(load_config("autofocus_tiny"), out_dir=tmp_path, progress=False)
+    assert summary["plane_scenes"] == 2
+    for suffix in (".png", ".json", ".csv"):
+        assert (tmp_path / f"autofocus_tiny{suffix}").is_file()
