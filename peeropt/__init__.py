@@ -3,6 +3,9 @@
 The public API is what this module re-exports; everything in the underscore modules may change.
 """
 
+from ._autofocus import AutofocusResult as AutofocusResult
+from ._autofocus import Peak as Peak
+from ._autofocus import autofocus as autofocus
 from ._cameras import Camera as Camera
 from ._cameras import Intrinsics as Intrinsics
 from ._cameras import Pose as Pose
