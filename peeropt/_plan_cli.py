@@ -1,0 +1,84 @@
+"""`peeropt plan`: choose a peering path inside a robot's reach that sees the most of an occluded target."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["register", "run_plan"]
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the `plan` command to an argparse subparsers object; it sets `func` to `run_plan`."""
+    p = subparsers.add_parser(
+        "plan",
+        help="plan camera poses inside a robot's reach that reveal the most of an occluded target",
+        description="Greedy next-best-view over reachable camera poses, continuous refinement (optimistix) "
+        "through a smooth visibility surrogate, and path ordering under the speed limits. The JSON holds the "
+        "poses (it is a motion file for `peeropt simulate --motion`), joint trajectories, the predicted "
+        "seen_fraction / mean_visibility and the same numbers for the reference motions (rotation, horizontal, "
+        "diagonal) at the same sample count and their largest reachable aperture. Metres, seconds.",
+    )
+    p.add_argument("source", type=Path, help="a scene TOML (known occluders), or a recording with masks (a first "
+                   "scan: adaptive mode adds samples where it left the target unseen)")
+    p.add_argument("--robot", required=True, type=Path,
+                   help="robot config TOML (needs mujoco-mjx), or a reach description JSON from `peeropt reach`")
+    p.add_argument("--samples", type=int, required=True, help="number of camera poses N")
+    p.add_argument("--duration", type=float, default=None, help="seconds the path may take (default: its minimum)")
+    p.add_argument("--objective", default="coverage", choices=["coverage", "contrast"],
+                   help="coverage (with masking: target points seen by >= 1 view) or contrast (without: mean "
+                   "visibility minus its spread)")
+    p.add_argument("--focus", type=float, default=None,
+                   help="target distance (m); required for a recording, default the scene's target")
+    p.add_argument("--occluder-distance", type=float, default=None,
+                   help="recordings: occluder depth (m), default estimated from the masks")
+    p.add_argument("--fov", type=float, default=None, help="recordings without intrinsics: field of view (deg)")
+    p.add_argument("--no-refine", action="store_true", help="skip the continuous refinement")
+    p.add_argument("--grid", type=int, nargs=2, default=(64, 48), metavar=("W", "H"),
+                   help="target point grid (64 48)")
+    p.add_argument("--width", type=int, default=160, help="scenes: image width (px) the occluders are baked at")
+    p.add_argument("--out", required=True, type=Path, help="output plan JSON (written atomically)")
+    p.add_argument("--figure", type=Path, default=None, help="also draw the plan (PNG)")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p.set_defaults(func=run_plan)
+    return p
+
+
+def run_plan(args) -> int:
+    from ._plan import plan, plan_figure, write_plan
+
+    outs = [args.out] + ([args.figure] if args.figure else [])
+    clash = [str(o) for o in outs if Path(o).exists()]
+    if clash and not args.force:
+        print(f"peeropt plan: {', '.join(clash)} exists; pass --force to overwrite", file=sys.stderr)
+        return 2
+    src = args.source
+    if src.suffix.lower() == ".toml" and _is_scene(src):
+        target = src
+    else:
+        from ._recordings import load_recording
+
+        target = load_recording(src, fov_deg=args.fov)
+    p = plan(target, args.robot, samples=args.samples, duration=args.duration, objective=args.objective,
+             focal_distance=args.focus, occluder_distance=args.occluder_distance, refine=not args.no_refine,
+             grid=tuple(args.grid), width=args.width, progress=True)
+    write_plan(p, args.out, force=args.force)
+    if args.figure:
+        plan_figure(p, args.figure, force=args.force)
+    ref = ", ".join(f"{k} {v['seen_fraction']:.3f} / {v['mean_visibility']:.3f}" for k, v in p.references.items())
+    print(f"plan of {p.samples} poses in {p.duration:.2f} s: seen fraction {p.predicted['seen_fraction']:.3f}, "
+          f"mean visibility {p.predicted['mean_visibility']:.3f} (references: {ref})")
+    print(f"wrote {args.out}" + (f" and {args.figure}" if args.figure else ""))
+    return 0
+
+
+def _is_scene(path: Path) -> bool:
+    """A scene TOML has a [target] or [foliage] table; a recording manifest does not."""
+    import tomllib
+
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return any(k in doc for k in ("target", "foliage", "fence"))

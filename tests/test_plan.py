@@ -1,0 +1,108 @@
+"""Planning: reachable poses, never worse than the starting pattern, timing, motion files, adaptive mode, CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from peeropt import _plan
+from peeropt import _scenes as sc
+from peeropt._reach import inside_boundary
+from peeropt._render import load_motion_file, simulate
+
+A = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+# About the anymal_like motion-plane reach (a polygon, so these tests need no MJX compilation).
+REACH = _plan.PlanarReach(np.stack([0.138 * np.cos(A), 0.10 * np.sin(A)], 1), max_pan=np.radians(20))
+KW = dict(grid=(32, 24), width=64)
+
+
+def _scene(**kw):
+    fol = sc.Foliage(density=0.6, near_m=1.2, far_m=2.0, layers=2, leaf_length_m=0.08)
+    return sc.Scene(name="t", seed=4, camera=sc.CameraSpec(50.0, 64, 48), target=sc.Target(distance_m=4.0),
+                    foliage=fol, **kw)
+
+
+@pytest.fixture(scope="module")
+def plan_coverage():
+    return _plan.plan(_scene(), REACH, samples=12, **KW)
+
+
+def test_every_planned_pose_is_reachable(plan_coverage):
+    p = plan_coverage
+    assert p.samples == 12 and p.feasible.all()
+    centres = np.asarray(p.motion.T_start_camera.translation)[:, :2]
+    assert inside_boundary(REACH.boundary, centres).all()
+    assert np.all(np.abs(p.params[:, 2]) <= REACH.max_pan + 1e-9)
+
+
+def test_never_worse_than_the_starting_pattern(plan_coverage):
+    p = plan_coverage
+    assert p.predicted["objective_value"] >= p.start["objective_value"] - 1e-9
+    assert p.start["name"] in _plan.REFERENCE_MOTIONS
+    best_ref = max(v["seen_fraction"] for v in p.references.values())
+    assert p.predicted["seen_fraction"] >= best_ref - 1e-9
+    # Refinement off, and the contrast objective: the same guarantee.
+    for kw in ({"refine": False}, {"objective": "contrast"}):
+        q = _plan.plan(_scene(), REACH, samples=12, **{**KW, **kw})
+        assert q.predicted["objective_value"] >= q.start["objective_value"] - 1e-9
+
+
+def test_path_timing_and_limits(plan_coverage):
+    p = plan_coverage
+    t = np.asarray(p.motion.times)
+    assert t[0] == 0 and np.all(np.diff(t) > 0) and t[-1] == pytest.approx(p.duration, rel=1e-5)
+    assert p.duration == pytest.approx(p.min_duration)
+    with pytest.raises(_plan.PlanError, match="too short"):
+        _plan.plan(_scene(), REACH, samples=12, duration=0.01, **KW)
+    slow = _plan.plan(_scene(), REACH, samples=12, duration=2 * p.min_duration, refine=False, **KW)
+    assert slow.duration == pytest.approx(2 * slow.min_duration)
+
+
+def test_order_path_is_no_longer_than_given_order():
+    rng = np.random.default_rng(0)
+    q = np.concatenate([rng.uniform(-0.1, 0.1, (15, 2)), np.zeros((15, 1))], 1)
+    lim = (0.3, 1.0, 0.6, 2.0)
+    total = lambda o: sum(_plan._pair_times(q[o][i : i + 2], 0.4, lim)[0, 1] for i in range(14))
+    order = _plan.order_path(q, 0.4, lim)
+    assert sorted(order) == list(range(15))
+    assert total(order) <= total(np.arange(15)) + 1e-12
+
+
+def test_plan_json_is_a_motion_file(plan_coverage, tmp_path):
+    path = _plan.write_plan(plan_coverage, tmp_path / "plan.json")
+    doc = json.loads(path.read_text())
+    for entry in [doc, *doc["references"].values()]:
+        assert 0 <= entry["seen_fraction"] <= 1 and 0 <= entry["mean_visibility"] <= 1
+    m = load_motion_file(path)
+    np.testing.assert_allclose(np.asarray(m.T_start_camera.translation),
+                               np.asarray(plan_coverage.motion.T_start_camera.translation), atol=1e-6)
+    with pytest.raises(Exception, match="exists"):
+        _plan.write_plan(plan_coverage, path)
+
+
+def test_adaptive_plan_adds_views_where_the_scan_left_gaps():
+    scene = _scene()
+    rec, truth = simulate(scene, "horizontal", samples=5, aperture=0.2, with_masks=True)
+    p = _plan.plan(rec, REACH, samples=6, focal_distance=4.0, occluder_distance=1.6, **KW)
+    assert p.prior_views == 5
+    first = p.references["horizontal"]  # the scan's own coverage is part of every candidate's prior
+    assert p.predicted["seen_fraction"] >= first["seen_fraction"] - 1e-9
+    assert p.predicted["seen_fraction"] > 0.9
+
+
+def test_cli_plan(tmp_path):
+    from peeropt._cli import main
+
+    reach = tmp_path / "reach.json"
+    reach.write_text(json.dumps({"motion_plane": {"boundary": REACH.boundary.tolist()},
+                                 "axes": {"pan": [-float(np.radians(20)), float(np.radians(20))]}}))
+    scene = tmp_path / "scene.toml"
+    scene.write_text('name = "c"\nseed = 4\n[camera]\nwidth = 64\nheight = 48\n[target]\ndistance_m = 4.0\n'
+                     '[foliage]\ndensity = 0.6\nnear_m = 1.2\nfar_m = 2.0\nlayers = 2\nleaf_length_m = 0.08\n')
+    out, fig = tmp_path / "plan.json", tmp_path / "plan.png"
+    argv = ["plan", str(scene), "--robot", str(reach), "--samples", "12", "--out", str(out), "--figure", str(fig),
+            "--grid", "32", "24", "--width", "64"]
+    assert main(argv) == 0
+    assert json.loads(out.read_text())["samples"] == 12 and fig.stat().st_size > 0
+    assert main(argv) == 2  # no overwrite without --force
+    assert main(argv + ["--force", "--no-refine"]) == 0
