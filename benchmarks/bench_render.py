@@ -3,21 +3,28 @@
     .venv/bin/python benchmarks/bench_render.py [--views 100] [--size 512x512] [--repeat 3] [SCENE.toml ...]
 
 Prints, per scene, the bake + calibration time, the compile time and the best of `--repeat` timed renders of
-all views (one compiled chunk size; the same path `simulate` takes).
+all views (one compiled chunk size; the same path `simulate` takes), as wall time and as the process's CPU
+time (the renderer runs on one core, so on a shared, loaded machine the CPU time is the honest number).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 from pathlib import Path
 
-import jax
+if "--devices" in sys.argv:  # must be set before jax starts: one CPU device per core, rendering in parallel
+    _n = sys.argv[sys.argv.index("--devices") + 1]
+    os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_n}"
 
-from peeropt._cameras import pinhole_from_fov
-from peeropt._motions import horizontal_shift
-from peeropt._render import _render_chunked, build_scene_model
-from peeropt._scenes import load_scene
+import jax  # noqa: E402
+
+from peeropt._cameras import pinhole_from_fov  # noqa: E402
+from peeropt._motions import horizontal_shift  # noqa: E402
+from peeropt._render import _render_chunked, build_scene_model  # noqa: E402
+from peeropt._scenes import load_scene  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ["dense_foliage", "fence_foliage", "car_behind_plants", "ducts_behind_plants"]
@@ -30,10 +37,12 @@ def main(argv=None) -> None:
     ap.add_argument("--size", default="512x512", help="WxH")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--chunk", type=int, default=8)
+    ap.add_argument("--devices", type=int, default=1, help="CPU devices to spread the chunks over (1)")
     args = ap.parse_args(argv)
     w, h = (int(v) for v in args.size.lower().split("x"))
     files = args.scenes or [ROOT / "configs" / "scenes" / f"{n}.toml" for n in DEFAULT]
-    print(f"jax {jax.__version__} on {jax.devices()[0].platform}; {args.views} views of {w}x{h}")
+    print(f"jax {jax.__version__} on {len(jax.devices())} {jax.devices()[0].platform} device(s); "
+          f"{args.views} views of {w}x{h}")
     for f in files:
         scene = load_scene(f)
         intr = pinhole_from_fov(scene.camera.fov_deg, w, h)
@@ -42,15 +51,17 @@ def main(argv=None) -> None:
         model, cal = build_scene_model(scene, intr, poses)
         t_bake = time.perf_counter() - t0
         t0 = time.perf_counter()
-        _render_chunked(model, poses[: args.chunk], intr, args.chunk, False)
+        _render_chunked(model, poses[: args.chunk * len(jax.devices())], intr, args.chunk, False)
         t_compile = time.perf_counter() - t0
-        best = float("inf")
+        best, best_cpu = float("inf"), float("inf")
         for _ in range(args.repeat):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             _render_chunked(model, poses, intr, args.chunk, False)
             best = min(best, time.perf_counter() - t0)
+            best_cpu = min(best_cpu, time.process_time() - c0)
         print(f"{scene.name:28s} bake+calibrate {t_bake:5.2f} s  compile {t_compile:5.2f} s  "
-              f"render {best:5.2f} s  ({args.views / best:6.1f} views/s; density {cal.density:.3f})")
+              f"render {best:5.2f} s wall, {best_cpu:5.2f} s CPU  ({args.views / best:6.1f} views/s; "
+              f"density {cal.density:.3f})")
 
 
 if __name__ == "__main__":

@@ -2,10 +2,11 @@
 
 Design (CPU speed): each surface's content is baked once on the host into a texture in its own coordinates
 (`peeropt._scenes` gives content as a function of position), at 1.5 texels per pixel footprint of the centre
-camera. Leaves are rasterised per thin layer into an index texture (which leaf candidate covers each texel; the
-one with the lowest presence value u0 wins), so a view costs, per pixel, a few ray-plane / ray-cylinder
-intersections, one texture lookup per leaf layer, and analytic fence bars. A leaf candidate is present when
-u0 < p; p is calibrated so that the hidden fraction of the target in the centre view equals the requested
+camera, its bands packed into one 32-bit word per texel. Leaves are rasterised per thin layer into a code
+texture: which leaf candidate covers each texel (the one with the lowest presence value u0 wins; u0 and the
+candidate's number share one integer). A view then costs, per pixel, a few ray-plane / ray-cylinder
+intersections, one lookup per surface and per leaf layer, and analytic fence bars. A leaf candidate is present
+when u0 < p; p is calibrated so that the hidden fraction of the target in the centre view equals the requested
 density (presence sets are nested in p, so the fraction is monotone in p and the calibration is a quantile).
 
 Convention (docs/conventions.md): world = the centre camera's frame (OpenCV axes, metres); poses
@@ -105,15 +106,20 @@ class SurfaceTexture(eqx.Module):
 
 
 class LeafLayers(eqx.Module):
-    """K fronto-parallel leaf layers: index textures of the covering leaf candidate (-1 = none) and tables."""
+    """K fronto-parallel leaf layers.
 
-    index: Int[Array, "k ht wt"]
+    `codes` holds per texel the covering leaf candidate with the lowest (u0, id) as (u0q << 20) | id, with
+    u0q = floor(u0 * 2048) the quantised presence value and id the candidate's number in its layer; -1 where
+    no candidate covers the texel. One gather then gives both the presence and the colour index.
+    """
+
+    codes: Int[Array, "k ht wt"]
     origin: Float[Array, "k 2"]
     texel: Float[Array, " k"]
     depth: Float[Array, " k"]
-    u0: Float[Array, " b"]
+    offsets: Int[Array, " k"]  # first entry of each layer in `spectra`
     spectra: Packed  # (b,) entries of the rendered bands
-    probability: Float[Array, ""]  # a candidate is present when u0 < probability (the calibrated value)
+    probability: Float[Array, ""]  # a candidate is present when u0q / 2048 < probability (the calibrated value)
 
 
 class FenceModel(eqx.Module):
@@ -204,15 +210,21 @@ def _sample(tex: SurfaceTexture, x, y):
     return top * (1 - ay) + bottom * ay
 
 
+_U0_BITS, _ID_BITS = 11, 20
+
+
 def _leaf_lookup(leaves: LeafLayers, k: int, x, y):
-    """Index (H, W) of the leaf candidate covering layer k at x, y (-1 = none), nearest texel."""
-    _, ht, wt = leaves.index.shape
+    """(u, index) (H, W) of the leaf candidate covering layer k at x, y (nearest texel): its quantised
+    presence value u (2 = none) and its entry in `spectra`."""
+    _, ht, wt = leaves.codes.shape
     fi = jnp.round((x - leaves.origin[k, 0]) / leaves.texel[k])
     fj = jnp.round((y - leaves.origin[k, 1]) / leaves.texel[k])
     inside = (fi >= 0) & (fi <= wt - 1) & (fj >= 0) & (fj <= ht - 1)
     flat = jnp.clip(fj, 0, ht - 1).astype(jnp.int32) * wt + jnp.clip(fi, 0, wt - 1).astype(jnp.int32)
-    idx = leaves.index[k].reshape(ht * wt).at[flat].get(mode="promise_in_bounds")
-    return jnp.where(inside, idx, -1)
+    code = leaves.codes[k].reshape(ht * wt).at[flat].get(mode="promise_in_bounds")
+    code = jnp.where(inside, code, -1)
+    u = jnp.where(code >= 0, (code >> _ID_BITS).astype(jnp.float32) * (1.0 / (1 << _U0_BITS)), _NO_LEAF)
+    return u, leaves.offsets[k] + (code & ((1 << _ID_BITS) - 1))
 
 
 def _fence_hit(fence: FenceModel, x, y):
@@ -250,8 +262,11 @@ def _ducts_hit(model: SceneModel, c, d):
     k0 = jnp.round((c[a] + t_ax * d[..., a] - first) / s)
     t_best = jnp.full(d.shape[:-1], jnp.inf, d.dtype)
     centre = jnp.zeros(d.shape[:-1], d.dtype)
-    for dk in (-1.0, 0.0, 1.0):
-        k = jnp.clip(k0 + dk, 0, ducts.count - 1)
+    # Front halves only: besides the duct nearest to where the ray crosses the axis depth, only the neighbour
+    # on the side the ray comes from can be in its way.
+    towards = -jnp.sign(d[..., a])
+    for dk in (0.0, 1.0):
+        k = jnp.clip(k0 + dk * towards, 0, ducts.count - 1)
         xk = first + k * s
         ox, oz = c[a] - xk, c[2] - z_axis
         qa = d[..., a] ** 2 + d[..., 2] ** 2
@@ -336,8 +351,7 @@ def _occluders(model: SceneModel, c, d, t_bg):
         else:
             lv = model.leaves
             t, front = _plane_t(c, d, 2, lv.depth[k])
-            idx = _leaf_lookup(lv, k, c[0] + t * d[..., 0], c[1] + t * d[..., 1])
-            u = jnp.where(idx >= 0, lv.u0.at[jnp.maximum(idx, 0)].get(mode="promise_in_bounds"), _NO_LEAF)
+            u, idx = _leaf_lookup(lv, k, c[0] + t * d[..., 0], c[1] + t * d[..., 1])
             valid = front & (t < t_bg)
             min_u = jnp.where(valid & (u < min_u) & (min_u >= 0), u, min_u)
             occ = valid & (u < lv.probability)
@@ -349,7 +363,7 @@ def _occluders(model: SceneModel, c, d, t_bg):
     nc = len(model.channels)
     col = jnp.zeros(shape + (nc,), d.dtype)
     if model.leaves is not None:
-        leaf_col = model.leaves.spectra.at(jnp.maximum(leaf, 0))
+        leaf_col = model.leaves.spectra.at(jnp.maximum(leaf, 0))  # leaf >= 0 wherever it is used
         col = jnp.where((lab == _LEAF)[..., None], leaf_col, col)
     if model.fence is not None:
         lit = np.array([ch != 4 for ch in model.channels])
@@ -358,8 +372,15 @@ def _occluders(model: SceneModel, c, d, t_bg):
     return mask, col, t_occ, lab, min_u
 
 
+def _world_rays(R, rays):
+    """World directions R @ ray (H, W, 3) written out elementwise: XLA fuses it into its consumers (a (H W, 3)
+    matrix product would not be)."""
+    x, y = rays[..., 0], rays[..., 1]
+    return jnp.stack([R[i, 0] * x + R[i, 1] * y + R[i, 2] for i in range(3)], axis=-1)
+
+
 def _trace(model: SceneModel, R, t, rays, occluders: bool = True):
-    d = rays @ R.T  # world directions; their camera-frame z is 1, so ray parameters are depths
+    d = _world_rays(R, rays)  # camera-frame z of every ray is 1, so ray parameters are depths
     bg, t_bg, lab_bg = _background(model, t, d)
     depth_bg = jnp.where(jnp.isfinite(t_bg), t_bg, 0.0)
     if not occluders or (model.leaves is None and model.fence is None):
@@ -457,8 +478,7 @@ def _segment_blocked(model: SceneModel, x, c):
         if kind == "fence":
             hit, _ = _fence_hit(model.fence, px, py)
         else:
-            idx = _leaf_lookup(model.leaves, k, px, py)
-            u = jnp.where(idx >= 0, model.leaves.u0.at[jnp.maximum(idx, 0)].get(mode="promise_in_bounds"), 2.0)
+            u, _ = _leaf_lookup(model.leaves, k, px, py)
             hit = u < model.leaves.probability
         blocked = blocked | (between & hit)
     return blocked
@@ -637,23 +657,29 @@ def build_scene_model(scene: Scene, intrinsics: Intrinsics, T_world_camera: Pose
 
 def _bake_leaves(scene: Scene, R, t, rays, f, bits: int) -> LeafLayers:
     fol = scene.foliage
-    textures, origins, texels, u0s, spectra = [], [], [], [], []
+    textures, origins, texels, offsets, spectra = [], [], [], [], []
     offset = 0
     for k, z in enumerate(fol.depths_m):
         lo, hi = _plane_extent(2, z, R, t, rays, 0.05 + 0.1 * z)
         xs, ys, texel = _grid(lo, hi, z / f / OVERSAMPLE)
         cand = sc.leaf_candidates(fol, scene.seed, k, (xs[0], xs[-1]), (ys[0], ys[-1]))
-        index = np.full((len(ys), len(xs)), -1, np.int32)
-        # Paint in decreasing u0 so that each texel ends up with its lowest-u0 covering candidate.
-        for i in np.argsort(-cand["u0"], kind="stable"):
+        b = len(cand["u0"])
+        if b >= 1 << _ID_BITS:
+            raise SceneError(f"scene '{scene.name}': {b} leaf candidates in layer {k} (at most {1 << _ID_BITS}); "
+                             "use longer leaves or a smaller image / aperture")
+        u0q = np.minimum(np.floor(cand["u0"] * (1 << _U0_BITS)), (1 << _U0_BITS) - 1).astype(np.int64)
+        codes = (u0q << _ID_BITS) | np.arange(b)
+        layer = np.full((len(ys), len(xs)), -1, np.int32)
+        # Paint in decreasing code so that each texel ends up with its lowest-code covering candidate.
+        for i in np.argsort(-codes, kind="stable"):
             poly = sc.leaf_polygon(cand["center"][i], cand["length"][i], cand["angle"][i], fol.leaf_aspect)
-            sc._raster([poly], xs, ys, value=int(offset + i), image=index)
-        textures.append(index)
+            sc._raster([poly], xs, ys, value=int(codes[i]), image=layer)
+        textures.append(layer)
         origins.append((xs[0], ys[0]))
         texels.append(texel)
-        u0s.append(cand["u0"])
+        offsets.append(offset)
         spectra.append(sc.leaf_spectra(fol, cand, scene)[:, list(scene.channels)])
-        offset += len(cand["u0"])
+        offset += b
     ht = max(a.shape[0] for a in textures)
     wt = max(a.shape[1] for a in textures)
     stack = np.full((len(textures), ht, wt), -1, np.int32)
@@ -661,7 +687,7 @@ def _bake_leaves(scene: Scene, R, t, rays, f, bits: int) -> LeafLayers:
         stack[k, : a.shape[0], : a.shape[1]] = a
     return LeafLayers(jnp.asarray(stack), jnp.asarray(np.array(origins), jnp.float32),
                       jnp.asarray(texels, jnp.float32), jnp.asarray(fol.depths_m, jnp.float32),
-                      jnp.asarray(np.concatenate(u0s)), _pack(np.concatenate(spectra), bits), jnp.float32(1.0))
+                      jnp.asarray(offsets, jnp.int32), _pack(np.concatenate(spectra), bits), jnp.float32(1.0))
 
 
 def _calibrate(model: SceneModel, scene: Scene, intrinsics: Intrinsics) -> tuple[SceneModel, Calibration]:
@@ -919,22 +945,41 @@ def simulate(
 
 
 def _render_chunked(model, T_world_camera: Pose, intr: Intrinsics, chunk: int, progress: bool) -> Views:
+    """Render all views in chunks of a fixed size; chunks go round-robin to the local devices (with several CPU
+    devices, e.g. XLA_FLAGS=--xla_force_host_platform_device_count=2, they run in parallel)."""
     n = T_world_camera.batch_shape[0]
     chunk = max(1, min(int(chunk), n))
     R = np.asarray(T_world_camera.rotation, np.float32)
     t = np.asarray(T_world_camera.translation, np.float32)
-    starts = range(0, n, chunk)
+    devices = jax.local_devices()
+    models = [model] if len(devices) == 1 else [jax.device_put(model, dev) for dev in devices]
+    starts = list(range(0, n, chunk))
+    bar = None
     if progress:
         from tqdm import tqdm
 
-        starts = tqdm(starts, desc="rendering", unit="chunk")
-    parts = []
-    for s in starts:
+        bar = tqdm(total=len(starts), desc="rendering", unit="chunk")
+    pending, parts = [], []
+    for c, s in enumerate(starts):
         idx = np.arange(s, s + chunk)
         take = np.minimum(idx, n - 1)  # pad the last chunk by repeating the last view (one compiled shape)
-        out = render_views(model, Pose(jnp.asarray(R[take]), jnp.asarray(t[take])), intr, jnp.asarray(idx))
-        keep = min(chunk, n - s)
-        parts.append([np.asarray(a)[:keep] for a in out])
+        k = c % len(models)
+        args = (Pose(jnp.asarray(R[take]), jnp.asarray(t[take])), jnp.asarray(idx))
+        if len(models) > 1:
+            args = jax.device_put(args, devices[k])
+        pending.append((s, render_views(models[k], args[0], intr, args[1])))  # dispatched asynchronously
+        # Keep at most one chunk per device in flight; collect the oldest.
+        while len(pending) > len(models) - 1 and pending:
+            s0, out = pending.pop(0)
+            parts.append([np.asarray(a)[: min(chunk, n - s0)] for a in out])
+            if bar is not None:
+                bar.update(1)
+    for s0, out in pending:
+        parts.append([np.asarray(a)[: min(chunk, n - s0)] for a in out])
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
     return Views(*(np.concatenate([p[i] for p in parts]) for i in range(len(Views._fields))))
 
 

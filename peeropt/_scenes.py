@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import statistics
 import typing
 from pathlib import Path
 
@@ -549,8 +550,8 @@ def texture_image(texture: Texture, objects: tuple[SceneObject, ...], xs: np.nda
         out = cols[0] * (1 - t) + cols[min(1, k - 1)] * t
     elif p == "camo":
         t = fbm(xs, ys, s, 3, *keys)
-        # Even thresholds around the median of value noise: blotches of every colour, none dominating.
-        edges = np.linspace(0.5 - 0.12 * (k - 1), 0.5 + 0.12 * (k - 1), k - 1) if k > 1 else np.array([])
+        # Thresholds at the quantiles of 3-octave value noise (about normal, mean 0.5, sd 0.16): equal areas.
+        edges = np.array([0.5 + 0.16 * statistics.NormalDist().inv_cdf(i / k) for i in range(1, k)])
         out = cols[np.searchsorted(edges, t)]
     elif p == "panels":
         u = X / s
