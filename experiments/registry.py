@@ -27,6 +27,12 @@ FIGURES: dict[str, tuple[str, str, str]] = {
                    "Camouflage breaking: a camouflaged target in a single view and in the focused integral."),
     "scenes": ("experiments.fig_scenes", "scenes",
                "Each scene config: centre image, integral focused on the target, clean reference."),
+    "visibility_model": ("experiments.visibility_model", "visibility_model",
+                         "The statistical model of occlusion removal (visible fraction 1 - D, variance D(1-D)/N_eff) "
+                         "against Monte Carlo over D, N and the aperture."),
+    "planning": ("experiments.planning_table", "planning_table",
+                 "Optimised plans against the best reference motion on 20 procedural scenes at equal samples "
+                 "inside the same reach: unseen fraction, mean visibility and SSIM of the rendered integral."),
     "real_data": ("experiments.real_data", "real_data",
                   "Real data (F0): one input image and integrals of all 382 images on world planes."),
     "autofocus_f0": ("experiments.autofocus_f0", "autofocus_f0",

@@ -41,6 +41,11 @@ from ._motions import motion_by_name as motion_by_name
 from ._motions import ordered_points as ordered_points
 from ._motions import polyline as polyline
 from ._motions import vertical_shift as vertical_shift
+from ._plan import Plan as Plan
+from ._plan import PlanarReach as PlanarReach
+from ._plan import PlanError as PlanError
+from ._plan import plan as plan
+from ._plan import write_plan as write_plan
 from ._recordings import Recording as Recording
 from ._recordings import load_recording as load_recording
 from ._recordings import save_recording as save_recording
@@ -56,5 +61,15 @@ from ._surfaces import Sphere as Sphere
 from ._surfaces import Surface as Surface
 from ._surfaces import surface_from_dict as surface_from_dict
 from ._surfaces import surface_to_dict as surface_to_dict
+from ._visibility import VisibilityStats as VisibilityStats
+from ._visibility import effective_views as effective_views
+from ._visibility import expected_visible_fraction as expected_visible_fraction
+from ._visibility import occupancy_field as occupancy_field
+from ._visibility import recording_visibility as recording_visibility
+from ._visibility import soft_visibility as soft_visibility
+from ._visibility import target_points as target_points
+from ._visibility import visibility_matrix as visibility_matrix
+from ._visibility import visibility_stats as visibility_stats
+from ._visibility import visibility_variance as visibility_variance
 
 __version__ = "0.1.0"
