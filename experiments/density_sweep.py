@@ -196,7 +196,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
             f"{hi['seen_by_any']:.3f} ({hi['model_seen_by_any']:.3f})",
         f"visibility gain at D = {hi['density_requested']:g} (model)":
             f"{hi['visibility_gain']:.2f} ({hi['model_visibility_gain']:.2f})",
-        "sharded vs loop max |diff|": diff if diff is not None else "not checked",
+        "sharded vs loop: max abs difference": diff if diff is not None else "not checked",
         "devices": len(jax.devices()),
     }
     return {"figure": config["output"], "key_numbers": key, **numbers}

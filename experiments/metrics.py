@@ -74,26 +74,29 @@ def psnr(image: np.ndarray, reference: np.ndarray, mask: np.ndarray, data_range:
 
 
 # --------------------------------------------------------------------------------------- visibility model
-# peeropt._visibility (the statistical model of the library) did not exist when these experiments were written,
-# so its formulas are computed here: a target point is hidden in one view with probability D (the occlusion
-# density); views see independent occluders only once the line of sight has crossed a whole occluder, so the
-# number of independent looks is N_eff = min(N, 1 + A (1 - z_o / z_f) / s) for N views over an aperture A,
-# occluders of size s at depth z_o and focus depth z_f. The per-pixel visible fraction of the integral has
-# mean 1 - D and variance D (1 - D) / N_eff; a point is seen by at least one view with probability
-# 1 - D ** N_eff.
+# The statistical model is the library's (peeropt._visibility): a target point is hidden in one view with
+# probability D; N views over an aperture A see independent occluders (size s, depth z_o; focus z_f) only
+# N_eff = min(N, 1 + A (1 - z_o / z_f) / s) times. The per-pixel visible fraction of the integral has mean 1 - D
+# and variance D (1 - D) / N_eff. The share of points seen by at least one view, 1 - D ** N_eff, follows from
+# the same independence assumption and is computed here.
 
 
 def n_eff(samples, aperture_m, occluder_depth_m, focus_depth_m, occluder_size_m):
-    """Effective number of independent views (array-friendly)."""
-    shift = np.asarray(aperture_m) * (1.0 - np.asarray(occluder_depth_m) / np.asarray(focus_depth_m))
-    return np.minimum(np.asarray(samples, np.float64), 1.0 + np.abs(shift) / occluder_size_m)
+    """Effective number of independent views (`peeropt._visibility.effective_views`), as numpy."""
+    from peeropt._visibility import effective_views
+
+    return np.asarray(effective_views(samples, aperture_m, occluder_size_m, occluder_depth_m, focus_depth_m),
+                      np.float64)
 
 
 def visible_mean(density):
-    return 1.0 - np.asarray(density, np.float64)
+    from peeropt._visibility import expected_visible_fraction
+
+    return np.asarray(expected_visible_fraction(np.asarray(density, np.float32)), np.float64)
 
 
 def visible_std(density, neff):
+    """sqrt(D (1 - D) / N_eff) for a given N_eff (the square root of `peeropt._visibility.visibility_variance`)."""
     d = np.asarray(density, np.float64)
     return np.sqrt(d * (1.0 - d) / np.asarray(neff, np.float64))
 
