@@ -3,9 +3,9 @@
 Design (CPU speed): each surface's content is baked once on the host into a texture in its own coordinates
 (`peeropt._scenes` gives content as a function of position), at 1.5 texels per pixel footprint of the centre
 camera, its bands packed into one 32-bit word per texel. Leaves are rasterised per thin layer into a code
-texture: which leaf candidate covers each texel (the one with the lowest presence value u0 wins; u0 and the
-candidate's number share one integer). A view then costs, per pixel, a few ray-plane / ray-cylinder
-intersections, one lookup per surface and per leaf layer, and analytic fence bars. A leaf candidate is present
+texture: which leaf candidate covers each texel (candidates are numbered by their presence value u0 and the
+lowest number wins). A view then costs, per pixel, a few ray-plane / ray-cylinder intersections, one lookup
+per surface and per leaf layer, and analytic fence bars. A leaf candidate is present
 when u0 < p; p is calibrated so that the hidden fraction of the target in the centre view equals the requested
 density (presence sets are nested in p, so the fraction is monotone in p and the calibration is a quantile).
 
@@ -108,18 +108,20 @@ class SurfaceTexture(eqx.Module):
 class LeafLayers(eqx.Module):
     """K fronto-parallel leaf layers.
 
-    `codes` holds per texel the covering leaf candidate with the lowest (u0, id) as (u0q << 20) | id, with
-    u0q = floor(u0 * 2048) the quantised presence value and id the candidate's number in its layer; -1 where
-    no candidate covers the texel. One gather then gives both the presence and the colour index.
+    The candidates of each layer are numbered by increasing presence value u0 (their rank). `codes` holds per
+    texel the lowest rank of the candidates covering it (-1 = none), so one integer gives both whether the
+    texel is hidden (rank < the layer's `present` count: exactly the candidates with u0 < p) and its colour.
     """
 
     codes: Int[Array, "k ht wt"]
     origin: Float[Array, "k 2"]
     texel: Float[Array, " k"]
     depth: Float[Array, " k"]
-    offsets: Int[Array, " k"]  # first entry of each layer in `spectra`
+    offsets: Int[Array, " k"]  # first entry of each layer in `u0` and `spectra`
+    u0: Float[Array, " b"]  # presence values, increasing within each layer
     spectra: Packed  # (b,) entries of the rendered bands
-    probability: Float[Array, ""]  # a candidate is present when u0q / 2048 < probability (the calibrated value)
+    present: Int[Array, " k"]  # candidates of each layer with u0 < probability
+    probability: Float[Array, ""]  # the calibrated presence threshold p
 
 
 class FenceModel(eqx.Module):
@@ -167,9 +169,14 @@ class SceneModel(eqx.Module):
     # Occluders from far to near: ("fence", 0) or ("leaf", k); painted in this order, the nearest wins.
     occluder_order: tuple[tuple[str, int], ...] = eqx.field(static=True)
 
-    def with_probability(self, p) -> SceneModel:
-        leaves = eqx.tree_at(lambda lv: lv.probability, self.leaves, jnp.asarray(p, jnp.float32))
-        return eqx.tree_at(lambda m: m.leaves, self, leaves)
+    def with_probability(self, p: float) -> SceneModel:
+        """The model with leaf candidates of u0 < p present (p concrete)."""
+        lv = self.leaves
+        u0, off = np.asarray(lv.u0), np.append(np.asarray(lv.offsets), lv.u0.shape[0])
+        present = [int(np.sum(u0[off[k] : off[k + 1]] < p)) for k in range(len(off) - 1)]
+        lv = eqx.tree_at(lambda x: (x.present, x.probability), lv,
+                         (jnp.asarray(present, jnp.int32), jnp.asarray(p, jnp.float32)))
+        return eqx.tree_at(lambda m: m.leaves, self, lv)
 
 
 class Views(NamedTuple):
@@ -210,12 +217,9 @@ def _sample(tex: SurfaceTexture, x, y):
     return top * (1 - ay) + bottom * ay
 
 
-_U0_BITS, _ID_BITS = 11, 20
-
-
 def _leaf_lookup(leaves: LeafLayers, k: int, x, y):
-    """(u, index) (H, W) of the leaf candidate covering layer k at x, y (nearest texel): its quantised
-    presence value u (2 = none) and its entry in `spectra`."""
+    """(present, index) (H, W) of the leaf candidate covering layer k at x, y (nearest texel): whether a present
+    candidate covers it, and its entry in `u0` / `spectra` (meaningful where a candidate covers it)."""
     _, ht, wt = leaves.codes.shape
     fi = jnp.round((x - leaves.origin[k, 0]) / leaves.texel[k])
     fj = jnp.round((y - leaves.origin[k, 1]) / leaves.texel[k])
@@ -223,8 +227,7 @@ def _leaf_lookup(leaves: LeafLayers, k: int, x, y):
     flat = jnp.clip(fj, 0, ht - 1).astype(jnp.int32) * wt + jnp.clip(fi, 0, wt - 1).astype(jnp.int32)
     code = leaves.codes[k].reshape(ht * wt).at[flat].get(mode="promise_in_bounds")
     code = jnp.where(inside, code, -1)
-    u = jnp.where(code >= 0, (code >> _ID_BITS).astype(jnp.float32) * (1.0 / (1 << _U0_BITS)), _NO_LEAF)
-    return u, leaves.offsets[k] + (code & ((1 << _ID_BITS) - 1))
+    return (code >= 0) & (code < leaves.present[k]), leaves.offsets[k] + jnp.maximum(code, 0), code >= 0
 
 
 def _fence_hit(fence: FenceModel, x, y):
@@ -351,10 +354,12 @@ def _occluders(model: SceneModel, c, d, t_bg):
         else:
             lv = model.leaves
             t, front = _plane_t(c, d, 2, lv.depth[k])
-            u, idx = _leaf_lookup(lv, k, c[0] + t * d[..., 0], c[1] + t * d[..., 1])
+            present, idx, covered = _leaf_lookup(lv, k, c[0] + t * d[..., 0], c[1] + t * d[..., 1])
             valid = front & (t < t_bg)
+            # For the calibration only (unused outputs cost nothing once compiled away).
+            u = jnp.where(covered, lv.u0.at[idx].get(mode="promise_in_bounds"), _NO_LEAF)
             min_u = jnp.where(valid & (u < min_u) & (min_u >= 0), u, min_u)
-            occ = valid & (u < lv.probability)
+            occ = valid & present
             leaf = jnp.where(occ, idx, leaf)
             label = _LEAF
         mask = mask | occ
@@ -478,8 +483,7 @@ def _segment_blocked(model: SceneModel, x, c):
         if kind == "fence":
             hit, _ = _fence_hit(model.fence, px, py)
         else:
-            u, _ = _leaf_lookup(model.leaves, k, px, py)
-            hit = u < model.leaves.probability
+            hit, _, _ = _leaf_lookup(model.leaves, k, px, py)
         blocked = blocked | (between & hit)
     return blocked
 
@@ -657,29 +661,26 @@ def build_scene_model(scene: Scene, intrinsics: Intrinsics, T_world_camera: Pose
 
 def _bake_leaves(scene: Scene, R, t, rays, f, bits: int) -> LeafLayers:
     fol = scene.foliage
-    textures, origins, texels, offsets, spectra = [], [], [], [], []
+    textures, origins, texels, offsets, u0s, spectra = [], [], [], [], [], []
     offset = 0
     for k, z in enumerate(fol.depths_m):
         lo, hi = _plane_extent(2, z, R, t, rays, 0.05 + 0.1 * z)
         xs, ys, texel = _grid(lo, hi, z / f / OVERSAMPLE)
         cand = sc.leaf_candidates(fol, scene.seed, k, (xs[0], xs[-1]), (ys[0], ys[-1]))
-        b = len(cand["u0"])
-        if b >= 1 << _ID_BITS:
-            raise SceneError(f"scene '{scene.name}': {b} leaf candidates in layer {k} (at most {1 << _ID_BITS}); "
-                             "use longer leaves or a smaller image / aperture")
-        u0q = np.minimum(np.floor(cand["u0"] * (1 << _U0_BITS)), (1 << _U0_BITS) - 1).astype(np.int64)
-        codes = (u0q << _ID_BITS) | np.arange(b)
+        order = np.argsort(cand["u0"], kind="stable")  # rank -> candidate
         layer = np.full((len(ys), len(xs)), -1, np.int32)
-        # Paint in decreasing code so that each texel ends up with its lowest-code covering candidate.
-        for i in np.argsort(-codes, kind="stable"):
+        # Paint in decreasing rank so that each texel ends up with its lowest-rank (lowest u0) candidate.
+        for rank in range(len(order) - 1, -1, -1):
+            i = order[rank]
             poly = sc.leaf_polygon(cand["center"][i], cand["length"][i], cand["angle"][i], fol.leaf_aspect)
-            sc._raster([poly], xs, ys, value=int(codes[i]), image=layer)
+            sc._raster([poly], xs, ys, value=rank, image=layer)
         textures.append(layer)
         origins.append((xs[0], ys[0]))
         texels.append(texel)
         offsets.append(offset)
-        spectra.append(sc.leaf_spectra(fol, cand, scene)[:, list(scene.channels)])
-        offset += b
+        u0s.append(cand["u0"][order])
+        spectra.append(sc.leaf_spectra(fol, cand, scene)[order][:, list(scene.channels)])
+        offset += len(order)
     ht = max(a.shape[0] for a in textures)
     wt = max(a.shape[1] for a in textures)
     stack = np.full((len(textures), ht, wt), -1, np.int32)
@@ -687,7 +688,9 @@ def _bake_leaves(scene: Scene, R, t, rays, f, bits: int) -> LeafLayers:
         stack[k, : a.shape[0], : a.shape[1]] = a
     return LeafLayers(jnp.asarray(stack), jnp.asarray(np.array(origins), jnp.float32),
                       jnp.asarray(texels, jnp.float32), jnp.asarray(fol.depths_m, jnp.float32),
-                      jnp.asarray(offsets, jnp.int32), _pack(np.concatenate(spectra), bits), jnp.float32(1.0))
+                      jnp.asarray(offsets, jnp.int32), jnp.asarray(np.concatenate(u0s), jnp.float32),
+                      _pack(np.concatenate(spectra), bits), jnp.asarray([len(u) for u in u0s], jnp.int32),
+                      jnp.float32(1.0))
 
 
 def _calibrate(model: SceneModel, scene: Scene, intrinsics: Intrinsics) -> tuple[SceneModel, Calibration]:
@@ -700,15 +703,20 @@ def _calibrate(model: SceneModel, scene: Scene, intrinsics: Intrinsics) -> tuple
     if scene.foliage is None:
         return model, Calibration(1.0, fence_fraction, fence_fraction, n)
     want = scene.foliage.density
-    k = int(round(want * n))
-    if k <= 0 or v[k - 1] < 0:
-        p = 0.0  # the fence alone hides at least the requested fraction
-    elif v[k - 1] >= 1.0:
-        reach = float(np.mean(v < 1.0))
-        raise SceneError(f"scene '{scene.name}': density {want} unreachable, all leaf candidates hide only "
-                         f"{reach:.3f}; use more layers or longer leaves")
+    # Hidden fraction for p just above each distinct min-u value (each is a whole leaf: many pixels share it);
+    # pick the one nearest to the request.
+    vals, counts = np.unique(v[(v >= 0) & (v < 1.0)], return_counts=True)
+    fractions = np.concatenate([[fence_fraction], fence_fraction + np.cumsum(counts) / n])
+    best = int(np.argmin(np.abs(fractions - want)))
+    if best == 0:
+        p = 0.0 if vals.size == 0 else float(0.5 * vals[0])
+    elif best < vals.size:
+        p = float(0.5 * (vals[best - 1] + vals[best]))
     else:
-        p = float(0.5 * (v[k - 1] + v[k])) if k < n else float(min(1.0, v[-1] + 1e-6))
+        p = float(np.nextafter(np.float32(vals[-1]), np.float32(2.0)))
+    if fractions[-1] < want - 0.02:
+        raise SceneError(f"scene '{scene.name}': density {want} unreachable, all leaf candidates hide only "
+                         f"{fractions[-1]:.3f}; use more layers or longer leaves")
     got = float(np.mean(v < p))
     if abs(got - want) > 0.02:
         raise SceneError(f"scene '{scene.name}': density {want} cannot be met (the fence alone hides "
