@@ -429,14 +429,17 @@ def _expose(model: SceneModel, spectra, index, noisy: bool):
 
 
 @eqx.filter_jit
-def render_views(model: SceneModel, T_world_camera: Pose, intrinsics: Intrinsics, indices) -> Views:
-    """Render N views of a scene (jit-compiled, mapped over the poses one at a time to bound memory).
+def render_views(model: SceneModel, T_world_camera: Pose, intrinsics: Intrinsics, indices, *,
+                 batch: int = 1) -> Views:
+    """Render N views of a scene: jit-compiled, vmapped over `batch` poses at a time (`lax.map`), which bounds
+    memory; on a CPU one at a time is fastest.
 
     Args:
         model: the baked scene (`build_scene_model`).
         T_world_camera: Pose batched (N,).
         intrinsics: unbatched intrinsics shared by the views (width, height static).
         indices: (N,) int image numbers that seed the sensor noise of each view.
+        batch: views vmapped together (static).
 
     Returns:
         Views with (N, H, W, ...) arrays.
@@ -449,7 +452,8 @@ def render_views(model: SceneModel, T_world_camera: Pose, intrinsics: Intrinsics
         return Views(_expose(model, out["spectra"], i, True), out["mask"], out["depth"],
                      _expose(model, out["clean"], i, False), out["labels"], out["clean_labels"])
 
-    return jax.lax.map(one, (T_world_camera.rotation, T_world_camera.translation, jnp.asarray(indices)))
+    xs = (T_world_camera.rotation, T_world_camera.translation, jnp.asarray(indices))
+    return jax.lax.map(one, xs, batch_size=None if batch <= 1 else int(batch))
 
 
 @eqx.filter_jit
@@ -882,7 +886,7 @@ def resolve_motion(motion, aperture: float, samples: int) -> Motion:
     """A Motion as given, a reference motion by name (`motion_by_name`), or a motion file (JSON / TOML)."""
     if isinstance(motion, Motion):
         return motion
-    if isinstance(motion, str) and not os.path.splitext(motion)[1]:
+    if isinstance(motion, str) and not Path(motion).is_file() and not os.path.splitext(motion)[1]:
         return motion_by_name(motion, aperture, samples)
     return load_motion_file(motion)
 

@@ -694,7 +694,7 @@ def silhouette_mask(target: Target, xs, ys) -> np.ndarray:
 # ------------------------------------------------------------------------------------------------ leaves
 
 
-def leaf_capacity(foliage: Foliage, fence_fraction: float = 0.0) -> int:
+def leaf_capacity(foliage: Foliage) -> int:
     """Leaf candidates per cell (of side leaf_length_m) per layer, enough to hide 95 % of the target.
 
     Every candidate has a presence value u0; the renderer keeps those with u0 < p and calibrates p to the

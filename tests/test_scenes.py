@@ -378,3 +378,13 @@ def test_thermal_target_is_warm_and_rgbn_leaves_are_bright_in_nir():
     leaf = truth.labels[0] == LABELS["leaf"]
     assert rec.images.shape[-1] == 4
     assert img[leaf, 3].mean() > 2 * img[leaf, 1].mean()  # NIR >> green for vegetation
+
+
+def test_vmapped_batches_render_the_same_views(fence_foliage):
+    rec, truth = fence_foliage
+    intr = pinhole_from_fov(FOV, W, H)
+    poses = rec.poses()[:4]
+    views = render_views(truth.model, poses, intr, jnp.arange(4), batch=2)
+    np.testing.assert_array_equal(np.asarray(views.image), rec.images[:4])
+    np.testing.assert_array_equal(np.asarray(views.mask), truth.masks[:4])
+    np.testing.assert_array_equal(np.asarray(views.clean), truth.clean[:4])
