@@ -1,7 +1,14 @@
-"""`peeropt demo`: an end-to-end run on an embedded default scene, written to a new directory with a report."""
+"""`peeropt demo`: the main job end to end on an embedded default, written to a new directory with a report.
+
+Steps: build the default scene (a car behind a fence and plants), work out the robot's reach, plan an optimised
+peering motion and compare it with the reference motions (rotation, horizontal and diagonal shifts, each at the
+largest aperture the reach allows) at equal samples, simulate each motion's recording, integrate it focused on
+the target, autofocus the horizontal recording, and write report.md with the images and numbers.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -10,99 +17,145 @@ import numpy as np
 
 from ._io import atomic_dir, write_image
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "DEMO_DEFAULTS"]
+
+DEMO_DEFAULTS = {
+    "scene": "fence_foliage",  # a configs/scenes name (embedded copy under peeropt/assets/scenes if absent)
+    "fence_orientation": "grid",  # vertical + horizontal bars: a horizontal motion leaves the horizontal ones
+    "robot": "anymal_like",
+    "samples": 30,
+    "size": (256, 192),
+}
 
 
-def _png(image, weight=None, lo=0.0, hi=1.0):
-    img = np.clip((np.asarray(image, np.float32) - lo) / (hi - lo), 0, 1)
-    if weight is not None:
-        img = np.where((np.asarray(weight) > 0)[..., None] if img.ndim == 3 else np.asarray(weight) > 0, img, 0)
-    return np.round(img * 255).astype(np.uint8)
+def _asset(kind: str, name: str) -> Path:
+    """A config from the checkout's configs/ (or the copy packaged under peeropt/assets/)."""
+    here = Path(__file__).resolve().parent
+    for base in (here.parent / "configs" / kind, here / "assets" / kind):
+        p = base / f"{name}.toml"
+        if p.is_file():
+            return p
+    raise FileNotFoundError(f"no {kind} config '{name}' in configs/{kind} or peeropt/assets/{kind}")
 
 
-def run_demo(out: Path, *, force: bool = False) -> int:
-    """Build a textured plane behind a bar occluder, record it from shifted cameras, integrate, report."""
-    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+def _png(img):
+    return np.round(np.clip(np.asarray(img, np.float32), 0, 1) * 255).astype(np.uint8)
 
-    from ._integrate import focal_stack, integrate
+
+def run_demo(out: Path, *, force: bool = False, samples: int | None = None, size=None) -> int:
+    from tqdm import tqdm
+
+    from ._autofocus import autofocus
+    from ._compare import compare_motions
+    from ._plan import plan_figure
     from ._recordings import save_recording
-    from ._surfaces import Plane
-    from ._synthetic import bars_occluder, pattern_texture, plane_recording, render_plane
+    from ._scenes import load_scene
+    from ._surfaces import surface_to_dict
 
     out = Path(out)
-    steps = []
+    cfg = dict(DEMO_DEFAULTS)
+    n = int(samples or cfg["samples"])
+    size = tuple(size or cfg["size"])
     t_start = time.perf_counter()
-    target, occluder_z = 6.0, 2.0
-    texture = pattern_texture
-    occ = (occluder_z, bars_occluder(width=0.05, spacing=0.12, angle_deg=70.0), 0.1)
-    rec, occluded = plane_recording(width=320, height=240, samples=25, aperture=0.3, distance=target,
-                                    texture=texture, occluder=occ, dtype=np.uint8)
-    centre = len(rec) // 2
-    clean, _ = render_plane(rec.rotation[centre], rec.translation[centre], float(rec.fx[0]), rec.width, rec.height,
-                            target, texture)
-    steps.append(("simulate", time.perf_counter() - t_start))
+    steps = tqdm(total=4, desc="demo", unit="step")
+    scene = load_scene(_asset("scenes", cfg["scene"]))
+    if scene.fence is not None:
+        scene = scene.replace(fence=dataclasses.replace(scene.fence, orientation=cfg["fence_orientation"],
+                                                        bar_width_m=0.012))
+    robot = str(_asset("robots", cfg["robot"]))
+    steps.set_postfix_str("reach + plan + render")
+    p, results, timings = compare_motions(scene, robot, samples=n, size=size)
+    steps.update()
+    steps.set_postfix_str("autofocus")
+    horiz = results["horizontal"]
+    t0 = time.perf_counter()
+    af = autofocus(horiz.recording, surface="plane")
+    timings["autofocus"] = time.perf_counter() - t0
+    steps.update()
+    truth_d = float(horiz.truth.target_distance)
+    f = float(horiz.recording.fx[0])
+    dof = 1.0 / (f * float(af.aperture)) if getattr(af, "aperture", None) else float("nan")
+    steps.set_postfix_str("report")
     with atomic_dir(out, force=force) as tmp:
-        save_recording(rec, tmp / "recording")
-        t0 = time.perf_counter()
-        focused = integrate(rec, Plane.at_distance(target))
-        img = np.asarray(focused.image[..., 0]) / 255.0
-        steps.append(("integrate on the target", time.perf_counter() - t0))
-        at_occ = integrate(rec, Plane.at_distance(occluder_z))
-        t0 = time.perf_counter()
-        dists = 1.0 / np.linspace(1.0 / 1.5, 1.0 / 12.0, 8)
-        stack = focal_stack(rec, dists.tolist())
-        np.asarray(stack.image)
-        steps.append(("focal stack of 8 layers", time.perf_counter() - t0))
-        covered = np.asarray(focused.weight) == len(rec)
-        single = rec.images[centre, ..., 0] / 255.0
-        metrics = {}
-        for name, im in (("centre image", single), ("integral on the target", img),
-                         ("integral on the occluder", np.asarray(at_occ.image[..., 0]) / 255.0)):
-            metrics[name] = {
-                "ssim": float(structural_similarity(clean * covered, im * covered, data_range=1.0)),
-                "psnr_db": float(peak_signal_noise_ratio(clean[covered], im[covered], data_range=1.0)),
-            }
-        write_image(tmp / "centre.png", _png(single))
-        write_image(tmp / "integral_target.png", _png(img, focused.weight))
-        write_image(tmp / "integral_occluder.png", _png(np.asarray(at_occ.image[..., 0]) / 255.0, at_occ.weight))
-        write_image(tmp / "clean_reference.png", _png(clean))
-        strip = np.concatenate([_png(np.asarray(stack.image[k, ..., 0]) / 255.0, stack.weight[k])
-                                for k in range(0, 8, 2)], axis=1)
-        write_image(tmp / "focal_stack.png", strip)
+        save_recording(horiz.recording, tmp / "recording_horizontal")
+        rec = horiz.recording
+        centre = rec.images[len(rec) // 2].astype(np.float32).mean(-1) / rec.value_max
+        ref = np.asarray(horiz.truth.reference, np.float32).mean(-1) / rec.value_max
+        write_image(tmp / "centre.png", _png(centre))
+        write_image(tmp / "reference.png", _png(ref))
+        files = {}
+        for name, r in results.items():
+            fname = "integral_" + name.replace(" ", "_") + ".png"
+            write_image(tmp / fname, _png(np.where(r.weight > 0, r.integral, 0)))
+            files[name] = fname
+        plan_figure(p, tmp / "plan.png")
+        rows = {k: {"aperture_m": r.aperture_m, "seen_fraction": r.seen_fraction,
+                    "mean_visibility": r.mean_visibility, "ssim": r.ssim, "psnr_db": r.psnr_db}
+                for k, r in results.items()}
+        best_ref = max(("rotation", "horizontal", "diagonal"), key=lambda k: rows[k]["seen_fraction"])
         summary = {
-            "scene": {"target_distance_m": target, "occluder_distance_m": occluder_z, "images": len(rec),
-                      "aperture_m": 0.3, "size": [rec.width, rec.height],
-                      "occluded_fraction_centre": float(occluded[centre].mean())},
-            "metrics_vs_clean_reference": metrics,
-            "seconds": {k: round(v, 3) for k, v in steps},
+            "scene": scene.name, "robot": cfg["robot"], "samples": n, "size": list(size),
+            "target_distance_m": truth_d,
+            "density_centre_view": float(horiz.truth.calibration.density),
+            "motions": rows,
+            "best_reference": best_ref,
+            "plan": {"duration_s": float(p.duration), "predicted": {k: float(v) for k, v in p.predicted.items()},
+                     "all_poses_reachable": bool(np.all(p.feasible))},
+            "autofocus": {"distance_m": float(af.distance), "true_distance_m": truth_d,
+                          "inverse_depth_error_px": abs(1 / float(af.distance) - 1 / truth_d) / dof
+                          if dof == dof else None,
+                          "evaluations": int(af.evaluations), "surface": surface_to_dict(af.surface),
+                          "reason": af.reason},
+            "seconds": {k: round(v, 2) for k, v in timings.items()},
         }
+        summary["seconds"]["total"] = round(time.perf_counter() - t_start, 2)
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
-        rows = "\n".join(f"| {k} | {v['ssim']:.3f} | {v['psnr_db']:.1f} |" for k, v in metrics.items())
-        timing = "\n".join(f"| {k} | {v:.2f} |" for k, v in steps)
+        def ap(v):
+            return "" if v["aperture_m"] is None else f"{100 * v['aperture_m']:.1f}"
+
+        table = "\n".join(
+            f"| {k} | {ap(v)} | {100 * v['seen_fraction']:.1f} | {v['mean_visibility']:.3f} | {v['ssim']:.3f} | "
+            f"{v['psnr_db']:.1f} |" for k, v in rows.items())
+        pics = " | ".join(f"![{k}]({files[k]})" for k in rows)
+        heads = " | ".join(rows)
+        timing = "\n".join(f"| {k} | {v:.1f} |" for k, v in summary["seconds"].items())
+        a = summary["autofocus"]
+        err = "" if a["inverse_depth_error_px"] is None else f" ({a['inverse_depth_error_px']:.2f} px of disparity)"
         (tmp / "report.md").write_text(f"""# peeropt demo
 
-A textured plane at {target} m behind bars at {occluder_z} m ({occluded[centre].mean() * 100:.0f}% of the centre
-view hidden), seen by {len(rec)} cameras on a 0.3 m horizontal line. The recording is in `recording/`
-(peeropt's manifest format; `peeropt integrate recording --distance {target} --out x.png` reproduces the
-integral).
+Scene `{scene.name}`: a target at {truth_d:g} m behind a fence and plants ({100 * summary['density_centre_view']:.0f}%
+of the target hidden in the centre view). Robot `{cfg['robot']}` standing still; every motion uses {n} views inside
+its reach. The horizontal recording is in `recording_horizontal/` (peeropt's manifest format).
 
-| centre image | integral on the target | integral on the occluder | clean reference |
-|---|---|---|---|
-| ![](centre.png) | ![](integral_target.png) | ![](integral_occluder.png) | ![](clean_reference.png) |
+| centre view | clean reference |
+|---|---|
+| ![centre](centre.png) | ![reference](reference.png) |
 
-Against the clean reference (pixels all views cover):
+Integrals focused on the target:
 
-| image | SSIM | PSNR (dB) |
-|---|---|---|
-{rows}
+| {heads} |
+|{'---|' * len(rows)}
+| {pics} |
 
-Focal stack, near to far (every second of 8 layers): ![](focal_stack.png)
+| motion | aperture (cm) | target seen by >= 1 view (%) | mean visibility | SSIM | PSNR (dB) |
+|---|---|---|---|---|---|
+{table}
 
-| step | seconds (including compilation) |
+The optimised plan (left: its path in the camera's motion plane over the reference motions):
+
+![plan](plan.png)
+
+Autofocus of the horizontal recording: {a['distance_m']:.3f} m (truth {truth_d:g} m){err}, {a['evaluations']}
+integrator evaluations. {a['reason']}
+
+| step | seconds |
 |---|---|
 {timing}
 """)
+    steps.update(2)
+    steps.close()
     print(f"demo written to {out}/report.md")
-    for k, v in metrics.items():
-        print(f"  {k:26s} SSIM {v['ssim']:.3f}  PSNR {v['psnr_db']:.1f} dB")
+    for k, v in rows.items():
+        print(f"  {k:15s} seen {100 * v['seen_fraction']:5.1f}%  SSIM {v['ssim']:.3f}  PSNR {v['psnr_db']:.1f} dB")
+    print(f"  autofocus {a['distance_m']:.3f} m (truth {truth_d:g} m); total {summary['seconds']['total']:.0f} s")
     return 0
