@@ -11,6 +11,7 @@ the (H, W, C) accumulator.
 
 from __future__ import annotations
 
+import functools
 import weakref
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -350,10 +351,33 @@ def _device_arrays(recording: Recording):
     recording lives: (source, packed channels or 0, cameras). uint8 images are kept packed only."""
     got = _DEVICE_CACHE.get(recording)
     if got is None:
-        src, packed = jax.jit(_source)(jnp.asarray(recording.images))
+        images = recording.images
+        if images.dtype == np.uint8 and images.shape[-1] <= 4:
+            src, packed = _pack_to_device(images), images.shape[-1]
+        else:
+            src, packed = _source(jnp.asarray(images))
         got = (src, int(packed), recording.cameras())
         _DEVICE_CACHE[recording] = got
     return got
+
+
+def _pack_to_device(images: np.ndarray, block: int = 4):
+    """`_kernels.pack_pixels` of host images, packed and sent a few images at a time into a device array
+    updated in place, so that the only full-size allocation is the packed copy itself."""
+    n, h, w, c = images.shape
+    out = jnp.zeros((n, h * w), jnp.int32)
+    for s in range(0, n, block):
+        x = images[s:s + block].reshape(-1, h * w, c)
+        acc = x[..., 0].astype(np.uint32)
+        for k in range(1, c):
+            acc |= x[..., k].astype(np.uint32) << (8 * k)
+        out = _put_rows(out, jnp.asarray(acc.view(np.int32)), s)
+    return out
+
+
+@functools.partial(jax.jit, donate_argnums=0)
+def _put_rows(out, rows, start):
+    return jax.lax.dynamic_update_slice(out, rows, (start, 0))
 
 
 def default_view(recording: Recording) -> Camera:

@@ -85,6 +85,12 @@ def _blend(a, b, c, d, fu, fv):
     return top + fv * (bottom - top)
 
 
+def _pairs(flat, start):
+    """flat[start], flat[start + 1] for every element of `start`: shape start.shape + (2,)."""
+    dims = lax.GatherDimensionNumbers(offset_dims=(start.ndim,), collapsed_slice_dims=(), start_index_map=(0,))
+    return lax.gather(flat, start[..., None], dims, slice_sizes=(2,), mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+
+
 def _taps(src, packed_channels, u, v, inside, width, height, alpha, dtype):
     """Bilinear taps of one image at (u, v) (arrays of one shape); zero where not `inside`.
 
@@ -101,7 +107,9 @@ def _taps(src, packed_channels, u, v, inside, width, height, alpha, dtype):
     i00 = v0.astype(jnp.int32) * width + u0.astype(jnp.int32)
     idx = (i00, i00 + 1, i00 + width, i00 + width + 1)
     if packed_channels:
-        g = [src[i] for i in idx]
+        # Two gathers of horizontal pixel pairs (in bounds: u0 <= W - 2, v0 <= H - 2), not four of pixels.
+        top, bottom = (_pairs(src, i) for i in (i00, i00 + width))
+        g = [top[..., 0], top[..., 1], bottom[..., 0], bottom[..., 1]]
         chans = [[(lax.shift_right_logical(t, jnp.int32(8 * k)) & 255).astype(dtype) for t in g]
                  for k in range(packed_channels)]
     else:
