@@ -13,6 +13,8 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from skimage.metrics import structural_similarity
 
 from peeropt._cameras import Camera, Pose, pinhole_from_fov
@@ -388,3 +390,19 @@ def test_vmapped_batches_render_the_same_views(fence_foliage):
     np.testing.assert_array_equal(np.asarray(views.image), rec.images[:4])
     np.testing.assert_array_equal(np.asarray(views.mask), truth.masks[:4])
     np.testing.assert_array_equal(np.asarray(views.clean), truth.clean[:4])
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-0.2, 0.2)), min_size=1, max_size=12),
+       st.sampled_from([".json", ".toml"]))
+def test_motion_file_offsets_round_trip(tmp_path_factory, offsets, suffix):
+    import tomli_w
+
+    path = tmp_path_factory.mktemp("motion") / f"m{suffix}"
+    doc = {"offsets_m": [list(o) for o in offsets]}
+    path.write_text(json.dumps(doc) if suffix == ".json" else tomli_w.dumps(doc))
+    m = load_motion_file(path)
+    assert m.samples == len(offsets)
+    np.testing.assert_allclose(np.asarray(m.T_start_camera.translation), np.array(offsets), atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(m.T_start_camera.rotation), np.broadcast_to(np.eye(3), (len(offsets),
+                                                                                                      3, 3)))
