@@ -92,7 +92,8 @@ def main(argv=None) -> None:
     p.add_argument("--n", type=int, default=300)
     p.add_argument("--size", type=int, default=1080)
     p.add_argument("--repeat", type=int, default=20)
-    p.add_argument("--chunks", type=int, nargs="+", default=[10, 30, 50])
+    p.add_argument("--chunks", type=int, nargs="+", default=[10])
+    p.add_argument("--blocks", type=int, nargs="+", default=[256, 512, 1024])
     p.add_argument("--layers", type=int, default=10)
     p.add_argument("--no-torch", action="store_true")
     args = p.parse_args(argv)
@@ -110,27 +111,37 @@ def main(argv=None) -> None:
 
     rows = []
     stats0 = dev.memory_stats() or {}
-    for chunk in args.chunks:
-        fn = lambda chunk=chunk: po.integrate(rec, plane, view, chunk=chunk).image.block_until_ready()
+
+    def add(name, fn, repeat=args.repeat):
         t0 = time.perf_counter()
         fn()
         first = time.perf_counter() - t0
-        t = timed(fn, args.repeat, jsync)
-        rows.append((f"peeropt.integrate chunk={chunk}", t, first))
-    best_chunk = min(zip(args.chunks, [r[1] for r in rows]), key=lambda a: a[1])[0]
+        rows.append((name, timed(fn, repeat, jsync), first))
+
+    auto = po._integrate.choose_method(rec, plane, rec.camera(view))
+    add("peeropt.integrate (auto: pallas kernel)", lambda: po.integrate(rec, plane, view).image.block_until_ready())
     stats1 = dev.memory_stats() or {}
+    # The kernel alone at other block sizes (same maps, no host-side checks).
+    from peeropt import _kernels, _pallas
+    src, packed, cams = po._integrate._device_arrays(rec)
+    vcam = rec.camera(view)
+    nv, dv = po._integrate._view_plane(plane, vcam, jnp.float32)
+    maps = _kernels.plane_maps(cams, vcam, nv, dv, jnp.float32)
+    hit = jnp.ones((s, s), bool)
+    for block in args.blocks if jax.default_backend() == "gpu" else []:
+        add(f"pallas kernel alone, block={block}", lambda block=block: jax.block_until_ready(_pallas.plane_sums(
+            src, maps, hit, channels=3, width=s, height=s, view_width=s, view_height=s, block=block)))
+    for chunk in args.chunks:
+        add(f"peeropt.integrate method=plane (XLA) chunk={chunk}",
+            lambda chunk=chunk: po.integrate(rec, plane, view, chunk=chunk, method="plane").image.block_until_ready())
     dists = list(np.linspace(10.0, 40.0, args.layers))
-    fs = lambda: po.focal_stack(rec, dists, view, chunk=best_chunk).image.block_until_ready()
-    t0 = time.perf_counter()
-    fs()
-    first = time.perf_counter() - t0
-    t_fs = timed(fs, max(3, args.repeat // 4), jsync)
+    add(f"focal_stack {args.layers} layers (auto: pallas)",
+        lambda: po.focal_stack(rec, dists, view).image.block_until_ready(), max(3, args.repeat // 2))
+    add(f"focal_stack {args.layers} layers method=plane (XLA) chunk=10",
+        lambda: po.focal_stack(rec, dists, view, chunk=10, method="plane").image.block_until_ready(), 3)
     curved = po.HalfSphere.create(distance, sx=60.0, sy=60.0, sz=5.0)
-    fc = lambda: po.integrate(rec, curved, view, chunk=best_chunk).image.block_until_ready()
-    t0 = time.perf_counter()
-    fc()
-    first_c = time.perf_counter() - t0
-    t_c = timed(fc, args.repeat, jsync)
+    add("integrate HalfSphere (points, XLA) chunk=10",
+        lambda: po.integrate(rec, curved, view, chunk=10).image.block_until_ready())
 
     t_torch = float("nan")
     diff = float("nan")
@@ -140,17 +151,21 @@ def main(argv=None) -> None:
         t_torch = timed(run, args.repeat, tsync)
         acc, cnt = run()
         ref = (acc / cnt.clamp(min=1)).permute(1, 2, 0).cpu().numpy()
-        out = po.integrate(rec, plane, view, chunk=best_chunk)
+        out = po.integrate(rec, plane, view)
         full = (np.asarray(out.weight) == n) & (cnt.cpu().numpy() == n)
         diff = float(np.abs(np.asarray(out.image) - ref)[full].max())
+    xla = po.integrate(rec, plane, view, chunk=10, method="plane")
+    auto_out = po.integrate(rec, plane, view)
+    same = np.asarray(xla.weight) == np.asarray(auto_out.weight)
+    print(f"pallas vs XLA plane path: same weight on {same.mean():.4%} of pixels, max |diff| there "
+          f"{float(np.abs(np.asarray(xla.image) - np.asarray(auto_out.image))[same].max()):.4f} grey levels")
 
     # The card's copy bandwidth: read and write the images once (device to device).
-    x = jax.device_put(images)
-    copy = jax.jit(lambda a: a ^ jnp.uint8(1))
+    x = src  # the packed images (int32): a read and a write of 1.4 GB
+    copy = jax.jit(lambda a: a ^ jnp.int32(1))
     t_copy = timed(lambda: copy(x).block_until_ready(), args.repeat, jsync)
-    bw_copy = 2 * nbytes / t_copy
-    x = None
-    print(f"copy of {nbytes / 1e9:.2f} GB: {t_copy * 1e3:.3f} ms = {bw_copy / 1e12:.2f} TB/s (read + write)")
+    bw_copy = 2 * x.nbytes / t_copy
+    print(f"copy of {x.nbytes / 1e9:.2f} GB: {t_copy * 1e3:.3f} ms = {bw_copy / 1e12:.2f} TB/s (read + write)")
 
     print(f"\n{n} x {s}x{s} RGB uint8 on {dev.device_kind}; bytes that must move: the images once, "
           f"{nbytes / 1e9:.3f} GB (uint8), {n * s * s * 4 / 1e9:.3f} GB as packed int32")
@@ -158,13 +173,13 @@ def main(argv=None) -> None:
           "| compile+first (s) |")
     print("|---|---|---|---|---|---|")
     packed_bytes = n * s * s * 4
-    for name, t, first in rows + [(f"focal_stack {args.layers} layers chunk={best_chunk}", t_fs, first),
-                                  (f"integrate HalfSphere chunk={best_chunk}", t_c, first_c)]:
+    for name, t, first in rows:
         per = packed_bytes / t * (args.layers if name.startswith("focal") else 1)
         print(f"| {name} | {t * 1e3:.3f} | {t_torch / t:.2f}x | {per / 1e12:.2f} TB/s | {per / bw_copy:.0%} "
               f"| {first:.1f} |")
     print(f"| torch grid_sample chunks of 30 | {t_torch * 1e3:.3f} | 1.00x | | | |")
-    print(f"\nmax |peeropt - torch| on fully covered pixels: {diff:.4f} grey levels")
+    print(f"\nauto method chosen by integrate: {auto} -> pallas on a GPU; max |peeropt - torch| on fully covered "
+          f"pixels: {diff:.4f} grey levels")
     peak = stats1.get("peak_bytes_in_use")
     if peak:
         print(f"device memory: peak {peak / 1e9:.2f} GB in use after the integrals (before: "

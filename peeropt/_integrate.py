@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Shaped
 
-from . import _kernels
+from . import _kernels, _pallas
 from ._cameras import MIN_DEPTH, Camera, Intrinsics, Pose
 from ._errors import MaskError, SurfaceError
 from ._masks import check_masks
@@ -62,9 +62,9 @@ def surface_points(surface: Surface, view: Camera) -> tuple[Float[Array, "h w 3"
     if surface.frame == "view":
         t, hit = surface.intersect(jnp.zeros(3, dirs_view.dtype), dirs_view)
         points_view = dirs_view * t[..., None]
-        points_world = points_view @ R.T + c
+        points_world = _kernels._mm(points_view, R.T) + c
     else:
-        dirs_world = dirs_view @ R.T
+        dirs_world = _kernels._mm(dirs_view, R.T)
         t, hit = surface.intersect(c, dirs_world)
         points_world = c + dirs_world * t[..., None]
     return points_world, hit
@@ -72,7 +72,7 @@ def surface_points(surface: Surface, view: Camera) -> tuple[Float[Array, "h w 3"
 
 def _sample_one(image_flat, width, height, fx, fy, cx, cy, R, t, alpha_flat, points, valid):
     """Bilinear samples of one image at the projections of `points` (P, 3): (value (P, C), weight (P,))."""
-    p_cam = (points - t) @ R  # X_camera = R_world_camera^T (X_world - t_world_camera)
+    p_cam = _kernels._mm(points - t, R)  # X_camera = R_world_camera^T (X_world - t_world_camera)
     z = p_cam[:, 2]
     front = z > MIN_DEPTH
     # Double where: keep u, v (and their gradients) finite for points behind the camera.
@@ -94,7 +94,7 @@ def _sample_one(image_flat, width, height, fx, fy, cx, cy, R, t, alpha_flat, poi
         w = w * jnp.take(alpha_flat, idx, axis=0)
     w = w * m
     g = jnp.take(image_flat, idx, axis=0).astype(w.dtype)  # (4, P, C)
-    value = jnp.einsum("kp,kpc->pc", w, g)
+    value = jnp.einsum("kp,kpc->pc", w, g, precision=jax.lax.Precision.HIGHEST)
     # Without masks a view's weight is exactly 1 (the bilinear weights sum to 1 only up to rounding).
     return value, (m if alpha_flat is None else jnp.sum(w, axis=0))
 
@@ -143,7 +143,7 @@ def _normalise(acc, wsum):
     return jnp.where(covered[..., None], image, 0.0), jnp.where(covered, wsum, 0.0)
 
 
-METHODS = ("auto", "shift", "plane", "points", "reference")
+METHODS = ("auto", "shift", "plane", "points", "reference", "pallas")
 
 
 def _view_points(surface: Surface, view: Camera, dtype):
@@ -153,7 +153,7 @@ def _view_points(surface: Surface, view: Camera, dtype):
         t, hit = surface.intersect(jnp.zeros(3, dtype), dirs_view)
     else:
         R, c = view.T_world_camera.rotation.astype(dtype), view.T_world_camera.translation.astype(dtype)
-        t, hit = surface.intersect(c, dirs_view @ R.T)
+        t, hit = surface.intersect(c, _kernels._mm(dirs_view, R.T))
     return dirs_view * t[..., None], hit
 
 
@@ -164,7 +164,7 @@ def _view_plane(plane: Plane, view: Camera, dtype):
         return n, d
     # n . X_world = d with X_world = R_v X_view + c_v.
     R, c = view.T_world_camera.rotation.astype(dtype), view.T_world_camera.translation.astype(dtype)
-    return n @ R, d - jnp.dot(n, c)
+    return _kernels._mm(n[None, :], R)[0], d - jnp.sum(n * c)
 
 
 def _integrate_one(src, packed_channels, width, height, cameras, view, surface, alpha, chunk, method, dtype):
@@ -174,6 +174,12 @@ def _integrate_one(src, packed_channels, width, height, cameras, view, surface, 
         n, d = _view_plane(surface, view, dtype)
         maps = _kernels.plane_maps(cameras, view, n, d, dtype)
         return _kernels.accumulate_shift(src, packed_channels, maps, hit, width, height, alpha, dtype)
+    if method == "pallas":
+        _, hit = _view_points(surface, view, dtype)
+        n, d = _view_plane(surface, view, dtype)
+        maps = _kernels.plane_maps(cameras, view, n, d, dtype)
+        return _pallas.plane_sums(src, maps, hit, channels=packed_channels, width=width, height=height,
+                                  view_width=hit.shape[1], view_height=hit.shape[0])
     if method == "plane":
         _, hit = _view_points(surface, view, dtype)
         n, d = _view_plane(surface, view, dtype)
@@ -205,7 +211,7 @@ def _resolve_method(method: str, surface: Surface) -> str:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if method == "auto":
         return "plane" if isinstance(surface, Plane) else "points"
-    if method in ("plane", "shift") and not isinstance(surface, Plane):
+    if method in ("plane", "shift", "pallas") and not isinstance(surface, Plane):
         raise SurfaceError(f"method '{method}' needs a Plane, got {type(surface).__name__}")
     return method
 
@@ -234,6 +240,7 @@ def choose_method(recording_or_cameras, surface: Surface, view: Camera, method: 
     return "shift"
 
 
+@jax.default_matmul_precision("highest")
 @eqx.filter_jit
 def _integrate_core(src, packed_channels: int, width: int, height: int, cameras: Camera, view: Camera,
                     surface: Surface, alpha, chunk: int, method: str) -> Integral:
@@ -243,8 +250,8 @@ def _integrate_core(src, packed_channels: int, width: int, height: int, cameras:
     run = lambda s: _integrate_one(src, packed_channels, width, height, cameras, view, s, a, chunk, method, dtype)
     if batch is None:
         sums, wsum = run(surface)
-    elif method == "shift":
-        # One pass per layer: a vmap would turn the per-image offsets into scatters.
+    elif method in ("shift", "pallas"):
+        # One pass per layer: a vmap would turn the shift path's per-image offsets into scatters.
         outs = [run(jax.tree.map(lambda x, k=k: x[k], surface)) for k in range(batch)]
         sums = tuple(jnp.stack([o[0][c] for o in outs]) for c in range(len(outs[0][0])))
         wsum = jnp.stack([o[1] for o in outs])
@@ -263,6 +270,7 @@ def _source(images):
     return images.reshape(n, h * w, c), 0
 
 
+@jax.default_matmul_precision("highest")
 @eqx.filter_jit
 def _integrate_reference(images, cameras, view, surface, alpha, chunk: int) -> Integral:
     batch = _surface_batch(surface)
@@ -296,10 +304,12 @@ def integrate_arrays(
         alpha: optional (N, H, W) alpha in [0, 1].
         chunk: images sampled per loop step (static).
         method: "auto" (the plane path for a Plane, else the points path; `integrate` also detects pure
-            translations on the host and then takes "shift"), "shift" (valid only when every image is a pure
+            translations on the host and then takes "shift", and on a GPU takes "pallas" for concrete planar
+            integrals of uint8 images without masks), "pallas" (a Triton kernel for planes on a GPU; forward
+            only, no gradients), "shift" (valid only when every image is a pure
             translation of the view: gather-free slices), "plane" (one homography per image),
             "points" (per-pixel surface points projected into every image) or "reference" (the original
-            formulation, kept as the oracle for the others). All give the same integral and all are
+            formulation, kept as the oracle for the others). All give the same integral; all but "pallas" are
             differentiable in the poses, intrinsics and surface parameters.
 
     Returns:
@@ -453,7 +463,8 @@ def integrate(
         chunk: images per loop step (default: 1 on the CPU, 10 on accelerators).
         method: which sampler runs (see `integrate_arrays`; `choose_method` tells which "auto" picks): "shift"
             when the plane makes every image a pure translation of the view, else "plane" for a Plane and
-            "points" for curved surfaces. Every method is differentiable.
+            "points" for curved surfaces; on a GPU, concrete planar integrals of uint8 images without masks run
+            the forward-only "pallas" kernel. Traced (differentiated) calls always run a differentiable path.
 
     Returns:
         Integral(image (Hv, Wv, C) float32 in the images' units, weight (Hv, Wv)).
@@ -471,6 +482,9 @@ def integrate(
         return integrate_arrays(jnp.asarray(recording.images), recording.cameras(), cam_view, surface, a,
                                 chunk=chunk, method=m)
     src, packed, cameras = _device_arrays(recording)
+    if method == "auto" and m in ("plane", "shift") and _pallas.available(src, packed, a) and is_concrete(
+            (surface, cam_view, a)):
+        m = "pallas"
     return _integrate_core(src, packed, recording.width, recording.height, cameras, cam_view, surface, a, chunk, m)
 
 

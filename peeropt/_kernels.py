@@ -40,6 +40,12 @@ def pack_pixels(images):
     return lax.bitcast_convert_type(packed, jnp.int32).reshape(n, h * w)
 
 
+def _mm(a, b):
+    # Full float32 products: accelerators default to reduced-precision (TF32) matmuls, which would move
+    # samples by a good fraction of a pixel.
+    return jnp.matmul(a, b, precision=lax.Precision.HIGHEST)
+
+
 def _camera_matrices(cameras: Camera, dtype):
     intr = cameras.intrinsics
     n = cameras.T_world_camera.translation.shape[0]
@@ -56,8 +62,8 @@ def point_maps(cameras: Camera, view: Camera, dtype):
     cv = view.T_world_camera.translation.astype(dtype)
     # X_i = R_i^T (R_v X_view + c_v - c_i)
     Rt = jnp.swapaxes(R, -1, -2)
-    M = jnp.concatenate([Rt @ Rv, (Rt @ (cv - t)[..., None])], axis=-1)
-    return K @ M
+    M = jnp.concatenate([_mm(Rt, Rv), _mm(Rt, (cv - t)[..., None])], axis=-1)
+    return _mm(K, M)
 
 
 def plane_maps(cameras: Camera, view: Camera, normal_view, offset_view, dtype):
@@ -73,9 +79,9 @@ def plane_maps(cameras: Camera, view: Camera, normal_view, offset_view, dtype):
     d = jnp.asarray(offset_view, dtype)
     # On the plane X = t r with n . X = d, so (X, 1) = [I; n^T / d] X and X = t K_v^-1 (u, v, 1).
     lift = jnp.concatenate([jnp.eye(3, dtype=dtype), (n / d)[None, :]], axis=0)  # (4, 3)
-    H = A @ lift @ Kv_inv  # (N, 3, 3); depth_i = t * (H[2] . p)
+    H = _mm(_mm(A, lift), Kv_inv)  # (N, 3, 3); depth_i = t * (H[2] . p)
     # depth_i > MIN_DEPTH  <=>  H[2] . p > MIN_DEPTH / t = MIN_DEPTH (n . K_v^-1 p) / d, linear in p.
-    front = H[:, 2, :] - MIN_DEPTH * (n / d) @ Kv_inv
+    front = H[:, 2, :] - MIN_DEPTH * _mm((n / d)[None, :], Kv_inv)[0]
     return jnp.concatenate([H, front[:, None, :]], axis=1)
 
 

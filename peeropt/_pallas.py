@@ -1,0 +1,84 @@
+"""A Pallas (Triton) kernel for the planar integral on a GPU: one program per block of output pixels loops over
+all images, keeping the sums in registers, so each image is read once per block from cache and the output is
+written once. Forward only (no gradients): `integrate` takes it only for concrete inputs, and every traced or
+differentiated call runs the XLA samplers of `_kernels`.
+
+Same arithmetic as `_kernels.accumulate` with plane maps: homography per image, the front test, the hull of
+pixel centres, bilinear taps of packed uint8 pixels (docs/conventions.md).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+from jax.experimental import pallas as pl
+from jax.experimental.pallas import triton as plt
+
+__all__ = ["available", "plane_sums"]
+
+
+def available(src, packed_channels: int, alpha) -> bool:
+    """Whether the kernel applies: a GPU, packed uint8 pixels, no masks."""
+    return jax.default_backend() == "gpu" and packed_channels > 0 and alpha is None and src.ndim == 2
+
+
+@functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "block",
+                                             "interpret"))
+def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_width: int, view_height: int,
+               block: int = 512, interpret: bool = False):
+    """(tuple of C sums, weight sum), each (Hv, Wv), of packed images `src` (N, H * W) under plane `maps`
+    (N, 4, 3) for the view pixels where `hit` (Hv, Wv) is true."""
+    n = src.shape[0]
+    npix = view_width * view_height
+    grid = (pl.cdiv(npix, block),)
+    flat = src.reshape(-1)
+    maps_flat = maps.reshape(-1).astype(jnp.float32)
+    hit_flat = hit.reshape(-1).astype(jnp.int32)
+
+    def kernel(src_ref, maps_ref, hit_ref, *out_refs):
+        p = pl.program_id(0) * block + jnp.arange(block, dtype=jnp.int32)
+        live = p < npix
+        pc = jnp.minimum(p, npix - 1)
+        uo = (pc % view_width).astype(jnp.float32)
+        vo = (pc // view_width).astype(jnp.float32)
+        seen = hit_ref[pc] > 0
+
+        def body(i, acc):
+            m = [maps_ref[i * 12 + k] for k in range(12)]
+            x = m[0] * uo + m[1] * vo + m[2]
+            y = m[3] * uo + m[4] * vo + m[5]
+            z = m[6] * uo + m[7] * vo + m[8]
+            ok = seen & (m[9] * uo + m[10] * vo + m[11] > 0)
+            rz = 1.0 / jnp.where(ok, z, 1.0)
+            u, v = x * rz, y * rz
+            inside = ok & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
+            u = jnp.where(inside, u, 0.0)
+            v = jnp.where(inside, v, 0.0)
+            u0 = jnp.clip(jnp.floor(u), 0.0, width - 2.0)
+            v0 = jnp.clip(jnp.floor(v), 0.0, height - 2.0)
+            fu, fv = u - u0, v - v0
+            i00 = i * (width * height) + v0.astype(jnp.int32) * width + u0.astype(jnp.int32)
+            taps = [src_ref[i00], src_ref[i00 + 1], src_ref[i00 + width], src_ref[i00 + width + 1]]
+            mf = inside.astype(jnp.float32)
+            out = []
+            for c in range(channels):
+                a, b, cc, d = (((lax.shift_right_logical(t, jnp.int32(8 * c))) & 255).astype(jnp.float32)
+                               for t in taps)
+                top = a + fu * (b - a)
+                bottom = cc + fu * (d - cc)
+                out.append(acc[c] + (top + fv * (bottom - top)) * mf)
+            out.append(acc[channels] + mf)
+            return tuple(out)
+
+        init = tuple(jnp.zeros((block,), jnp.float32) for _ in range(channels + 1))
+        sums = lax.fori_loop(0, n, body, init)
+        for ref, s in zip(out_refs, sums):
+            plt.store(ref.at[pl.ds(pl.program_id(0) * block, block)], s, mask=live)
+
+    out_shape = tuple(jax.ShapeDtypeStruct((npix,), jnp.float32) for _ in range(channels + 1))
+    outs = pl.pallas_call(kernel, out_shape=out_shape, grid=grid, interpret=interpret)(flat, maps_flat, hit_flat)
+    outs = [o.reshape(view_height, view_width) for o in outs]
+    return tuple(outs[:-1]), outs[-1]
