@@ -14,7 +14,15 @@ Method (docs/conventions.md for the frames):
    on the view's own raw image), normalised by the mean brightness, and evaluated only on pixels covered by
    at least `min_coverage` times the best-covered pixel of that integral, so a score does not rise just
    because fewer views overlap near the cameras.
-3. Peaks. Local maxima of the sweep curve, ranked by prominence; the best `peaks` are kept.
+   Planes and world planes are then scored by the detrended score `S(u) = s(u) - (s(u + delta) + s(u -
+   delta)) / 2`, `delta = detrend_px` pixels of disparity (the sweep is extended by delta on both sides).
+   Why: a target's own score is even in `u - u_target` (its blur grows with |u - u_target|), but foliage in
+   front of it adds a score that rises smoothly towards the camera (less and less blurred leaf edges), which
+   drags a plain peak nearer; on the 50-scene foliage set that bias was 0.7 px on average, the cause of every
+   miss. The symmetric second difference cancels a linear trend and turns a quadratic one into a constant.
+   Tilted and curved targets are not even in u under fronto-parallel planes, so their shapes use the plain
+   score.
+3. Peaks. Local maxima of the (detrended) sweep curve, ranked by prominence; the best `peaks` are kept.
 4. Refinement. All kept peaks are refined at once (a `jax.vmap` over the starts of one optimistix solve,
    `throw=False`, the outcome read from `sol.result`). Inverse distance is searched inside the peak's bracket
    `[u_(i-1), u_(i+1)]` (clipped to the sweep range); bounded parameters are reparameterised:
@@ -31,6 +39,11 @@ Method (docs/conventions.md for the frames):
 5. Choice. Occluders in front of the target (foliage, bars) make peaks nearer the camera than the target.
    `rule="farthest"` (default) takes the farthest refined peak whose score is at least `ratio` times the best
    refined score; `rule="best"` takes the best score; `rule="nearest"` the nearest peak within `ratio`.
+
+6. Polish. The chosen surface is moved along the view axis (a golden-section search of the inverse-distance
+   shift within `polish_px` full-resolution pixels, at least half an evaluation step) on the detrended score of
+   a centred full-resolution crop of at most `polish_pixels` pixels of the ROI (or view), so that the
+   downsampled evaluation does not limit the precision. Skipped when the evaluation view is already that.
 
 `AutofocusResult.distance` is the depth along the view axis (view-frame z) where the ray through the image
 centre meets the fitted surface (the ROI centre when that ray misses a curved surface).
@@ -118,6 +131,14 @@ class AutofocusResult:
         aperture: the aperture A (m) and `focal_px` the evaluation focal length used for the sweep step.
         step_inverse_distance: the sweep step in 1 / m.
         view_noise: the per-view noise (fraction of the mean brightness) used by the coverage correction.
+        sweep_plain_scores: (K,) the plain measure of the sweep planes; `sweep_scores` is the detrended score
+            (the plain one when `detrend_px` = 0), on which the peaks are found.
+        detrend_px: the detrending offset (pixels of disparity across the aperture; 0 = plain score).
+        measure: the focus measure used.
+        polish: the full-resolution polish of the chosen peak (None when off): shift (full-resolution pixels),
+            window, crop (x, y, w, h) in view pixels, steps, score, view noise and the distance before it.
+            `distance`, `surface` and `score` are the polished ones; `peaks` keep the evaluation-resolution
+            refinement.
     """
 
     surface: Surface
@@ -138,6 +159,10 @@ class AutofocusResult:
     focal_px: float
     step_inverse_distance: float
     view_noise: float
+    sweep_plain_scores: np.ndarray | None = None
+    detrend_px: float = 0.0
+    polish: dict | None = None
+    measure: str = ""
 
     @property
     def parameters(self) -> dict:
@@ -204,20 +229,30 @@ def _sigmoid_u(t, lo, hi):
     return lo + jax.nn.sigmoid(t) * (hi - lo)
 
 
-def _build_surface(kind: str, y, bracket, aux):
-    """The surface of parameters `y` for a start with inverse-distance bracket (lo, hi).
+def _inverse_distance(kind: str, y, bracket):
+    """The inverse distance u (1 / m, along the view axis at the ROI centre) that parameters `y` encode."""
+    lo, hi = bracket[0], bracket[1]
+    if kind in ("plane", "world-plane"):
+        return lo + jnp.clip(y, 0.0, 1.0) * (hi - lo)
+    return _sigmoid_u(y[0], lo, hi)
+
+
+def _build_surface(kind: str, y, bracket, aux, du=0.0):
+    """The surface of parameters `y` for a start with inverse-distance bracket (lo, hi), its inverse distance
+    shifted by `du` (the same shape moved along the view axis; used by the detrended score).
 
     aux = (ray (3,) view-frame direction of the ROI centre, z = 1; world-plane gain g and camera z c_z;
     radius and scale starts; max tilt).
     """
-    lo, hi = bracket[0], bracket[1]
     ray, g, cz, r0, max_tilt = aux["ray"], aux["g"], aux["cz"], aux["r0"], aux["max_tilt"]
+    # A shift past infinity (u <= 0) would put the surface behind the camera: clamp it (the detrended score
+    # then falls back to its near side, see `_detrend`).
+    u = jnp.maximum(_inverse_distance(kind, y, bracket) + du, 1e-6)
     if kind in ("plane", "world-plane"):
-        u = lo + jnp.clip(y, 0.0, 1.0) * (hi - lo)
         if kind == "plane":
             return Plane.at_distance(1.0 / u)
         return Plane.world_z(cz + g / u)
-    d = 1.0 / _sigmoid_u(y[0], lo, hi)
+    d = 1.0 / u
     if kind == "tilted-plane":
         return Plane.at_distance(d, max_tilt * jnp.tanh(y[1]), max_tilt * jnp.tanh(y[2]))
     ray_unit = ray / jnp.linalg.norm(ray)
@@ -266,6 +301,25 @@ def _score(images, cameras, view, alpha, surface, view_noise, min_coverage, *, m
     return one(out.image, out.weight)
 
 
+def _detrend(s0, s_near, s_far, far_ok):
+    """The detrended score `s(u) - (s(u + delta) + s(u - delta)) / 2` (near side alone past infinity).
+
+    A target's own score is an even function of `u - u_target` (the blur grows with |u - u_target|), while
+    occluder layers nearer the camera and the falling overlap of the views add a smooth trend; the symmetric
+    second difference cancels the trend's linear part and turns its quadratic part into a constant, so neither
+    shifts the peak.
+    """
+    return jnp.where(far_ok, s0 - 0.5 * (s_near + s_far), s0 - s_near)
+
+
+def _detrended_score(score_fn, kind, y, bracket, aux, delta):
+    """Detrended score of the surface of parameters `y`, from one focal stack of three shifted copies."""
+    shifts = jnp.stack([jnp.zeros_like(delta), delta, -delta])
+    surfaces = jax.vmap(lambda du: _build_surface(kind, y, bracket, aux, du))(shifts)
+    s = score_fn(surfaces)
+    return _detrend(s[0], s[1], s[2], _inverse_distance(kind, y, bracket) - delta > 0)
+
+
 @functools.partial(jax.jit, static_argnames=("kind", "measure"))
 def _sweep_scores(images, cameras, view, alpha, inv_distances, aux, view_noise, min_coverage, *, kind, measure):
     """Scores (B,) of the sweep planes at inverse distances (B,)."""
@@ -276,15 +330,22 @@ def _sweep_scores(images, cameras, view, alpha, inv_distances, aux, view_noise, 
     return _score(images, cameras, view, alpha, surfaces, view_noise, min_coverage, measure=measure)
 
 
-@functools.partial(jax.jit, static_argnames=("kind", "measure", "max_steps", "rtol", "atol"))
-def _refine(images, cameras, view, alpha, y0, offsets, brackets, aux, view_noise, min_coverage, scale, *,
-            kind, measure, max_steps, rtol, atol):
+@functools.partial(jax.jit, static_argnames=("kind", "measure", "max_steps", "rtol", "atol", "detrend"))
+def _refine(images, cameras, view, alpha, y0, offsets, brackets, aux, view_noise, min_coverage, scale, delta, *,
+            kind, measure, max_steps, rtol, atol, detrend):
     """Vmapped multi-start refinement: (y (K, ...), score (K,), result codes (K,), steps (K,))."""
 
+    def score_fn(surface):
+        return _score(images, cameras, view, alpha, surface, view_noise, min_coverage, measure=measure,
+                      extent=kind in ("cylinder", "half-sphere"))
+
     def objective(y, bracket):
-        surface = _build_surface(kind, y, bracket, aux)
-        s = _score(images, cameras, view, alpha, surface, view_noise, min_coverage, measure=measure,
-                   extent=kind in ("cylinder", "half-sphere"))
+        if detrend and kind in ("plane", "world-plane"):
+            s = _detrended_score(score_fn, kind, y, bracket, aux, delta)
+        else:
+            # The shape parameters are fitted on the plain score (three integrals per evaluation would triple
+            # the cost); the polish then moves the fitted shape along the view axis on the detrended score.
+            s = score_fn(_build_surface(kind, y, bracket, aux))
         return -s / scale
 
     def solve(y_start, bracket):
@@ -307,6 +368,37 @@ def _refine(images, cameras, view, alpha, y0, offsets, brackets, aux, view_noise
         return y, -objective(y, bracket) * scale, sol.result._value, sol.stats["num_steps"]
 
     return jax.vmap(solve)(y0, brackets)
+
+
+@functools.partial(jax.jit, static_argnames=("kind", "measure", "max_steps", "detrend"))
+def _polish(images, cameras, view, alpha, y, bracket, aux, view_noise, min_coverage, delta, half_width, *,
+            kind, measure, max_steps, detrend):
+    """Move a fitted surface along the view axis: golden-section search of the shift du in [-w, w] (inverse
+    distance) on the (detrended) score at the polish resolution. Returns (du, score, result code, steps)."""
+
+    def score_fn(surface):
+        return _score(images, cameras, view, alpha, surface, view_noise, min_coverage, measure=measure,
+                      extent=kind in ("cylinder", "half-sphere"))
+
+    def objective(t, args):
+        # Shifting the bracket moves the encoded inverse distance by du for every kind (u = lo + a (hi - lo)),
+        # and the far-side test of the detrended score sees the shifted value.
+        br = bracket + (2.0 * jnp.clip(t, 0.0, 1.0) - 1.0) * half_width
+        if detrend:
+            s = _detrended_score(score_fn, kind, y, br, aux, delta)
+        else:
+            s = score_fn(_build_surface(kind, y, br, aux))
+        return -s
+
+    # The window is narrowed a fixed number of times (`max_steps`, chosen by the caller for the wanted
+    # precision); zero tolerances keep a flat score from stopping it early.
+    solver = optx.GoldenSearch(rtol=0.0, atol=0.0)
+    options = {"lower": jnp.asarray(0.0), "upper": jnp.asarray(1.0)}
+    sol = optx.minimise(objective, solver, jnp.asarray(0.5), None, options=options, max_steps=max_steps,
+                        throw=False)
+    t = sol.value
+    return ((2.0 * jnp.clip(t, 0.0, 1.0) - 1.0) * half_width, -objective(t, None), sol.result._value,
+            sol.stats["num_steps"])
 
 
 # -------------------------------------------------------------------------------------------- helpers
@@ -358,6 +450,28 @@ def _evaluation_setup(recording: Recording, view: Camera, roi, max_pixels: int, 
         cams = recording.cameras()
     alpha = None if alpha is None else jnp.asarray(alpha, jnp.float32)
     return jnp.asarray(imgs), cams, alpha, view_s, s
+
+
+def _polish_setup(recording: Recording, view: Camera, roi, max_pixels: int):
+    """Full-resolution images (their own dtype: uint8 stays uint8), cameras, alpha and a view cropped to the
+    centre of the ROI (or the view) with at most `max_pixels` pixels; also the crop (x, y, w, h)."""
+    intr = view.intrinsics
+    x, y, w, h = (0, 0, intr.width, intr.height) if roi is None else roi
+    wc = min(w, max(8, int(math.sqrt(max_pixels * w / h))))
+    hc = min(h, max(8, max_pixels // wc))
+    x0, y0 = x + (w - wc) // 2, y + (h - hc) // 2
+    view_c = Camera(Intrinsics(intr.fx, intr.fy, intr.cx - x0, intr.cy - y0, wc, hc), view.T_world_camera)
+    imgs = np.asarray(recording.images)
+    if not (imgs.dtype == np.uint8 or imgs.dtype == np.float32):
+        imgs = imgs.astype(np.float32)
+    alpha = None if recording.masks is None else jnp.asarray(recording.masks, jnp.float32)
+    return jnp.asarray(imgs), recording.cameras(), alpha, view_c, (x0, y0, wc, hc)
+
+
+def _same_intrinsics(a: Camera, b: Camera) -> bool:
+    ia, ib = a.intrinsics, b.intrinsics
+    return (ia.width, ia.height) == (ib.width, ib.height) and all(
+        abs(float(getattr(ia, k)) - float(getattr(ib, k))) < 1e-6 for k in ("fx", "fy", "cx", "cy"))
 
 
 def _raw_view_noise(recording: Recording, view_index: int | None, view_s: Camera, images, cameras, alpha):
@@ -437,7 +551,7 @@ def autofocus(
     *,
     surface: str = "plane",
     roi=None,
-    measure: str = "tenengrad",
+    measure: str | None = None,
     near: float | None = None,
     far: float | None = None,
     peaks: int = 3,
@@ -454,6 +568,10 @@ def autofocus(
     radius: float | None = None,
     max_steps: int | None = None,
     tol: float = 1e-3,
+    detrend_px: float = 2.0,
+    polish: bool = True,
+    polish_pixels: int = 128 * 128,
+    polish_px: float = 2.0,
     progress: bool = False,
 ) -> AutofocusResult:
     """Find the focal surface that makes the view sharpest (see the module docstring for the method).
@@ -464,7 +582,10 @@ def autofocus(
         surface: "plane" (fronto-parallel), "tilted-plane", "world-plane" (Z = z, e.g. airborne ground),
             "cylinder" or "half-sphere".
         roi: optional (x, y, w, h) in view pixels (x = column) scored instead of the whole view.
-        measure: a focus measure of `peeropt._sharpness.MEASURES` (or "tenengrad").
+        measure: a focus measure of `peeropt._sharpness.MEASURES` (or "tenengrad"); default "tenv" for the
+            one-parameter kinds (on foliage scenes its peak is the least pulled towards the occluders) and
+            "tenengrad" for the shape fits (its mean gradient energy rewards a surface that is sharp over the
+            whole target; the variance of TENV rewards a surface that makes a few edges very sharp).
         near, far: sweep range along the view axis (m), 0 < near < far. Defaults: the distances at which the
             disparity across the aperture is half the evaluation view's width (near; the extreme views then
             overlap on half the view) and `step_px`
@@ -484,6 +605,12 @@ def autofocus(
             view's footprint at the peak distance.
         max_steps: solver steps per start (default 40 for 1 parameter, 150 for more).
         tol: solver tolerance (t in [0, 1] and the relative score).
+        detrend_px: offset delta of the detrended score `s(u) - (s(u + delta) + s(u - delta)) / 2`, in pixels
+            of disparity across the aperture at the resolution being scored; 0 scores the plain measure.
+            Used by "plane" and "world-plane" only.
+        polish: move the chosen surface along the view axis at full resolution (golden-section search of the
+            detrended score within `polish_px` full-resolution pixels, at least half an evaluation pixel, of the
+            refined distance) on a centred crop of the ROI (or view) of at most `polish_pixels` pixels.
         progress: show a progress bar on the sweep.
 
     Returns:
@@ -497,6 +624,8 @@ def autofocus(
     t_start = time.perf_counter()
     if surface not in KINDS:
         raise ValueError(f"unknown surface kind {surface!r}; known: {', '.join(KINDS)}")
+    if measure is None:
+        measure = "tenv" if surface in ("plane", "world-plane") else "tenengrad"
     if measure not in MEASURES and measure != "tenengrad":
         raise ValueError(f"unknown focus measure {measure!r}; known: {', '.join(sorted(MEASURES))}, tenengrad")
     if rule not in RULES:
@@ -505,6 +634,8 @@ def autofocus(
         raise ValueError(f"ratio must lie in [0, 1], got {ratio}")
     if int(peaks) < 1:
         raise ValueError(f"peaks must be at least 1, got {peaks}")
+    if not (detrend_px >= 0 and math.isfinite(detrend_px)):
+        raise ValueError(f"detrend_px must be a finite number >= 0, got {detrend_px}")
     if len(recording) < 2:
         raise ValueError(f"autofocus needs at least 2 views with distinct centres, the recording has "
                          f"{len(recording)}")
@@ -541,6 +672,7 @@ def autofocus(
     cz = float(cam_view.T_world_camera.translation[2])
     if surface == "world-plane" and abs(g) < 1e-3:
         raise SurfaceError("the view axis is parallel to the world plane Z = const: no world plane is in front")
+    user_noise = view_noise is not None
     if view_noise is None:
         view_noise = _raw_view_noise(recording, view_index, view_s, images, cameras, alpha)
     vn = jnp.asarray(view_noise, jnp.float32)
@@ -550,9 +682,19 @@ def autofocus(
     sweep_kind = "world-plane" if surface == "world-plane" else "plane"
     t_prepared = time.perf_counter()
 
-    # --- coarse sweep in batches of fixed shape (one compilation)
-    n_batches = math.ceil(n_steps / batch)
-    padded = np.concatenate([u, np.full(n_batches * batch - n_steps, u[-1])]).astype(np.float32)
+    # --- coarse sweep in batches of fixed shape (one compilation), extended by the detrending offset on both
+    # sides (on the far side only while the plane stays in front of the camera)
+    # Detrending needs a score that is even in u about the target: true for fronto-parallel planes, not for a
+    # tilted or curved target swept by fronto-parallel planes, whose shapes are fitted on the plain score.
+    delta = float(detrend_px) * du_px if surface in ("plane", "world-plane") else 0.0
+    n_ext = int(math.ceil(delta / step_u - 1e-6)) if delta > 0 else 0
+    u_near_ext = u_near + step_u * np.arange(n_ext, 0, -1)
+    u_far_ext = u_far - step_u * np.arange(1, n_ext + 1)
+    u_far_ext = u_far_ext[u_far_ext > 0.01 * step_u]
+    u_all = np.concatenate([u_near_ext, u, u_far_ext])  # near to far
+    n_all = len(u_all)
+    n_batches = math.ceil(n_all / batch)
+    padded = np.concatenate([u_all, np.full(n_batches * batch - n_all, u_all[-1])]).astype(np.float32)
     chunks = range(n_batches)
     if progress:
         from tqdm import tqdm
@@ -563,7 +705,19 @@ def autofocus(
         sc = _sweep_scores(images, cameras, view_s, alpha, jnp.asarray(padded[b * batch:(b + 1) * batch]),
                            aux0, vn, mc, kind=sweep_kind, measure=measure)
         scores.append(np.asarray(sc))
-    sweep_scores = np.concatenate(scores)[:n_steps].astype(np.float64)
+    all_scores = np.concatenate(scores)[:n_all].astype(np.float64)
+    all_scores = np.where(np.isfinite(all_scores), all_scores, np.nan)
+    sweep_plain = all_scores[len(u_near_ext):len(u_near_ext) + n_steps]
+    if delta > 0:
+        # The scores at u +- delta, linear in u between sweep planes (exact when delta is a whole number of
+        # steps); past the far end of the extended sweep only the near side exists.
+        asc_u, asc_s = u_all[::-1], all_scores[::-1]
+        s_near = np.interp(u + delta, asc_u, asc_s)
+        s_far = np.interp(u - delta, asc_u, asc_s)
+        sweep_scores = np.where(u - delta >= asc_u[0] - 1e-12 * abs(asc_u[0]), sweep_plain - 0.5 * (s_near + s_far),
+                                sweep_plain - s_near)
+    else:
+        sweep_scores = sweep_plain
     sweep_scores = np.where(np.isfinite(sweep_scores), sweep_scores, -np.inf)
     evaluations = n_batches * batch
     t_swept = time.perf_counter()
@@ -594,16 +748,19 @@ def autofocus(
         max_steps = 40 if _N_PARAMS[surface] == 1 else 150
     best_sweep = float(np.max(sweep_scores)) if np.isfinite(sweep_scores).any() else 1.0
     scale = jnp.asarray(max(abs(best_sweep), 1e-12), jnp.float32)
+    detrend = delta > 0
     ys, ref_scores, results, steps = _refine(
         images, cameras, view_s, alpha, y0, offsets if offsets is not None else jnp.ones((1,)), brackets, aux,
-        vn, mc, scale, kind=surface, measure=measure, max_steps=int(max_steps), rtol=float(tol), atol=float(tol))
+        vn, mc, scale, jnp.asarray(delta, jnp.float32), kind=surface, measure=measure, max_steps=int(max_steps),
+        rtol=float(tol), atol=float(tol), detrend=detrend)
     ys, ref_scores, results, steps = (np.asarray(a) for a in (ys, ref_scores, results, steps))
     n_par = _N_PARAMS[surface]
     init_evals = 1 if n_par == 1 else n_par + 1
-    evaluations += k * (init_evals + int(steps.max()) * _EVALS_PER_STEP[surface] + 1)
+    per_eval = 3 if detrend and n_par == 1 else 1
+    evaluations += k * per_eval * (init_evals + int(steps.max()) * _EVALS_PER_STEP[surface] + 1)
     t_refined = time.perf_counter()
 
-    peak_list = []
+    peak_list, sources = [], []
     seen = set()
     for j in range(k):
         if starts[j][0] in seen:
@@ -620,21 +777,58 @@ def autofocus(
                               distance=depth, score=sc, surface=surf,
                               converged=bool(results[j] == optx.RESULTS.successful._value),
                               steps=int(steps[j])))
-    peak_list.sort(key=lambda p: p.distance)
+        sources.append(j)
+    order = sorted(range(len(peak_list)), key=lambda i: peak_list[i].distance)
+    peak_list, sources = [peak_list[i] for i in order], [sources[i] for i in order]
     dists = np.array([p.distance for p in peak_list])
     scs = np.array([p.score if math.isfinite(p.score) else -np.inf for p in peak_list])
     chosen, reason = choose_peak(dists, scs, rule, ratio)
     if n_steps == int(max_sweep) and (u_near - u_far) / (step_px * du_px) + 1 > max_sweep:
         reason += f"; the sweep was capped at {max_sweep} planes ({(step_u / du_px):.2f} px per step)"
     best = peak_list[chosen]
+    final_surface, final_distance, final_score = best.surface, best.distance, best.score
+    polish_info = None
+    p_setup = _polish_setup(recording, cam_view, roi, int(polish_pixels)) if polish else None
+    if p_setup is not None and s == 1 and _same_intrinsics(p_setup[3], view_s):
+        # The evaluation view is already the full-resolution view: the refinement did the polish's work.
+        p_setup = None
+    if p_setup is not None:
+        j = sources[chosen]
+        p_images, p_cams, p_alpha, p_view, crop = p_setup
+        du_full = 1.0 / (f_full * aperture)
+        half = max(float(polish_px) * du_full, 0.5 * step_u)  # at least half an evaluation-resolution step
+        p_noise = view_noise if user_noise else _raw_view_noise(recording, view_index, cam_view, p_images, p_cams,
+                                                                p_alpha)
+        # Golden-section steps to shrink the window to 0.05 full-resolution pixels (0.618 per step).
+        n_polish = max(4, int(math.ceil(math.log(0.05 * du_full / (2.0 * half)) / math.log(0.618))))
+        delta_full = float(detrend_px) * du_full
+        du, p_score, p_result, p_steps = _polish(
+            p_images, p_cams, p_view, p_alpha, jnp.asarray(ys[j]), brackets[j], aux, jnp.asarray(p_noise, jnp.float32),
+            mc, jnp.asarray(delta_full, jnp.float32), jnp.asarray(half, jnp.float32), kind=surface, measure=measure,
+            max_steps=n_polish, detrend=detrend)
+        du = float(du)
+        final_surface = _build_surface(surface, jnp.asarray(ys[j]), brackets[j] + du, aux)
+        final_surface = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), final_surface)
+        final_distance = surface_depth(final_surface, cam_view, _centre_ray(cam_view, None))
+        if not math.isfinite(final_distance):
+            final_distance = surface_depth(final_surface, cam_view, ray)
+        final_score = float(p_score)
+        evaluations += (3 if detrend else 1) * (int(p_steps) + 2)
+        polish_info = {"shift_px": du / du_full, "window_px": half / du_full,
+                       "detrend_px": float(detrend_px) if detrend else 0.0, "crop": list(crop),
+                       "steps": int(p_steps), "score": final_score, "view_noise": float(p_noise),
+                       "distance_before": best.distance}
     t_end = time.perf_counter()
     timings = {"prepare": t_prepared - t_start, "sweep": t_swept - t_prepared, "refine": t_refined - t_swept,
-               "total": t_end - t_start}
+               "polish": t_end - t_refined, "total": t_end - t_start}
     return AutofocusResult(
-        surface=best.surface, kind=surface, distance=best.distance, score=best.score,
+        surface=final_surface, kind=surface, distance=final_distance, score=final_score,
         sweep_distances=1.0 / u, sweep_scores=sweep_scores, peaks=tuple(peak_list), chosen_peak=chosen,
         rule=rule, ratio=float(ratio), reason=reason, evaluations=int(evaluations), timings=timings,
-        downsample=s, aperture=aperture, focal_px=f_s, step_inverse_distance=step_u, view_noise=float(view_noise))
+        downsample=s, aperture=aperture, focal_px=f_s, step_inverse_distance=step_u, view_noise=float(view_noise),
+        sweep_plain_scores=np.where(np.isfinite(sweep_plain), sweep_plain, -np.inf),
+        detrend_px=float(detrend_px) if detrend else 0.0, measure=measure,
+        polish=polish_info)
 
 
 def result_to_dict(result: AutofocusResult) -> dict:
@@ -663,4 +857,9 @@ def result_to_dict(result: AutofocusResult) -> dict:
         "focal_px": result.focal_px,
         "view_noise": result.view_noise,
         "timings": result.timings,
+        "measure": result.measure,
+        "detrend_px": result.detrend_px,
+        "sweep_plain_scores": [float(x) if math.isfinite(x) else None for x in result.sweep_plain_scores]
+        if result.sweep_plain_scores is not None else None,
+        "polish": result.polish,
     }

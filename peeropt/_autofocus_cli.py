@@ -60,7 +60,6 @@ def cmd_autofocus(args) -> int:
     doc["recording"] = str(args.recording)
     doc["view"] = view
     doc["roi"] = None if roi is None else list(roi)
-    doc["measure"] = args.measure
     text = json.dumps(_finite(doc), indent=2, allow_nan=False)
     if args.image:
         out = integrate(rec, result.surface, view)
@@ -83,15 +82,17 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "autofocus", help="find the sharpest focal surface (plane, tilted plane, world plane, cylinder, dome)",
         description="Sweep focal planes uniformly in inverse distance (about one pixel of disparity per step), "
-        "refine the best peaks with optimistix, and pick the farthest peak that scores within --ratio of the "
-        "best (occluders in front of the target make nearer peaks). Writes the surface, the sweep curve and "
+        "score each plane by its detrended sharpness s(u) - (s(u + d) + s(u - d)) / 2 (planes), refine the best "
+        "peaks with optimistix, pick the farthest peak that scores within --ratio of the best (occluders in "
+        "front of the target make nearer peaks) and polish it at full resolution. Writes the surface, the sweep "
+        "curve and "
         "the peaks as JSON. " + PNG_HELP)
     add_recording_args(p)
     p.add_argument("--view", type=int, help="index of the image whose camera is the view (default: the middle one)")
     p.add_argument("--surface", default="plane", choices=KINDS, help="surface kind to fit (default: plane)")
     p.add_argument("--roi", metavar="X,Y,W,H", help="score only this view region (pixels; X = column)")
-    p.add_argument("--measure", default="tenengrad", choices=sorted([*MEASURES, "tenengrad"]),
-                   help="focus measure (default: tenengrad)")
+    p.add_argument("--measure", default=None, choices=sorted([*MEASURES, "tenengrad"]),
+                   help="focus measure (default: tenv for plane and world-plane, tenengrad for the shape fits)")
     p.add_argument("--near", type=float, help="nearest sweep distance along the view axis (m)")
     p.add_argument("--far", type=float, help="farthest sweep distance along the view axis (m)")
     p.add_argument("--peaks", type=int, default=3, help="peaks to refine (default: 3)")

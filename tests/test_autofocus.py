@@ -62,7 +62,8 @@ def test_two_layers_report_both_peaks_and_pick_the_target_behind():
     assert "farthest" in r.reason
     # The other rule takes the occluder when it scores best.
     best = max(r.peaks, key=lambda p: p.score)
-    assert autofocus(rec, near=1.0, far=20.0, rule="best").distance == pytest.approx(best.distance)
+    r_best = autofocus(rec, near=1.0, far=20.0, rule="best")
+    assert r_best.peaks[r_best.chosen_peak].distance == pytest.approx(best.distance)
 
 
 def test_tilted_plane_tilt_within_two_degrees():
