@@ -40,14 +40,19 @@ class MotionResult:
 
 def integral_quality(rec, truth, distance: float | None = None):
     """(grey integral in [0, 1], weight, SSIM, PSNR) of the integral on the plane at `distance` (default: the
-    target) against the clean reference, on pixels at least half of the views cover."""
+    target) against the clean reference, on pixels at least half of the views cover.
+
+    The integral is made from the reference's own camera (`truth.reference_camera`), not the default view (the
+    middle image's camera): a planned motion's middle image can sit anywhere in the reach, and an integral
+    seen from there is misregistered against the reference.
+    """
     from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
     from ._integrate import integrate
     from ._surfaces import Plane
 
     d = float(truth.target_distance if distance is None else distance)
-    out = integrate(rec, Plane.at_distance(d))
+    out = integrate(rec, Plane.at_distance(d), truth.reference_camera)
     img = np.asarray(out.image).mean(-1) / rec.value_max
     ref = np.asarray(truth.reference, np.float32).mean(-1) / rec.value_max
     w = np.asarray(out.weight)
