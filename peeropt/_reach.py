@@ -315,9 +315,13 @@ def write_json(path, data: dict, *, force: bool = False) -> Path:
     return Path(path)
 
 
-def reach_figure(robot, description: dict, path, *, force: bool = False) -> Path:
+def reach_figure(robot, description: dict, path, *, force: bool = False, plan_offsets=None,
+                 plan_label: str = "optimised plan") -> Path:
     """Two panels: the motion plane (boundary, feasible random samples, the horizontal, vertical and diagonal
-    shifts) and the top view (boundary in camera x-z with the axial-rotation arc), in centimetres."""
+    shifts) and the top view (boundary in camera x-z with the axial-rotation arc), in centimetres.
+
+    `plan_offsets` (N, 3): camera centres of a plan relative to the nominal camera (camera frame, metres), drawn in
+    both panels in visiting order."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -351,6 +355,10 @@ def reach_figure(robot, description: dict, path, *, force: bool = False) -> Path
             color=colours[name],
             label=f"{name} shift, {100 * a:.1f} cm",
         )
+    plan_xyz = None if plan_offsets is None else 100 * np.asarray(plan_offsets, np.float64).reshape(-1, 3)
+    if plan_xyz is not None:
+        ax1.plot(plan_xyz[:, 0], -plan_xyz[:, 1], "s-", ms=3, lw=0.8, color="C4",
+                 label=f"{plan_label} ({len(plan_xyz)} poses)")
     ax1.set_xlabel("camera x (right) [cm]")
     ax1.set_ylabel("camera -y (up) [cm]")
     ax1.set_title(
@@ -375,6 +383,8 @@ def reach_figure(robot, description: dict, path, *, force: bool = False) -> Path
         label=f"axial rotation, chord {100 * a:.1f} cm",
     )
     ax2.quiver(c[:, 0], c[:, 2], fwd[:, 0], fwd[:, 2], color=colours["rotation"], scale=12, width=0.004)
+    if plan_xyz is not None:
+        ax2.plot(plan_xyz[:, 0], plan_xyz[:, 2], "s-", ms=3, lw=0.8, color="C4", label=plan_label)
     ax2.set_xlabel("camera x (right) [cm]")
     ax2.set_ylabel("camera z (forward) [cm]")
     ax2.set_title("top view: reach and the rotation arc (arrows: view direction)")
