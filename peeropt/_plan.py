@@ -13,7 +13,8 @@ Method:
   5. path ordering (nearest neighbour + 2-opt on the time between poses under the speed / acceleration
      limits), sample times of a stop-at-each-pose path, and the robot's joint trajectory (`check_motion`).
 
-Objectives: "coverage" (with occlusion masking: the fraction of target points seen by at least one view; ties
+Objectives (a point's visibility: its seeing views over the views that frame it, as in an integral): "coverage"
+(with occlusion masking: the fraction of target points seen by at least one view; ties
 broken by points seen twice and by mean visibility) and "contrast" (without masking: mean visibility minus
 `spread_weight` times its standard deviation over the target).
 
@@ -263,12 +264,17 @@ def reach_model(robot) -> ReachModel:
 # ------------------------------------------------------------------------------------------ objectives
 
 
-def _score(V, w, prior, prior_views: int, objective: str, spread_weight: float):
-    """Exact objective value and its parts for a (N, P) visibility matrix."""
+def _score(V, F, w, prior, prior_framed, objective: str, spread_weight: float):
+    """Exact objective value and its parts for a (N, P) visibility matrix V and framing matrix F.
+
+    A point's visibility is its count of seeing views over the views that frame it (F), as the integral
+    averages each pixel over the views covering it: a view that turns or shifts a point out of its image does
+    not count as occluding it.
+    """
     V = jnp.asarray(V, jnp.float32)
     counts = V.sum(0) + prior
     wsum = jnp.maximum(w.sum(), 1e-12)
-    per = counts / jnp.maximum(V.shape[0] + prior_views, 1)
+    per = counts / jnp.maximum(jnp.asarray(F, jnp.float32).sum(0) + prior_framed, 1.0)
     mean = (w * per).sum() / wsum
     std = jnp.sqrt(jnp.maximum((w * (per - mean) ** 2).sum() / wsum, 0.0))
     seen = (w * (counts >= 0.5)).sum() / wsum
@@ -287,35 +293,37 @@ def _host(d: dict) -> dict:
 
 @jax.jit(static_argnames=("n", "objective"))
 def greedy_selection(V: Float[Array, "c p"], w: Float[Array, " p"], prior: Float[Array, " p"], n: int,
-                     objective: str = "coverage", spread_weight: float = 1.0, prior_views: int = 0):
+                     objective: str = "coverage", spread_weight: float = 1.0, prior_views: int = 0,
+                     framed: Float[Array, "c p"] | None = None, prior_framed: Float[Array, " p"] | None = None):
     """Greedy next-best-view: indices (n,) into the candidates, each maximising the objective's gain.
 
     Coverage gain of a candidate: sum over the points it sees of w * 0.3^count (count < 3) plus a tie-break
-    on its visibility; contrast: the new mean - spread_weight * std, all candidates at once by matrix
-    products. A candidate is taken at most once.
+    on its visibility; contrast: the new mean - spread_weight * std of the per-point visibility (seeing views
+    over framing views, `framed` (C, P); default: every candidate frames every point, and the prior scan
+    `prior_views` views), all candidates at once. A candidate is taken at most once.
     """
     V = V.astype(jnp.float32)
+    F = jnp.ones_like(V) if framed is None else jnp.asarray(framed, jnp.float32)
+    f0 = jnp.full(V.shape[1], float(prior_views), jnp.float32) if prior_framed is None else prior_framed
     vw = V @ w
     wsum = jnp.maximum(w.sum(), 1e-12)
 
     def step(i, carry):
-        counts, taken, idx = carry
+        counts, frames, taken, idx = carry
         if objective == "coverage":
             unit = w * jnp.where(counts < 2.5, COUNT_DECAY**counts, 0.0)
             gain = V @ unit + VIS_TIEBREAK * vw / wsum
         else:
-            m = i + 1 + prior_views
-            s1 = (w * counts).sum() + vw
-            s2 = (w * counts**2).sum() + 2.0 * (V @ (w * counts)) + vw
-            mean = s1 / (wsum * m)
-            var = jnp.maximum(s2 / (wsum * m * m) - mean**2, 0.0)
+            per = (counts[None] + V) / jnp.maximum(frames[None] + F, 1.0)  # (C, P): each candidate added
+            mean = per @ w / wsum
+            var = jnp.maximum((per**2) @ w / wsum - mean**2, 0.0)
             gain = mean - spread_weight * jnp.sqrt(var + 1e-12)
         gain = jnp.where(taken, -jnp.inf, gain)
         j = jnp.argmax(gain)
-        return counts + V[j], taken.at[j].set(True), idx.at[i].set(j)
+        return counts + V[j], frames + F[j], taken.at[j].set(True), idx.at[i].set(j)
 
-    init = (prior.astype(jnp.float32), jnp.zeros(V.shape[0], bool), jnp.zeros(n, jnp.int32))
-    return jax.lax.fori_loop(0, n, step, init)[2]
+    init = (prior.astype(jnp.float32), f0, jnp.zeros(V.shape[0], bool), jnp.zeros(n, jnp.int32))
+    return jax.lax.fori_loop(0, n, step, init)[3]
 
 
 @jax.jit(static_argnames=("passes",))
@@ -496,8 +504,10 @@ def _field_extent(intr, zf):
 
 def _visibility_fn(model, tp, intr, reach):
     def V_of(q):
+        """(seen and framed (N, P), framed (N, P))."""
         T = poses_from_params(jnp.asarray(q, jnp.float32), reach.pivot)
-        return visibility_matrix(model, tp.points_world, T, intr)
+        F = in_frustum(intr, T, tp.points_world)
+        return visibility_matrix(model, tp.points_world, T) & F, F
 
     return V_of
 
@@ -506,19 +516,20 @@ def _field_visibility_fn(field_hard: OccupancyField, tp, intr, reach):
     def V_of(q):
         T = poses_from_params(jnp.asarray(q, jnp.float32), reach.pivot)
         v = soft_visibility(field_hard, tp.points_world, T.translation) > 0.5
-        return v & in_frustum(intr, T, tp.points_world)
+        F = in_frustum(intr, T, tp.points_world)
+        return v & F, F
 
     return V_of
 
 
 def _refine_loss(z, args):
     """Minus the smooth objective of scaled params z (N, 3) plus the reach penalty."""
-    field, pts, w, frustum, prior, sd, span, scale, pivot, coverage, spread_weight, total = args
+    field, pts, w, frustum, prior, sd, span, scale, pivot, coverage, spread_weight, frames = args
     q = z * scale
     T = poses_from_params(q, pivot)
     v = soft_visibility(field, pts, T.translation) * frustum
     wsum = jnp.maximum(w.sum(), 1e-12)
-    per = (v.sum(0) + prior) / total
+    per = (v.sum(0) + prior) / frames
     mean = (w * per).sum() / wsum
     miss = jnp.prod(1.0 - v, axis=0) * jnp.where(prior > 0.5, 0.0, 1.0)
     cover = 1.0 - (w * miss).sum() / wsum + MEAN_WEIGHT * mean
@@ -541,7 +552,7 @@ def _pad_field(field: OccupancyField, layers: int = 6, block: int = 128) -> Occu
                           jnp.concatenate([field.depth, jnp.full(pad, 1e-3, jnp.float32)]))
 
 
-def _refine(q0, field: OccupancyField, tp, intr, reach: ReachModel, prior, prior_views, objective, spread_weight,
+def _refine(q0, field: OccupancyField, tp, intr, reach: ReachModel, prior, prior_framed, objective, spread_weight,
             max_steps: int):
     """BFGS (optimistix) on the smooth surrogate with a reach penalty; returns refined params (N, 3)."""
     global _SOLVER
@@ -554,7 +565,7 @@ def _refine(q0, field: OccupancyField, tp, intr, reach: ReachModel, prior, prior
     scale = jnp.asarray([reach.span[0], reach.span[1], max(reach.span[2], 1e-3)], jnp.float32)
     args = (_pad_field(field), pts, w, frustum.astype(jnp.float32), prior, jnp.asarray(reach.signed_distance),
             jnp.asarray(reach.span, jnp.float32), scale, jnp.float32(reach.pivot), jnp.asarray(objective == "coverage"),
-            jnp.float32(spread_weight), jnp.float32(q0.shape[0] + prior_views))
+            jnp.float32(spread_weight), jnp.maximum(frustum.astype(jnp.float32).sum(0) + prior_framed, 1.0))
     z0 = jnp.asarray(q0, jnp.float32) / scale
     sol = optx.minimise(_refine_loss, _SOLVER, z0, args, max_steps=max_steps, throw=False)
     z = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, z0)
@@ -638,7 +649,7 @@ def plan(
             raise PlanError("planning from a recording needs focal_distance (the target depth, m)")
         setup = _recording_task(rec, reach, grid=grid, focal_distance=float(focal_distance),
                                 occluder_distance=occluder_distance, blur=blur, crop=crop)
-        tp, intr, V_of, field, prior, prior_views, source = setup
+        tp, intr, V_of, field, prior, prior_framed, prior_views, source = setup
         zf = float(focal_distance)
     else:
         scene, model, cal, intr, tp, zf = _scene_task(scene_or_recording, reach, grid=grid, width=width,
@@ -646,16 +657,18 @@ def plan(
         V_of = _visibility_fn(model, tp, intr, reach)
         field = occupancy_field(model, _field_extent(intr, zf), texel=0.004, blur=blur) if refine else None
         prior = jnp.zeros(tp.weight.shape[0], jnp.float32)
+        prior_framed = jnp.zeros_like(prior)
         source = f"scene:{scene.name}"
     w = tp.weight
-    V = V_of(cand)
+    V, F = V_of(cand)
     done("visibility")
 
     def score(q):
-        return _host(_score(V_of(q), w, prior, prior_views, objective, spread_weight))
+        return _host(_score(*V_of(q), w, prior, prior_framed, objective, spread_weight))
 
     n_pick = min(samples, cand.shape[0])
-    idx = greedy_selection(jnp.asarray(V), w, prior, n_pick, objective, spread_weight, prior_views)
+    idx = greedy_selection(jnp.asarray(V), w, prior, n_pick, objective, spread_weight, prior_views,
+                           jnp.asarray(F), prior_framed)
     if objective == "coverage":
         idx = swap_improve(jnp.asarray(V), w, prior, idx, jnp.float32(n_pick + prior_views))
     idx = np.asarray(idx)
@@ -667,7 +680,7 @@ def plan(
 
     q_refined, refined_score = None, None
     if refine and field is not None:
-        q_refined = _refine(q_greedy, field, tp, intr, reach, prior, prior_views, objective, spread_weight,
+        q_refined = _refine(q_greedy, field, tp, intr, reach, prior, prior_framed, objective, spread_weight,
                             refine_steps)
         # Projection: a refined pose outside the feasible grid's interior, or infeasible, keeps its greedy value.
         inside = np.asarray(reach.sd_at(jnp.asarray(q_refined, jnp.float32))) >= 0.0
@@ -761,8 +774,9 @@ def _recording_task(rec, reach: ReachModel, *, grid, focal_distance: float, occl
     alpha_rec = dataclasses.replace(rec, images=np.asarray(rec.masks, np.float32)[..., None], masks=None)
     out = integrate(alpha_rec, Plane.at_distance(focal_distance), small, alpha=False)
     prior = jnp.asarray((np.asarray(out.image[..., 0]) * np.asarray(out.weight)).reshape(-1), jnp.float32)
+    prior_framed = jnp.asarray(np.asarray(out.weight).reshape(-1), jnp.float32)  # scan views framing each point
     V_of = _field_visibility_fn(hard, tp, intr, reach)
-    return tp, intr, V_of, soft, prior, len(rec), f"recording:{rec.source or ''} occluder {zo:.3f} m"
+    return tp, intr, V_of, soft, prior, prior_framed, len(rec), f"recording:{rec.source or ''} occluder {zo:.3f} m"
 
 
 def estimate_occluder_distance(rec, focal_distance: float, *, depths: int = 16) -> float:

@@ -156,15 +156,30 @@ def visibility_matrix(model, points_world, T_world_camera: Pose, intrinsics: Int
 
 
 def visibility_stats(visible: Float[Array, "n p"], weight: Float[Array, " p"] | None = None, *, k: int = 1,
-                     prior_counts: Float[Array, " p"] | None = None, prior_views: int = 0) -> VisibilityStats:
+                     prior_counts: Float[Array, " p"] | None = None, prior_views: int = 0,
+                     framed: Float[Array, "n p"] | None = None,
+                     prior_framed: Float[Array, " p"] | None = None) -> VisibilityStats:
     """Measures of an (N, P) visibility matrix (bool or soft in [0, 1]) over points weighted by `weight`.
 
-    `prior_counts` (P,) / `prior_views` add views seen before (a first scan) to the counts. Jit-able.
+    Without `framed`, a point's visibility is its count of seeing views over all N views (a view that does
+    not frame the point counts as not seeing it). With `framed` (N, P): whether each view images each point
+    at all, the visibility is the count over the views that frame the point, as in an integral, which
+    averages each pixel over the views covering it; so framing (a turned or shifted view losing the point)
+    is not mistaken for occlusion. A point no view frames has visibility 0.
+
+    `prior_counts` (P,) / `prior_views` add views seen before (a first scan) to the counts; with `framed`,
+    `prior_framed` (P,) is the first scan's count of views framing each point (default `prior_views`).
+    Jit-able.
     """
     v = jnp.asarray(visible, jnp.float32)
     w = jnp.ones(v.shape[1], jnp.float32) if weight is None else jnp.asarray(weight, jnp.float32)
     counts = v.sum(0) + (0.0 if prior_counts is None else prior_counts)
-    per_point = counts / jnp.maximum(v.shape[0] + prior_views, 1)
+    if framed is None:
+        per_point = counts / jnp.maximum(v.shape[0] + prior_views, 1)
+    else:
+        frames = jnp.asarray(framed, jnp.float32).sum(0)
+        frames = frames + (float(prior_views) if prior_framed is None else prior_framed)
+        per_point = counts / jnp.maximum(frames, 1.0)
     wsum = jnp.maximum(w.sum(), 1e-12)
     mean = (w * per_point).sum() / wsum
     var = (w * (per_point - mean) ** 2).sum() / wsum
