@@ -117,7 +117,7 @@ def run(config: dict, out_dir: Path = FIGURES, progress: bool = True) -> dict:
         ax.axvline(spec.distance, color=line.get_color(), ls=":", lw=1)
     ax.set_xscale("log")
     ax.set_xlabel("focal plane distance (m, log)")
-    ax.set_ylabel("score / sweep maximum")
+    ax.set_ylabel("detrended score / sweep maximum")
     ax.set_title("sweep curves: o refined peaks, * chosen, dotted truth", fontsize=9)
     ax.legend(fontsize=7)
     ax = axes[1]
