@@ -40,12 +40,16 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
         panels.append((p, np.asarray(out.image[..., 0]), np.asarray(out.weight)))
     fig = plt.figure(figsize=(4.2 * (len(panels) + 1), 4.4))
     ax = fig.add_subplot(1, len(panels) + 1, 1)
-    ax.plot(to_z(r.sweep_distances), r.sweep_scores, "-", lw=1.2, label="sweep")
+    ax.plot(to_z(r.sweep_distances), r.sweep_scores, "-", lw=1.2, label=f"detrended ({r.detrend_px:g} px)")
     for p in r.peaks:
         ax.plot(float(p.surface.offset), p.score, "o", mfc="none", color="tab:orange")
     ax.plot(float(chosen.surface.offset), chosen.score, "*", ms=14, color="tab:red", label="chosen")
     ax.set_xlabel("world plane z (m; cameras near -26, terrain near 0)")
-    ax.set_ylabel(f"{config['measure']} (coverage-corrected)")
+    ax.set_ylabel(f"{r.measure} (coverage-corrected, detrended)")
+    ax2 = ax.twinx()
+    ax2.plot(to_z(r.sweep_distances), r.sweep_plain_scores, "-", lw=1.0, color="tab:gray", label="plain")
+    ax2.set_ylabel("plain score", color="tab:gray")
+    ax2.legend(fontsize=8, loc="lower right")
     ax.set_title("F0 world-plane sweep", fontsize=9)
     ax.legend(fontsize=8)
     for k, (p, img, w) in enumerate(panels):
@@ -61,10 +65,10 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     save_figure(fig, out_dir / config["output"])
     plt.close(fig)
     numbers = result_to_dict(r)
-    numbers["world_z"] = float(chosen.surface.offset)
+    numbers["world_z"] = float(r.surface.offset)
     numbers["peaks_world_z"] = [float(p.surface.offset) for p in r.peaks]
     save_json(numbers, out_dir / (Path(config["output"]).stem + ".json"))
-    return {"world_z": numbers["world_z"], "peaks_world_z": numbers["peaks_world_z"],
+    return {"world_z": numbers["world_z"], "measure": r.measure, "peaks_world_z": numbers["peaks_world_z"],
             "scores": [p.score for p in r.peaks], "reason": r.reason, "seconds": r.timings}
 
 

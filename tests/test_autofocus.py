@@ -163,3 +163,29 @@ def test_accuracy_experiment_runs_on_tiny_config(tmp_path):
     assert summary["plane_scenes"] == 2
     for suffix in (".png", ".json", ".csv"):
         assert (tmp_path / f"autofocus_tiny{suffix}").is_file()
+
+
+def test_detrended_score_cancels_a_smooth_trend():
+    # A target score even in u - u0 plus an occluder-like trend (linear + quadratic): the plain maximum moves,
+    # the detrended one stays at u0.
+    from peeropt._autofocus import _detrend
+
+    u = np.linspace(0.0, 2.0, 2001)
+    u0, delta = 0.8, 0.1
+    target = lambda x: np.exp(-0.5 * ((x - u0) / 0.05) ** 2)  # noqa: E731
+    trend = lambda x: 2.0 * x + 0.5 * x**2  # noqa: E731
+    s = lambda x: target(x) + trend(x)  # noqa: E731
+    assert abs(u[np.argmax(s(u))] - u0) > 0.005
+    d = np.asarray(_detrend(s(u), s(u + delta), s(u - delta), np.ones_like(u, bool)))
+    assert abs(u[np.argmax(d)] - u0) < 1e-3
+
+
+def test_polish_at_full_resolution():
+    # A downsampled evaluation (factor 2) is polished at full resolution on a centre crop.
+    rec, _ = plane_recording(samples=VIEWS, aperture=0.3, distance=4.0, texture=random_texture(0, 0.05))
+    f = float(rec.fx[0])
+    r = autofocus(rec, near=1.0, far=20.0, downsample=2, polish_pixels=48 * 32)
+    assert r.downsample == 2 and r.polish is not None
+    assert r.polish["crop"][2] * r.polish["crop"][3] <= 48 * 32
+    assert _dof_px(r.distance, 4.0, f, 0.3) <= DOF_PX
+    assert abs(r.polish["shift_px"]) <= r.polish["window_px"] + 1e-6
