@@ -106,3 +106,15 @@ def test_cli_plan(tmp_path):
     assert json.loads(out.read_text())["samples"] == 12 and fig.stat().st_size > 0
     assert main(argv) == 2  # no overwrite without --force
     assert main(argv + ["--force", "--no-refine"]) == 0
+
+
+def test_integral_of_a_scattered_motion_is_registered_to_the_reference():
+    # compare_motions scores a plan's integral against the centre camera's clean reference: it must be made
+    # from that camera, wherever the plan's middle view lies (a clear scene integrates back to the reference).
+    from peeropt._compare import integral_quality
+
+    q = np.array([[0.1, 0.08, 0.2], [-0.1, 0.05, -0.1], [0.05, -0.08, 0.0]])
+    T = _plan.poses_from_params(q, REACH.pivot_distance)
+    m = _plan.Motion("scattered", np.arange(3.0), T, np.asarray(T.translation)[:, :2])
+    rec, truth = simulate(_scene().replace(foliage=None), m, size=(64, 48))
+    assert integral_quality(rec, truth)[2] > 0.9

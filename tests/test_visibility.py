@@ -133,3 +133,14 @@ def test_recording_visibility_from_masks_matches_geometry():
     assert out["seen_fraction"] == pytest.approx(1 - truth.calibration.fence_fraction, abs=0.06)
     with pytest.raises(Exception, match="masks"):
         vis.recording_visibility(dataclasses.replace(rec, masks=None), Plane.at_distance(4.0))
+
+
+def test_stats_over_framing_views_ignore_views_that_lose_the_point():
+    # Point 0 is framed by 2 of 4 views and seen by both; point 1 framed and seen by 1 of 4.
+    framed = jnp.asarray([[1, 1], [1, 0], [0, 0], [0, 0]], jnp.float32)
+    seen = framed * jnp.asarray([[1, 1], [1, 0], [0, 0], [0, 0]], jnp.float32)
+    st = vis.visibility_stats(seen, framed=framed)
+    np.testing.assert_allclose(np.asarray(st.per_point), [1.0, 1.0])
+    assert float(vis.visibility_stats(seen).mean) == pytest.approx(0.375)  # framing counted as occlusion
+    never = vis.visibility_stats(jnp.zeros((3, 2)), framed=jnp.zeros((3, 2)))
+    assert float(never.mean) == 0.0 and np.all(np.isfinite(np.asarray(never.per_point)))
