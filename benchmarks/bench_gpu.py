@@ -93,7 +93,8 @@ def main(argv=None) -> None:
     p.add_argument("--size", type=int, default=1080)
     p.add_argument("--repeat", type=int, default=20)
     p.add_argument("--chunks", type=int, nargs="+", default=[10])
-    p.add_argument("--blocks", type=int, nargs="+", default=[256, 512, 1024])
+    p.add_argument("--kernels", nargs="+", default=["256x1", "256x2", "256x4", "128x2", "512x2"],
+                   help="Pallas block size x images per loop step")
     p.add_argument("--layers", type=int, default=10)
     p.add_argument("--no-torch", action="store_true")
     args = p.parse_args(argv)
@@ -128,9 +129,11 @@ def main(argv=None) -> None:
     nv, dv = po._integrate._view_plane(plane, vcam, jnp.float32)
     maps = _kernels.plane_maps(cams, vcam, nv, dv, jnp.float32)
     hit = jnp.ones((s, s), bool)
-    for block in args.blocks if jax.default_backend() == "gpu" else []:
-        add(f"pallas kernel alone, block={block}", lambda block=block: jax.block_until_ready(_pallas.plane_sums(
-            src, maps, hit, channels=3, width=s, height=s, view_width=s, view_height=s, block=block)))
+    for cfg in args.kernels if jax.default_backend() == "gpu" else []:
+        block, unroll = (int(a) for a in cfg.split("x"))
+        add(f"pallas kernel alone, block={block} unroll={unroll}", lambda block=block, unroll=unroll:
+            jax.block_until_ready(_pallas.plane_sums(src, maps, hit, channels=3, width=s, height=s, view_width=s,
+                                                     view_height=s, block=block, unroll=unroll)))
     for chunk in args.chunks:
         add(f"peeropt.integrate method=plane (XLA) chunk={chunk}",
             lambda chunk=chunk: po.integrate(rec, plane, view, chunk=chunk, method="plane").image.block_until_ready())

@@ -227,16 +227,29 @@ def choose_method(recording_or_cameras, surface: Surface, view: Camera, method: 
         return method
     layers = [surface] if _surface_batch(surface) is None else [
         jax.tree.map(lambda x: x[k], surface) for k in range(_surface_batch(surface))]
-    with jax.enable_x64(True), jax.default_device(jax.devices("cpu")[0]):
-        to64 = lambda tree: jax.tree.map(lambda x: np.asarray(x, np.float64) if eqx.is_array_like(x) else x, tree)
-        cams = recording_or_cameras
-        cams64 = cams.cameras(jnp.float64) if isinstance(cams, Recording) else to64(cams)
-        view64 = to64(view)
-        for layer in layers:
-            n, d = _view_plane(to64(layer), view64, jnp.float64)
-            maps = _kernels.plane_maps(cams64, view64, n, d, jnp.float64)
-            if not _kernels.is_shift(np.asarray(maps), view.intrinsics.width, view.intrinsics.height):
-                return method
+    # In float64 numpy on the host: a handful of 3 x 3 products per image, no device round trips.
+    cams = recording_or_cameras
+    if isinstance(recording_or_cameras, Recording):
+        rec = recording_or_cameras
+        K = np.zeros((len(rec), 3, 3))
+        K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = rec.fx, rec.fy, rec.cx, rec.cy, 1.0
+        R, t = np.asarray(rec.rotation, np.float64), np.asarray(rec.translation, np.float64)
+    else:
+        K = np.broadcast_to(np.asarray(cams.intrinsics.matrix(), np.float64), cams.T_world_camera.rotation.shape)
+        R = np.asarray(cams.T_world_camera.rotation, np.float64)
+        t = np.asarray(cams.T_world_camera.translation, np.float64)
+    vi = view.intrinsics
+    Kv = np.array([[float(vi.fx), 0.0, float(vi.cx)], [0.0, float(vi.fy), float(vi.cy)], [0.0, 0.0, 1.0]])
+    Rv = np.asarray(view.T_world_camera.rotation, np.float64)
+    cv = np.asarray(view.T_world_camera.translation, np.float64)
+    for layer in layers:
+        n = np.asarray(layer.normal, np.float64)
+        d = float(np.asarray(layer.offset, np.float64))
+        if layer.frame == "world":
+            n, d = n @ Rv, d - float(n @ cv)
+        maps = _kernels.plane_maps_np(K, R, t, Kv, Rv, cv, n, d)
+        if not _kernels.is_shift(maps, view.intrinsics.width, view.intrinsics.height):
+            return method
     return "shift"
 
 
@@ -392,7 +405,17 @@ def _put_rows(out, rows, start):
 
 def default_view(recording: Recording) -> Camera:
     """The virtual camera used when none is given: the middle image's camera (index N // 2)."""
-    return recording.camera(len(recording) // 2)
+    return _recorded_camera(recording, len(recording) // 2)
+
+
+def _recorded_camera(recording: Recording, index: int) -> Camera:
+    """`recording.camera(index)` made from the host arrays directly (a few small transfers, no device ops)."""
+    i = recording._index(index)
+    f32 = lambda a: jnp.asarray(np.asarray(a, np.float64)[i] if np.ndim(a) else a, jnp.float32)
+    intr = Intrinsics(f32(recording.fx), f32(recording.fy), f32(recording.cx), f32(recording.cy), recording.width,
+                      recording.height)
+    return Camera(intr, Pose(jnp.asarray(recording.rotation[i], jnp.float32),
+                             jnp.asarray(recording.translation[i], jnp.float32)))
 
 
 def resolve_view(recording: Recording, view: Camera | int | None) -> Camera:
@@ -402,7 +425,7 @@ def resolve_view(recording: Recording, view: Camera | int | None) -> Camera:
     if isinstance(view, Camera):
         return view
     if isinstance(view, (int, np.integer)):
-        return recording.camera(int(view))
+        return _recorded_camera(recording, int(view))
     raise TypeError(f"view must be None, an image index or a Camera, not {type(view).__name__}")
 
 
@@ -428,14 +451,22 @@ def _check_surface(surface: Surface, view: Camera) -> None:
         return
     surfaces = [surface] if _surface_batch(surface) is None else [
         jax.tree.map(lambda x: x[k], surface) for k in range(_surface_batch(surface))]
-    for k, s in enumerate(surfaces):
+    for s in surfaces:
         s.validate()
-        _, hit = surface_points(s, view)
-        if not bool(jnp.any(hit)):
+    # One compiled check for every layer, one transfer of K booleans.
+    seen = np.asarray(_any_hit(surface, view)).reshape(-1)
+    for k, s in enumerate(surfaces):
+        if not bool(seen[k]):
             which = "" if len(surfaces) == 1 else f" (layer {k})"
             raise SurfaceError(
                 f"{type(s).__name__}{which} {s.parameters()} is behind the view or missed by all of its rays"
             )
+
+
+@eqx.filter_jit
+def _any_hit(surface: Surface, view: Camera):
+    one = lambda s: jnp.any(surface_points(s, view)[1])
+    return one(surface)[None] if _surface_batch(surface) is None else jax.vmap(one)(surface)
 
 
 def _default_chunk() -> int:

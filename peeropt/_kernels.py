@@ -190,6 +190,20 @@ def accumulate(src, packed_channels, maps, coords, hit, width, height, alpha, ch
     return out[:-1], out[-1]
 
 
+def plane_maps_np(K, R, t, Kv, Rv, cv, n, d):
+    """`plane_maps` in float64 numpy: K, R (N, 3, 3), t (N, 3) of the images; Kv, Rv, cv of the view; the
+    view-frame plane n . X = d."""
+    import numpy as np
+
+    Rt = np.swapaxes(R, -1, -2)
+    A = K @ np.concatenate([Rt @ Rv, Rt @ (cv - t)[..., None]], axis=-1)
+    lift = np.concatenate([np.eye(3), (n / d)[None, :]], axis=0)
+    Kv_inv = np.linalg.inv(Kv)
+    H = A @ lift @ Kv_inv
+    front = H[:, 2, :] - MIN_DEPTH * (n / d) @ Kv_inv
+    return np.concatenate([H, front[:, None, :]], axis=1)
+
+
 def is_shift(maps_f64, view_width: int, view_height: int, tol_px: float = 1e-4) -> bool:
     """Whether host-side (N, 4, 3) plane maps are pure translations of the view's pixel grid: every image
     pixel is (u + tx, v + ty) to within `tol_px` over the view, and every view pixel is in front of every camera.

@@ -26,9 +26,9 @@ def available(src, packed_channels: int, alpha) -> bool:
 
 
 @functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "block",
-                                             "interpret"))
+                                             "unroll", "interpret"))
 def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_width: int, view_height: int,
-               block: int = 512, interpret: bool = False):
+               block: int = 256, unroll: int = 2, interpret: bool = False):
     """(tuple of C sums, weight sum), each (Hv, Wv), of packed images `src` (N, H * W) under plane `maps`
     (N, 4, 3) for the view pixels where `hit` (Hv, Wv) is true."""
     n = src.shape[0]
@@ -46,12 +46,12 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
         vo = (pc // view_width).astype(jnp.float32)
         seen = hit_ref[pc] > 0
 
-        def body(i, acc):
+        def sample(i, acc, live_image):
             m = [maps_ref[i * 12 + k] for k in range(12)]
             x = m[0] * uo + m[1] * vo + m[2]
             y = m[3] * uo + m[4] * vo + m[5]
             z = m[6] * uo + m[7] * vo + m[8]
-            ok = seen & (m[9] * uo + m[10] * vo + m[11] > 0)
+            ok = seen & live_image & (m[9] * uo + m[10] * vo + m[11] > 0)
             rz = 1.0 / jnp.where(ok, z, 1.0)
             u, v = x * rz, y * rz
             inside = ok & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
@@ -73,8 +73,15 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
             out.append(acc[channels] + mf)
             return tuple(out)
 
+        def body(j, acc):
+            # `unroll` images per step: independent gathers the GPU can keep in flight together.
+            for k in range(unroll):
+                i = j * unroll + k
+                acc = sample(jnp.minimum(i, n - 1), acc, i < n)
+            return acc
+
         init = tuple(jnp.zeros((block,), jnp.float32) for _ in range(channels + 1))
-        sums = lax.fori_loop(0, n, body, init)
+        sums = lax.fori_loop(0, pl.cdiv(n, unroll), body, init)
         for ref, s in zip(out_refs, sums):
             plt.store(ref.at[pl.ds(pl.program_id(0) * block, block)], s, mask=live)
 
