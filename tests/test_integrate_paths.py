@@ -150,3 +150,21 @@ def test_unknown_method_and_plane_only_methods_are_refused():
         po.integrate(rec, po.Plane.at_distance(4.0), method="fastest")
     with pytest.raises(po.SurfaceError, match="needs a Plane"):
         po.integrate(rec, po.Sphere(jnp.zeros(3), jnp.float32(5.0)), method="plane")
+
+
+def test_pallas_kernel_matches_plane_path_in_interpret_mode():
+    """The GPU kernel's arithmetic, run by the Pallas interpreter on the CPU."""
+    from peeropt import _integrate, _kernels, _pallas
+
+    rec = _recording(n=3, seed=11)
+    src, packed, cams = _integrate._device_arrays(rec)
+    plane = po.Plane.at_distance(5.0, 0.1, -0.1)
+    for view in _views(rec)[2:]:  # a view of another size than the images
+        _, hit = _integrate._view_points(plane, view, jnp.float32)
+        n, d = _integrate._view_plane(plane, view, jnp.float32)
+        maps = _kernels.plane_maps(cams, view, n, d, jnp.float32)
+        sums, weight = _pallas.plane_sums(src, maps, hit, channels=packed, width=W, height=H,
+                                          view_width=view.intrinsics.width, view_height=view.intrinsics.height,
+                                          block=128, unroll=3, interpret=True)
+        image, weight = _integrate._normalise(jnp.stack(sums, -1), weight)
+        _assert_same(po.Integral(image, weight), po.integrate(rec, plane, view, method="plane"), VALUE_ATOL_U8)
