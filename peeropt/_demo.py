@@ -26,6 +26,7 @@ DEMO_DEFAULTS = {
     "samples": 30,
     "size": (256, 192),
 }
+VDVI_RAMP = (0.1, 0.05, 0.15)  # T, LB, UB of the vegetation mask ramp
 
 
 def _asset(kind: str, name: str) -> Path:
@@ -47,6 +48,8 @@ def run_demo(out: Path, *, force: bool = False, samples: int | None = None, size
 
     from ._autofocus import autofocus
     from ._compare import compare_motions
+    from ._integrate import integrate
+    from ._masks import vdvi_alpha
     from ._plan import plan_figure
     from ._recordings import save_recording
     from ._scenes import load_scene
@@ -69,8 +72,13 @@ def run_demo(out: Path, *, force: bool = False, samples: int | None = None, size
     steps.set_postfix_str("autofocus")
     horiz = results["horizontal"]
     t0 = time.perf_counter()
-    af = autofocus(horiz.recording, surface="plane")
-    timings["autofocus"] = time.perf_counter() - t0
+    af_plain = autofocus(horiz.recording, surface="plane")
+    # RGB: drop vegetation with VDVI masks first, so leaf layers stop producing the strongest peaks.
+    alpha = np.asarray(vdvi_alpha(horiz.recording.images, *VDVI_RAMP), np.float32)
+    masked = horiz.recording.with_masks(alpha)
+    af = autofocus(masked, surface="plane")
+    focused = integrate(masked, af.surface)
+    timings["autofocus (plain + VDVI-masked)"] = time.perf_counter() - t0
     steps.update()
     truth_d = float(horiz.truth.target_distance)
     f = float(horiz.recording.fx[0])
@@ -89,6 +97,9 @@ def run_demo(out: Path, *, force: bool = False, samples: int | None = None, size
             write_image(tmp / fname, _png(np.where(r.weight > 0, r.integral, 0)))
             files[name] = fname
         plan_figure(p, tmp / "plan.png")
+        fw = np.asarray(focused.weight)
+        write_image(tmp / "autofocus_vdvi.png",
+                    _png(np.where(fw > 0, np.asarray(focused.image).mean(-1) / rec.value_max, 0)))
         rows = {k: {"aperture_m": r.aperture_m, "seen_fraction": r.seen_fraction,
                     "mean_visibility": r.mean_visibility, "ssim": r.ssim, "psnr_db": r.psnr_db}
                 for k, r in results.items()}
@@ -101,7 +112,11 @@ def run_demo(out: Path, *, force: bool = False, samples: int | None = None, size
             "best_reference": best_ref,
             "plan": {"duration_s": float(p.duration), "predicted": {k: float(v) for k, v in p.predicted.items()},
                      "all_poses_reachable": bool(np.all(p.feasible))},
-            "autofocus": {"distance_m": float(af.distance), "true_distance_m": truth_d,
+            "autofocus_plain": {"distance_m": float(af_plain.distance), "reason": af_plain.reason,
+                                "inverse_depth_error_px": abs(1 / float(af_plain.distance) - 1 / truth_d) / dof
+                                if dof == dof else None},
+            "autofocus": {"masks": f"VDVI ramp T, LB, UB = {VDVI_RAMP}",
+                          "distance_m": float(af.distance), "true_distance_m": truth_d,
                           "inverse_depth_error_px": abs(1 / float(af.distance) - 1 / truth_d) / dof
                           if dof == dof else None,
                           "evaluations": int(af.evaluations), "surface": surface_to_dict(af.surface),
@@ -145,8 +160,12 @@ The optimised plan (left: its path in the camera's motion plane over the referen
 
 ![plan](plan.png)
 
-Autofocus of the horizontal recording: {a['distance_m']:.3f} m (truth {truth_d:g} m){err}, {a['evaluations']}
-integrator evaluations. {a['reason']}
+Autofocus of the horizontal recording with VDVI vegetation masks (ramp T, LB, UB = {VDVI_RAMP}):
+{a['distance_m']:.3f} m (truth {truth_d:g} m){err}, {a['evaluations']} integrator evaluations; {a['reason']}.
+Without masks it finds {summary['autofocus_plain']['distance_m']:.3f} m: {summary['autofocus_plain']['reason']}
+(the plants and the fence make the strongest peaks when nothing removes them).
+
+![autofocused, VDVI-masked integral](autofocus_vdvi.png)
 
 | step | seconds |
 |---|---|
@@ -157,5 +176,7 @@ integrator evaluations. {a['reason']}
     print(f"demo written to {out}/report.md")
     for k, v in rows.items():
         print(f"  {k:15s} seen {100 * v['seen_fraction']:5.1f}%  SSIM {v['ssim']:.3f}  PSNR {v['psnr_db']:.1f} dB")
-    print(f"  autofocus {a['distance_m']:.3f} m (truth {truth_d:g} m); total {summary['seconds']['total']:.0f} s")
+    plain_d = summary["autofocus_plain"]["distance_m"]
+    print(f"  autofocus with VDVI masks {a['distance_m']:.3f} m, without {plain_d:.3f} m (truth {truth_d:g} m); "
+          f"total {summary['seconds']['total']:.0f} s")
     return 0
