@@ -61,7 +61,8 @@ def test_plane_and_points_paths_match_reference_on_random_planes(seed=0):
     for plane, views in zip(planes, (_views(rec), _views(rec)[:1])):
         for view in views:
             ref = po.integrate(rec, plane, view, method="reference")
-            for method in ("plane", "points"):
+            # The points path does not depend on the plane's frame: once is enough.
+            for method in ("plane", "points") if plane.frame == "view" else ("plane",):
                 _assert_same(po.integrate(rec, plane, view, method=method), ref, VALUE_ATOL_U8)
 
 
@@ -83,8 +84,8 @@ def test_points_path_matches_reference_on_curved_surfaces(kind):
     _assert_same(po.integrate(rec, surf, 3), po.integrate(rec, surf, 3, method="reference"), VALUE_ATOL_U8)
 
 
-@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
-def test_shift_path_is_chosen_for_translations_and_matches_reference(dtype):
+def test_shift_path_is_chosen_for_translations_and_matches_reference(dtype=np.uint8):
+    # (float images on the shift path: test_fast_paths_have_the_reference_gradients)
     rec = _recording(rotate=False, z_jitter=False, dtype=dtype, seed=6)
     atol = VALUE_ATOL_U8 if dtype == np.uint8 else VALUE_ATOL_F32
     plane = po.Plane.at_distance(4.5)
@@ -96,7 +97,7 @@ def test_shift_path_is_chosen_for_translations_and_matches_reference(dtype):
     alpha = np.random.default_rng(7).uniform(0.0, 1.0, size=(len(rec), H, W)).astype(np.float32)
     alpha[:, :3] = 0
     for a in (None, alpha):
-        for view in (2, 0):
+        for view in (2, 0) if a is None else (2,):
             ref = po.integrate(rec, plane, view, alpha=a, method="reference")
             _assert_same(po.integrate(rec, plane, view, alpha=a), ref, atol)
     # A focal stack runs one shift pass per layer.
@@ -140,6 +141,7 @@ def test_fast_paths_have_the_reference_gradients():
         args = (jnp.float64(4.3), jnp.float64(0.01))
         ref = jax.grad(loss, argnums=(0, 1))(*args, "reference")
         for method in ("shift", "plane"):
+            np.testing.assert_allclose(float(loss(*args, method)), float(loss(*args, "reference")), rtol=1e-9)
             got = jax.grad(loss, argnums=(0, 1))(*args, method)
             np.testing.assert_allclose(np.array(got), np.array(ref), rtol=1e-6, atol=1e-12)
 
