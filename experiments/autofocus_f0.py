@@ -68,7 +68,10 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     numbers["world_z"] = float(r.surface.offset)
     numbers["peaks_world_z"] = [float(p.surface.offset) for p in r.peaks]
     save_json(numbers, out_dir / (Path(config["output"]).stem + ".json"))
-    return {"world_z": numbers["world_z"], "measure": r.measure, "peaks_world_z": numbers["peaks_world_z"],
+    key = {"chosen world z (m)": numbers["world_z"], "peaks world z (m)": ", ".join(
+        f"{z:.2f}" for z in numbers["peaks_world_z"]), "measure": r.measure, "evaluations": int(r.evaluations)}
+    return {"figure": config["output"], "key_numbers": key, "world_z": numbers["world_z"], "measure": r.measure,
+            "peaks_world_z": numbers["peaks_world_z"],
             "scores": [p.score for p in r.peaks], "reason": r.reason, "seconds": r.timings}
 
 

@@ -95,7 +95,72 @@ def _check_camouflage(result, data):
     assert data["target_pixels"] > 0 and data["background_pixels"] > 0
 
 
+def _check_motions(result, data):
+    rows = data["motions"]
+    assert set(rows) == {"rotation", "horizontal", "diagonal", "optimised plan"}
+    for name, r in rows.items():
+        assert 0.0 < r["ssim"] <= 1.0 and np.isfinite(r["psnr_db"]), name
+        assert 0.0 <= r["seen_fraction"] <= 1.0
+    for name in ("rotation", "horizontal", "diagonal"):
+        assert rows[name]["aperture_m"] > 0.05  # each reference motion runs at the reach's largest aperture
+
+
+def _check_planning(result, data):
+    rows = data["rows"]
+    assert len(rows) == result["key_numbers"]["scenes"] >= 1
+    for r in rows:
+        # The plan starts from the best reference pattern and keeps the best: it never sees less.
+        assert r["plan_seen"] >= r["ref_seen"] - 1e-6
+
+
+def _check_visibility_model(result, data):
+    assert result["key_numbers"]
+
+
+def _check_scenes(result, data):
+    for name, r in data["scenes"].items():
+        assert 0.0 < r["ssim_centre"] < 1.0 and 0.0 < r["ssim_integral"] <= 1.0, name
+
+
+def _check_reach(result, data):
+    k = result["key_numbers"]
+    assert 15 < k["motion-plane extent x (cm)"] < 40 and 10 < k["motion-plane extent y (cm)"] < 30
+    assert k["plan poses reachable"] == len(data["plan_offsets_m"])
+
+
+def _check_real_data(result, data):
+    assert data["images"] == 382 and len(data["stack_world_z"]) >= 2
+    assert all(p["covered"] > 0.5 for p in data["planes"])
+
+
+def _check_autofocus_f0(result, data):
+    # The chosen plane lies between the cameras (z ~ -26 m) and a few metres below the terrain.
+    assert -25.0 < result["world_z"] < 5.0
+
+
+# Needs ../shared/data/aos_f0 (skipped where it is absent).
+SHARED = {"real_data", "autofocus_f0"}
+
 CASES = {
+    "motions": Case("motions", "motions",
+                    {"robot": "", "reach_json": "", "samples": 6, "size": [64, 48], "grid": [16, 12],
+                     "plan_width": 64},
+                    (".json",), _check_motions),
+    "planning": Case("planning_table", "planning_table",
+                     {k: v for k, v in load_config("planning_table_tiny").items() if k != "output"},
+                     (".json", ".csv"), _check_planning),
+    "visibility_model": Case("visibility_model", "visibility_model",
+                             {k: v for k, v in load_config("visibility_model_tiny").items() if k != "output"},
+                             (".json",), _check_visibility_model),
+    "scenes": Case("fig_scenes", "scenes",
+                   {"scenes": ["sparse_foliage"], "samples": 5, "width_px": 64, "height_px": 48},
+                   (".json",), _check_scenes),
+    "reach": Case("reach", "reach", {"reach_samples": 200, "samples": 6, "grid": [16, 12], "plan_width": 64},
+                  (".json",), _check_reach),
+    "real_data": Case("real_data", "real_data", {"world_z": [0.0], "stack_world_z": [-9.0, 0.0]},
+                      (".json",), _check_real_data),
+    "autofocus_f0": Case("autofocus_f0", "autofocus_f0", {"near": 20.0, "far": 34.0, "max_pixels": 4096},
+                         (".json",), _check_autofocus_f0),
     "density_sweep": Case("density_sweep", "density_sweep",
                           {**TINY, "densities": [0.0, 0.7], "example_densities": [0.7], "samples": 9},
                           (".json", ".csv"), _check_density),
@@ -117,8 +182,10 @@ CASES = {
 
 
 @pytest.mark.parametrize("name", list(CASES))
-def test_experiment_runs_on_a_tiny_config(name, tmp_path):
+def test_experiment_runs_on_a_tiny_config(name, tmp_path, request):
     case = CASES[name]
+    if name in SHARED:
+        request.getfixturevalue("f0_dir")  # skips with a reason when ../shared is absent
     config = {**load_config(case.config), **case.tiny}
     mod = importlib.import_module(f"experiments.{case.module}")
     result = mod.run(config, tmp_path)
