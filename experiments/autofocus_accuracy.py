@@ -146,7 +146,11 @@ def run(config: dict, out_dir: Path = FIGURES, progress: bool = True) -> dict:
 
     with atomic_path(out_dir / f"{name}.csv", force=True) as tmp:
         tmp.write_text(buf.getvalue())
-    return summary
+    key = {"plane scenes": summary["plane_scenes"],
+           "planes within the 1-px depth of field": summary["plane_within_dof"],
+           "median error (px)": summary["median_error_px"], "tilts within 2 deg": summary["tilt_within_2deg"],
+           "radii within 10 %": summary["radius_within_10pct"]}
+    return {**summary, "figure": f"{name}.png", "key_numbers": key}
 
 
 if __name__ == "__main__":

@@ -51,8 +51,11 @@ def write_index(out_dir: Path, figures: dict) -> Path:
             continue
         meta = json.loads(meta_file.read_text())
         parts += [f"## {name}", "", caption, ""]
-        if meta.get("figure"):
-            parts += [f"![{name}]({meta['figure']})", ""]
+        figure = meta.get("figure")
+        if figure and not Path(figure).suffix and (out_dir / f"{figure}.png").is_file():
+            figure = f"{figure}.png"
+        if figure:
+            parts += [f"![{name}]({figure})", ""]
         parts += [f"`{module.replace('.', '/')}.py` with `configs/experiments/{config}.toml`; "
                   f"{meta['seconds']:.0f} s on {meta['date']} at commit {meta['commit']}.", ""]
         numbers = meta.get("key_numbers") or {}
