@@ -370,6 +370,29 @@ def _refine(images, cameras, view, alpha, y0, offsets, brackets, aux, view_noise
     return jax.vmap(solve)(y0, brackets)
 
 
+_TILT_GRID_DEG = (-30.0, -15.0, 0.0, 15.0, 30.0)
+_TILT_GRID_SIZE = len(_TILT_GRID_DEG) ** 2
+
+
+@functools.partial(jax.jit, static_argnames=("measure",))
+def _tilt_grid_start(images, cameras, view, alpha, y0, brackets, aux, view_noise, min_coverage, *, measure):
+    """Starts (K, 3) of the tilted-plane refinement: each start's t with the best tilts of a coarse grid
+    (`_TILT_GRID_DEG` about x and y, clipped inside the tilt bound) on the plain score."""
+    g = jnp.asarray(_TILT_GRID_DEG, jnp.float32) * (math.pi / 180.0)
+    g = jnp.clip(g / aux["max_tilt"], -0.95, 0.95)
+    gx, gy = jnp.meshgrid(g, g, indexing="ij")
+    tilts = jnp.arctanh(jnp.stack([gx.ravel(), gy.ravel()], -1))  # (G, 2) parameters of the tilts
+
+    def one(y_start, bracket):
+        ys = jnp.concatenate([jnp.broadcast_to(y_start[:1], (tilts.shape[0], 1)), tilts], -1)
+        surfaces = jax.vmap(lambda y: _build_surface("tilted-plane", y, bracket, aux))(ys)
+        s = _score(images, cameras, view, alpha, surfaces, view_noise, min_coverage, measure=measure)
+        s = jnp.where(jnp.isfinite(s), s, -jnp.inf)
+        return ys[jnp.argmax(s)]
+
+    return jax.lax.map(lambda a: one(*a), (y0, brackets))
+
+
 @functools.partial(jax.jit, static_argnames=("kind", "measure", "max_steps", "detrend"))
 def _polish(images, cameras, view, alpha, y, bracket, aux, view_noise, min_coverage, delta, half_width, *,
             kind, measure, max_steps, detrend):
@@ -744,6 +767,14 @@ def autofocus(
         t0 = (u[idx] - lo) / np.maximum(hi - lo, 1e-30)
         t0 = np.clip(np.where(hi > lo, t0, 0.5), 0.05, 0.95)
         y0 = y0.at[:, 0].set(jnp.asarray(np.log(t0 / (1 - t0)), jnp.float32))
+    if surface == "tilted-plane":
+        # Coarse tilt grid at each start's sweep distance: the Nelder-Mead run from zero tilt can leave a tilt
+        # at its start (one 25-degree scene stayed 13.7 degrees off), so it also starts from the best grid tilts;
+        # it is also run from zero tilt (the better run of each peak is kept).
+        y_grid = _tilt_grid_start(images, cameras, view_s, alpha, y0, brackets, aux, vn, mc, measure=measure)
+        y0 = jnp.concatenate([y0, y_grid])
+        brackets = jnp.concatenate([brackets, brackets])
+        evaluations += k * _TILT_GRID_SIZE
     if max_steps is None:
         max_steps = 40 if _N_PARAMS[surface] == 1 else 150
     best_sweep = float(np.max(sweep_scores)) if np.isfinite(sweep_scores).any() else 1.0
@@ -753,11 +784,20 @@ def autofocus(
         images, cameras, view_s, alpha, y0, offsets if offsets is not None else jnp.ones((1,)), brackets, aux,
         vn, mc, scale, jnp.asarray(delta, jnp.float32), kind=surface, measure=measure, max_steps=int(max_steps),
         rtol=float(tol), atol=float(tol), detrend=detrend)
-    ys, ref_scores, results, steps = (np.asarray(a) for a in (ys, ref_scores, results, steps))
+    ys, ref_scores, results, steps = (np.array(a) for a in (ys, ref_scores, results, steps))
+    if surface == "tilted-plane":
+        # Two runs per peak (zero tilt, best grid tilt): keep the better.
+        second = np.where(np.nan_to_num(ref_scores[k:], nan=-np.inf) > np.nan_to_num(ref_scores[:k], nan=-np.inf))[0]
+        for a in (ys, ref_scores, results, steps):
+            a[second] = a[k + second]
+        steps = np.maximum(steps[:k], steps[k:])
+        ys, ref_scores, results = ys[:k], ref_scores[:k], results[:k]
+        brackets = brackets[:k]
     n_par = _N_PARAMS[surface]
     init_evals = 1 if n_par == 1 else n_par + 1
     per_eval = 3 if detrend and n_par == 1 else 1
-    evaluations += k * per_eval * (init_evals + int(steps.max()) * _EVALS_PER_STEP[surface] + 1)
+    n_runs = 2 * k if surface == "tilted-plane" else k
+    evaluations += n_runs * per_eval * (init_evals + int(steps.max()) * _EVALS_PER_STEP[surface] + 1)
     t_refined = time.perf_counter()
 
     peak_list, sources = [], []
