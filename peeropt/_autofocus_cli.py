@@ -76,7 +76,7 @@ def cmd_autofocus(args) -> int:
 
 def register(subparsers) -> None:
     from ._autofocus import KINDS, RULES
-    from ._cli import PNG_HELP, add_recording_args
+    from ._cli import PNG_HELP, add_normalize_arg, add_recording_args
     from ._sharpness import MEASURES
 
     p = subparsers.add_parser(
@@ -100,6 +100,6 @@ def register(subparsers) -> None:
     p.add_argument("--ratio", type=float, default=0.3, help="score ratio to the best peak for --rule farthest")
     p.add_argument("--json", required=True, help="output JSON file")
     p.add_argument("--image", help="also write the focused integral here (.png, .tiff, .npy)")
-    p.add_argument("--normalize", default="auto", choices=["auto", "none", "minmax", "percentile"])
+    add_normalize_arg(p)
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_autofocus)

@@ -48,6 +48,12 @@ def add_recording_args(p: argparse.ArgumentParser, masks: bool = True) -> None:
         g.add_argument("--masks", metavar="DIR", help="mask files matched by image stem (alpha: 1 keep, 0 drop)")
 
 
+def add_normalize_arg(p: argparse.ArgumentParser) -> None:
+    """The PNG normalisation option shared by every command that writes images (see PNG_HELP)."""
+    p.add_argument("--normalize", default="auto", choices=["auto", "none", "minmax", "percentile"],
+                   help="PNG normalisation (see above)")
+
+
 def add_surface_args(p: argparse.ArgumentParser, required: bool = True) -> None:
     g = p.add_mutually_exclusive_group(required=required)
     g.add_argument("--distance", type=float, help="fronto-parallel plane at this distance along the view axis (m)")
@@ -237,8 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_surface_args(p)
     p.add_argument("--out", required=True, help="output image (.png, .tiff, .npy)")
     p.add_argument("--weight-out", help="also write the weight image (views per pixel) here")
-    p.add_argument("--normalize", default="auto", choices=["auto", "none", "minmax", "percentile"],
-                   help="PNG normalisation (see above)")
+    add_normalize_arg(p)
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_integrate)
 
@@ -253,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spacing", default="inverse", choices=["inverse", "linear"],
                    help="layer spacing: uniform in 1/distance (even disparity steps) or in distance")
     p.add_argument("--format", default="png", choices=["png", "tiff", "npy"], help="layer file format")
-    p.add_argument("--normalize", default="auto", choices=["auto", "none", "minmax", "percentile"])
+    add_normalize_arg(p)
     p.add_argument("--out", required=True, help="output directory (layers + stack.json)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
     p.set_defaults(func=cmd_focal_stack)
@@ -265,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--index", type=int, required=True, help="the image to show")
     p.add_argument("--view", type=int, help="reproject to this image's camera (needs a surface)")
     add_surface_args(p, required=False)
-    p.add_argument("--normalize", default="auto", choices=["auto", "none", "minmax", "percentile"])
+    add_normalize_arg(p)
     p.add_argument("--out", required=True, help="output image (.png, .tiff, .npy)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.set_defaults(func=cmd_view)
