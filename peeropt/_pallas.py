@@ -26,28 +26,61 @@ def available(src, packed_channels: int, alpha) -> bool:
 
 
 @functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "block",
-                                             "unroll", "interpret"))
+                                             "unroll", "tile", "num_warps", "interpret"))
 def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_width: int, view_height: int,
-               block: int = 256, unroll: int = 2, interpret: bool = False):
+               block: int = 256, unroll: int = 2, tile: tuple[int, int] | None = None, num_warps: int | None = None,
+               interpret: bool = False):
     """(tuple of C sums, weight sum), each (Hv, Wv), of packed images `src` (N, H * W) under plane `maps`
-    (N, 4, 3) for the view pixels where `hit` (Hv, Wv) is true."""
-    n = src.shape[0]
+    (N, 4, 3) for the view pixels where `hit` (Hv, Wv) is true.
+
+    A focal stack runs as one kernel: `maps` (K, N, 4, 3) and `hit` (K, Hv, Wv) give sums of shape (K, Hv, Wv),
+    the layers being one axis of the launch grid.
+
+    Args:
+        block: output pixels per program (consecutive pixels in row-major order), when `tile` is None.
+        unroll: images per loop step (independent gathers in flight together).
+        tile: (rows, columns) of a 2D block of output pixels per program instead of `block` (powers of two):
+            vertically adjacent output pixels share source rows, which then stay in the program's cache.
+        num_warps: Triton warps per program (None: Triton's default).
+    """
+    layered = maps.ndim == 4
+    maps4 = maps if layered else maps[None]
+    hit3 = hit if layered else hit[None]
+    k_layers, n = maps4.shape[0], src.shape[0]
     npix = view_width * view_height
-    grid = (pl.cdiv(npix, block),)
     flat = src.reshape(-1)
-    maps_flat = maps.reshape(-1).astype(jnp.float32)
-    hit_flat = hit.reshape(-1).astype(jnp.int32)
+    maps_flat = maps4.reshape(-1).astype(jnp.float32)
+    hit_flat = hit3.reshape(-1).astype(jnp.int32)
+    if tile is None:
+        grid = (k_layers, pl.cdiv(npix, block))
+    else:
+        th, tw = tile
+        grid = (k_layers, pl.cdiv(view_height, th), pl.cdiv(view_width, tw))
 
     def kernel(src_ref, maps_ref, hit_ref, *out_refs):
-        p = pl.program_id(0) * block + jnp.arange(block, dtype=jnp.int32)
-        live = p < npix
-        pc = jnp.minimum(p, npix - 1)
-        uo = (pc % view_width).astype(jnp.float32)
-        vo = (pc // view_width).astype(jnp.float32)
-        seen = hit_ref[pc] > 0
+        layer = pl.program_id(0)
+        if tile is None:
+            p = pl.program_id(1) * block + jnp.arange(block, dtype=jnp.int32)
+            live = p < npix
+            pc = jnp.minimum(p, npix - 1)
+            uo = (pc % view_width).astype(jnp.float32)
+            vo = (pc // view_width).astype(jnp.float32)
+            shape = (block,)
+        else:
+            rows = pl.program_id(1) * th + jnp.arange(th, dtype=jnp.int32)[:, None]
+            cols = pl.program_id(2) * tw + jnp.arange(tw, dtype=jnp.int32)[None, :]
+            live = (rows < view_height) & (cols < view_width)
+            rc = jnp.minimum(rows, view_height - 1)
+            cc = jnp.minimum(cols, view_width - 1)
+            pc = rc * view_width + cc
+            uo = jnp.broadcast_to(cc, (th, tw)).astype(jnp.float32)
+            vo = jnp.broadcast_to(rc, (th, tw)).astype(jnp.float32)
+            shape = (th, tw)
+        seen = hit_ref[layer * npix + pc] > 0
+        base = layer * (n * 12)
 
         def sample(i, acc, live_image):
-            m = [maps_ref[i * 12 + k] for k in range(12)]
+            m = [maps_ref[base + i * 12 + k] for k in range(12)]
             x = m[0] * uo + m[1] * vo + m[2]
             y = m[3] * uo + m[4] * vo + m[5]
             z = m[6] * uo + m[7] * vo + m[8]
@@ -65,10 +98,10 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
             mf = inside.astype(jnp.float32)
             out = []
             for c in range(channels):
-                a, b, cc, d = (((lax.shift_right_logical(t, jnp.int32(8 * c))) & 255).astype(jnp.float32)
-                               for t in taps)
+                a, b, cc_, d = (((lax.shift_right_logical(t, jnp.int32(8 * c))) & 255).astype(jnp.float32)
+                                for t in taps)
                 top = a + fu * (b - a)
-                bottom = cc + fu * (d - cc)
+                bottom = cc_ + fu * (d - cc_)
                 out.append(acc[c] + (top + fv * (bottom - top)) * mf)
             out.append(acc[channels] + mf)
             return tuple(out)
@@ -80,12 +113,21 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
                 acc = sample(jnp.minimum(i, n - 1), acc, i < n)
             return acc
 
-        init = tuple(jnp.zeros((block,), jnp.float32) for _ in range(channels + 1))
+        init = tuple(jnp.zeros(shape, jnp.float32) for _ in range(channels + 1))
         sums = lax.fori_loop(0, pl.cdiv(n, unroll), body, init)
         for ref, s in zip(out_refs, sums):
-            plt.store(ref.at[pl.ds(pl.program_id(0) * block, block)], s, mask=live)
+            if tile is None:
+                plt.store(ref.at[layer, pl.ds(pl.program_id(1) * block, block)], s, mask=live)
+            else:
+                plt.store(ref.at[layer, pl.ds(pl.program_id(1) * th, th), pl.ds(pl.program_id(2) * tw, tw)], s,
+                          mask=live)
 
-    out_shape = tuple(jax.ShapeDtypeStruct((npix,), jnp.float32) for _ in range(channels + 1))
-    outs = pl.pallas_call(kernel, out_shape=out_shape, grid=grid, interpret=interpret)(flat, maps_flat, hit_flat)
-    outs = [o.reshape(view_height, view_width) for o in outs]
+    out_dims = (k_layers, npix) if tile is None else (k_layers, view_height, view_width)
+    out_shape = tuple(jax.ShapeDtypeStruct(out_dims, jnp.float32) for _ in range(channels + 1))
+    params = {} if num_warps is None else {"compiler_params": plt.CompilerParams(num_warps=num_warps)}
+    outs = pl.pallas_call(kernel, out_shape=out_shape, grid=grid, interpret=interpret, **params)(
+        flat, maps_flat, hit_flat)
+    outs = [o.reshape(k_layers, view_height, view_width) for o in outs]
+    if not layered:
+        outs = [o[0] for o in outs]
     return tuple(outs[:-1]), outs[-1]

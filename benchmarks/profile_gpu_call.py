@@ -1,0 +1,111 @@
+"""Where the time of one `peeropt.integrate` call goes on a GPU: each host-side step and each device stage timed
+alone (medians after a warm-up, synchronised), next to the whole call and the Pallas kernel alone.
+
+    python benchmarks/profile_gpu_call.py [--n 300 --size 1080 --repeat 20]
+
+Same data as bench_gpu.py (random uint8 RGB, shifted and rotated cameras, a fronto-parallel plane at 20 m).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench_gpu import geometry_recording, timed  # noqa: E402
+
+import peeropt as po  # noqa: E402
+from peeropt import _integrate, _kernels, _pallas  # noqa: E402
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=300)
+    p.add_argument("--size", type=int, default=1080)
+    p.add_argument("--repeat", type=int, default=20)
+    p.add_argument("--layers", type=int, default=10)
+    args = p.parse_args(argv)
+    n, s = args.n, args.size
+    print(f"# {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}")
+    images = np.random.default_rng(1).integers(0, 256, size=(n, s, s, 3), dtype=np.uint8)
+    rec = geometry_recording(images)
+    plane = po.Plane.at_distance(20.0)
+    view = n // 2
+    jsync = lambda: jax.block_until_ready(jnp.zeros(()) + 1)  # noqa: E731
+    rows = []
+
+    def add(name, fn, repeat=args.repeat):
+        t0 = time.perf_counter()
+        fn()
+        jsync()
+        first = time.perf_counter() - t0
+        rows.append((name, timed(fn, repeat, jsync), first))
+
+    add("integrate (whole call)", lambda: po.integrate(rec, plane, view).image.block_until_ready())
+    cam = _integrate.resolve_view(rec, view)
+    add("  resolve_view", lambda: _integrate.resolve_view(rec, view))
+    add("  _check_surface", lambda: _integrate._check_surface(plane, cam))
+    add("  _resolve_alpha", lambda: _integrate._resolve_alpha(rec, None))
+    add("  choose_method", lambda: _integrate.choose_method(rec, plane, cam, "auto"))
+    add("  _device_arrays", lambda: _integrate._device_arrays(rec))
+    src, packed, cams = _integrate._device_arrays(rec)
+    gpu = jax.default_backend() == "gpu"
+    core = "pallas" if gpu else "plane"
+    add(f"  _integrate_core ({core})", lambda: _integrate._integrate_core(
+        src, packed, s, s, cams, cam, plane, None, 10 if gpu else 1, core).image.block_until_ready())
+    nv, dv = _integrate._view_plane(plane, cam, jnp.float32)
+    maps_fn = jax.jit(lambda c, v: _kernels.plane_maps(c, v, nv, dv, jnp.float32))
+    add("    plane_maps (jit)", lambda: maps_fn(cams, cam).block_until_ready())
+    hit_fn = jax.jit(lambda v: _integrate._view_points(plane, v, jnp.float32)[1])
+    add("    hit mask (jit)", lambda: hit_fn(cam).block_until_ready())
+    maps = maps_fn(cams, cam)
+    hit = hit_fn(cam)
+    kw = dict(channels=3, width=s, height=s, view_width=s, view_height=s)
+    if gpu:
+        add("    kernel alone (256x2)", lambda: jax.block_until_ready(_pallas.plane_sums(src, maps, hit, **kw)))
+        sums = _pallas.plane_sums(src, maps, hit, **kw)
+    else:
+        sums = (jnp.zeros((s, s)),) * 3, jnp.ones((s, s))
+    norm = jax.jit(lambda sm, w: _integrate._normalise(jnp.stack(sm, -1), w))
+    add("    normalise (jit)", lambda: jax.block_until_ready(norm(*sums)))
+    if gpu:
+        for block, unroll, warps in [(256, 2, 8), (512, 2, 8), (512, 2, 4), (1024, 2, 8), (256, 4, 4)]:
+            add(f"    kernel block={block} unroll={unroll} warps={warps}", lambda b=block, u=unroll, w=warps:
+                jax.block_until_ready(_pallas.plane_sums(src, maps, hit, block=b, unroll=u, num_warps=w, **kw)))
+        for tile in [(8, 32), (16, 32), (8, 64), (16, 16), (32, 32), (4, 64), (16, 64)]:
+            for warps in (4, 8):
+                add(f"    kernel tile={tile[0]}x{tile[1]} warps={warps}", lambda tl=tile, w=warps:
+                    jax.block_until_ready(_pallas.plane_sums(src, maps, hit, tile=tl, num_warps=w, **kw)))
+        dl = jnp.asarray(np.linspace(10.0, 40.0, args.layers), jnp.float32)
+        mk = jax.jit(jax.vmap(lambda d: _kernels.plane_maps(cams, cam, nv, d, jnp.float32)))
+        maps_k = mk(dl)
+        hit_k = jnp.broadcast_to(hit, (args.layers,) + hit.shape)
+        add(f"    stack kernel {args.layers} layers, one launch (256x2)", lambda: jax.block_until_ready(
+            _pallas.plane_sums(src, maps_k, hit_k, **kw)))
+        for tile in [(8, 32), (16, 32)]:
+            add(f"    stack kernel {args.layers} layers, one launch, tile={tile[0]}x{tile[1]}", lambda tl=tile:
+                jax.block_until_ready(_pallas.plane_sums(src, maps_k, hit_k, tile=tl, **kw)))
+        ref = _pallas.plane_sums(src, maps, hit, **kw)
+        got = _pallas.plane_sums(src, maps, hit, tile=(16, 32), **kw)
+        print("tiled == 1D kernel:", all(bool(jnp.array_equal(a, b)) for a, b in zip(ref[0] + (ref[1],),
+                                                                                   got[0] + (got[1],))))
+    dists = list(np.linspace(10.0, 40.0, args.layers))
+    add(f"focal_stack {args.layers} layers (whole call)",
+        lambda: po.focal_stack(rec, dists, view).image.block_until_ready(), max(3, args.repeat // 2))
+
+    print("| step | median ms | first call s |")
+    print("|---|---|---|")
+    for name, t, first in rows:
+        print(f"| {name} | {t * 1e3:.3f} | {first:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
