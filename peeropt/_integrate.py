@@ -225,8 +225,6 @@ def choose_method(recording_or_cameras, surface: Surface, view: Camera, method: 
         return method
     if not is_concrete((recording_or_cameras, surface, view)):
         return method
-    layers = [surface] if _surface_batch(surface) is None else [
-        jax.tree.map(lambda x: x[k], surface) for k in range(_surface_batch(surface))]
     # In float64 numpy on the host: a handful of 3 x 3 products per image, no device round trips.
     cams = recording_or_cameras
     if isinstance(recording_or_cameras, Recording):
@@ -238,10 +236,8 @@ def choose_method(recording_or_cameras, surface: Surface, view: Camera, method: 
         K = np.broadcast_to(np.asarray(cams.intrinsics.matrix(), np.float64), cams.T_world_camera.rotation.shape)
         R = np.asarray(cams.T_world_camera.rotation, np.float64)
         t = np.asarray(cams.T_world_camera.translation, np.float64)
-    vi = view.intrinsics
-    Kv = np.array([[float(vi.fx), 0.0, float(vi.cx)], [0.0, float(vi.fy), float(vi.cy)], [0.0, 0.0, 1.0]])
-    Rv = np.asarray(view.T_world_camera.rotation, np.float64)
-    cv = np.asarray(view.T_world_camera.translation, np.float64)
+    Kv, Rv, cv = _host_camera(view)
+    layers = _host_layers(surface)
     for layer in layers:
         n = np.asarray(layer.normal, np.float64)
         d = float(np.asarray(layer.offset, np.float64))
@@ -251,6 +247,51 @@ def choose_method(recording_or_cameras, surface: Surface, view: Camera, method: 
         if not _kernels.is_shift(maps, view.intrinsics.width, view.intrinsics.height):
             return method
     return "shift"
+
+
+_HOST_CAMERAS: dict[int, tuple[weakref.ref, tuple]] = {}
+
+
+def _host_camera(view: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K, R, c) of an unbatched camera in float64 numpy, fetched in one transfer (and remembered for the
+    cameras `resolve_view` makes from a recording, which are reused call after call)."""
+    got = _HOST_CAMERAS.get(id(view))
+    if got is not None and got[0]() is view:
+        return got[1]
+    vi = view.intrinsics
+    fx, fy, cx, cy, R, c = jax.device_get((vi.fx, vi.fy, vi.cx, vi.cy, view.T_world_camera.rotation,
+                                           view.T_world_camera.translation))
+    K = np.array([[float(fx), 0.0, float(cx)], [0.0, float(fy), float(cy)], [0.0, 0.0, 1.0]])
+    return K, np.asarray(R, np.float64), np.asarray(c, np.float64)
+
+
+def _remember_host_camera(view: Camera, host: tuple) -> None:
+    for key in [k for k, (ref, _) in _HOST_CAMERAS.items() if ref() is None]:
+        del _HOST_CAMERAS[key]
+    _HOST_CAMERAS[id(view)] = (weakref.ref(view), host)
+
+
+def _host_layers(surface: Surface) -> list[Surface]:
+    """The surface (or each layer of a stacked one) with numpy leaves, fetched in one transfer."""
+    host = jax.device_get(surface)
+    batch = _surface_batch(host)
+    return [host] if batch is None else [jax.tree.map(lambda x, k=k: x[k], host) for k in range(batch)]
+
+
+def _plane_seen_on_host(plane: Plane, view: Camera) -> bool:
+    """True when a corner pixel's ray meets `plane` (numpy leaves) in front of the view, by the same test as
+    `Plane.intersect` in float64 (a linear function of the pixel has its largest value at a corner)."""
+    K, R, c = _host_camera(view)
+    n = np.asarray(plane.normal, np.float64)
+    d = float(np.asarray(plane.offset, np.float64))
+    if plane.frame == "world":
+        n, d = n @ R, d - float(n @ c)
+    w, h = view.intrinsics.width, view.intrinsics.height
+    corners = np.array([[0.0, 0.0, 1.0], [w - 1.0, 0.0, 1.0], [0.0, h - 1.0, 1.0], [w - 1.0, h - 1.0, 1.0]])
+    rays = corners @ np.linalg.inv(K).T
+    nd = rays @ n
+    ok = np.abs(nd) > 1e-6
+    return bool(np.any(ok & (d / np.where(ok, nd, 1.0) > 1e-6)))
 
 
 @jax.default_matmul_precision("highest")
@@ -263,7 +304,17 @@ def _integrate_core(src, packed_channels: int, width: int, height: int, cameras:
     run = lambda s: _integrate_one(src, packed_channels, width, height, cameras, view, s, a, chunk, method, dtype)
     if batch is None:
         sums, wsum = run(surface)
-    elif method in ("shift", "pallas"):
+    elif method == "pallas":
+        # Every layer in one kernel launch (the layers are an axis of its grid).
+        def layer_maps(s):
+            _, hit = _view_points(s, view, dtype)
+            n, d = _view_plane(s, view, dtype)
+            return _kernels.plane_maps(cameras, view, n, d, dtype), hit
+
+        maps, hit = jax.vmap(layer_maps)(surface)
+        sums, wsum = _pallas.plane_sums(src, maps, hit, channels=packed_channels, width=width, height=height,
+                                        view_width=hit.shape[2], view_height=hit.shape[1])
+    elif method == "shift":
         # One pass per layer: a vmap would turn the shift path's per-image offsets into scatters.
         outs = [run(jax.tree.map(lambda x, k=k: x[k], surface)) for k in range(batch)]
         sums = tuple(jnp.stack([o[0][c] for o in outs]) for c in range(len(outs[0][0])))
@@ -408,14 +459,31 @@ def default_view(recording: Recording) -> Camera:
     return _recorded_camera(recording, len(recording) // 2)
 
 
+_VIEW_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def _recorded_camera(recording: Recording, index: int) -> Camera:
-    """`recording.camera(index)` made from the host arrays directly (a few small transfers, no device ops)."""
+    """`recording.camera(index)` made from the host arrays directly (one transfer, no device ops), and kept
+    while the recording lives so that repeated integrals from one view cost nothing here."""
     i = recording._index(index)
-    f32 = lambda a: jnp.asarray(np.asarray(a, np.float64)[i] if np.ndim(a) else a, jnp.float32)
-    intr = Intrinsics(f32(recording.fx), f32(recording.fy), f32(recording.cx), f32(recording.cy), recording.width,
-                      recording.height)
-    return Camera(intr, Pose(jnp.asarray(recording.rotation[i], jnp.float32),
-                             jnp.asarray(recording.translation[i], jnp.float32)))
+    views = _VIEW_CACHE.setdefault(recording, {})
+    cam = views.get(i)
+    if cam is not None:
+        return cam
+    f64 = lambda a: float(np.asarray(a, np.float64)[i]) if np.ndim(a) else float(a)  # noqa: E731
+    fx, fy, cx, cy = (f64(a) for a in (recording.fx, recording.fy, recording.cx, recording.cy))
+    R = np.asarray(recording.rotation[i], np.float64)
+    c = np.asarray(recording.translation[i], np.float64)
+    leaves = jax.device_put(tuple(np.float32(x) for x in (fx, fy, cx, cy)) + (R.astype(np.float32),
+                                                                             c.astype(np.float32)))
+    intr = Intrinsics(*leaves[:4], recording.width, recording.height)
+    cam = Camera(intr, Pose(leaves[4], leaves[5]))
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    # The host copy of what the device holds (float32 values, as the kernels see them).
+    _remember_host_camera(cam, (K.astype(np.float32).astype(np.float64), R.astype(np.float32).astype(np.float64),
+                                c.astype(np.float32).astype(np.float64)))
+    views[i] = cam
+    return cam
 
 
 def resolve_view(recording: Recording, view: Camera | int | None) -> Camera:
@@ -449,10 +517,11 @@ def _resolve_alpha(recording: Recording, alpha):
 def _check_surface(surface: Surface, view: Camera) -> None:
     if not is_concrete((surface, view)):
         return
-    surfaces = [surface] if _surface_batch(surface) is None else [
-        jax.tree.map(lambda x: x[k], surface) for k in range(_surface_batch(surface))]
+    surfaces = _host_layers(surface)
     for s in surfaces:
         s.validate()
+    if all(isinstance(s, Plane) and _plane_seen_on_host(s, view) for s in surfaces):
+        return  # every layer is seen (the exact test below decides the doubtful cases)
     # One compiled check for every layer, one transfer of K booleans.
     seen = np.asarray(_any_hit(surface, view)).reshape(-1)
     for k, s in enumerate(surfaces):
