@@ -1,0 +1,105 @@
+"""The host-side work of one `integrate` call: view cameras made once per recording and index, the analytic
+visibility test of planes (it must agree with the compiled test of every ray), and the Pallas kernel's focal stack
+in one launch (run by the Pallas interpreter on the CPU)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import peeropt as po
+from peeropt import _integrate, _kernels, _pallas
+
+H, W = 19, 33
+
+
+def _recording(n=4, seed=0):
+    rng = np.random.default_rng(seed)
+    images = rng.integers(0, 256, size=(n, H, W, 3), dtype=np.uint8)
+    angles = rng.uniform(-0.05, 0.05, size=(n, 3))
+    R = np.stack([np.asarray(po.rotation_xyz(*a), np.float64) for a in angles])
+    t = np.concatenate([rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(-0.05, 0.05, (n, 1))], 1)
+    return po.Recording(images=images, rotation=R, translation=t, fx=np.full(n, 25.0), fy=np.full(n, 27.5),
+                        cx=np.full(n, (W - 1) / 2 + 0.6), cy=np.full(n, (H - 1) / 2 - 0.3))
+
+
+def test_recorded_view_equals_recording_camera_and_is_reused():
+    rec = _recording()
+    for i in (0, 2, -1):
+        cam = _integrate.resolve_view(rec, i)
+        ref = rec.camera(i)
+        for a, b in zip(jax.tree_util.tree_leaves(cam), jax.tree_util.tree_leaves(ref)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert (cam.intrinsics.width, cam.intrinsics.height) == (W, H)
+        assert _integrate.resolve_view(rec, i) is cam
+        K, R, c = _integrate._host_camera(cam)
+        np.testing.assert_allclose(K, np.asarray(ref.intrinsics.matrix(), np.float64), rtol=1e-7)
+        np.testing.assert_allclose(R, np.asarray(ref.T_world_camera.rotation, np.float64), rtol=1e-7)
+        np.testing.assert_allclose(c, np.asarray(ref.T_world_camera.translation, np.float64), rtol=1e-7)
+    # Another recording with the same shapes gets its own cameras.
+    other = _recording(seed=5)
+    np.testing.assert_raises(AssertionError, np.testing.assert_array_equal,
+                             np.asarray(_integrate.resolve_view(other, 0).T_world_camera.rotation),
+                             np.asarray(_integrate.resolve_view(rec, 0).T_world_camera.rotation))
+
+
+def _random_plane(rng):
+    if rng.uniform() < 0.5:
+        n = rng.normal(size=3)
+        return po.Plane(jnp.asarray(n / np.linalg.norm(n), jnp.float32), jnp.float32(rng.uniform(-3, 3)))
+    z = rng.uniform(-3, 3)
+    n = rng.normal(size=3) * [0.3, 0.3, 1.0]
+    return po.Plane(jnp.asarray(n, jnp.float32), jnp.float32(z), frame="world")
+
+
+def test_host_plane_check_never_contradicts_the_compiled_check():
+    rec = _recording()
+    rng = np.random.default_rng(3)
+    views = [_integrate.resolve_view(rec, 1),
+             po.view_camera(po.Pose(po.rotation_xyz(0.4, -0.7, 0.2), jnp.array([0.2, -0.1, 0.5])), 17, 29,
+                            fov_deg=70.0)]
+    positives = 0
+    for _ in range(60):
+        plane = _random_plane(rng)
+        for view in views:
+            exact = bool(_integrate._any_hit(plane, view)[0])
+            host = _integrate._plane_seen_on_host(jax.device_get(plane), view)
+            assert not (host and not exact), (plane, view)  # the host test only ever says "seen" when it is
+            positives += host
+            if exact:
+                po.integrate(rec, plane, view)  # seen planes integrate without an error
+            else:
+                with pytest.raises(po.SurfaceError, match="behind the view"):
+                    po.integrate(rec, plane, view)
+    assert positives > 30  # and it decides most cases without the compiled test
+
+
+def test_pallas_focal_stack_in_one_launch_equals_one_launch_per_layer():
+    rec = _recording(n=5, seed=2)
+    src, packed, cams = _integrate._device_arrays(rec)
+    view = po.view_camera(po.Pose(po.rotation_xyz(0.02, -0.03, 0.01), jnp.array([0.1, -0.05, 0.0])), 21, 14,
+                          fov_deg=55.0)
+    layers = [po.Plane.at_distance(d, 0.1, -0.05) for d in (2.0, 4.0, 9.0)]
+    maps, hits = [], []
+    for s in layers:
+        _, hit = _integrate._view_points(s, view, jnp.float32)
+        n, d = _integrate._view_plane(s, view, jnp.float32)
+        maps.append(_kernels.plane_maps(cams, view, n, d, jnp.float32))
+        hits.append(hit)
+    kw = dict(channels=packed, width=W, height=H, view_width=21, view_height=14, interpret=True)
+    stacked = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), block=64, **kw)
+    tiled = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), tile=(8, 16), unroll=3, **kw)
+    for k in range(len(layers)):
+        one = _pallas.plane_sums(src, maps[k], hits[k], block=64, **kw)
+        assert float(one[1].sum()) > 0
+        for out in (stacked, tiled):
+            for a, b in zip(out[0] + (out[1],), one[0] + (one[1],)):
+                np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b))
+    # And the stack equals the differentiable plane path.
+    ref = po.focal_stack(rec, po.stack_surfaces(layers), view, method="plane")
+    image, weight = _integrate._normalise(jnp.stack(stacked[0], -1), stacked[1])
+    same = np.asarray(weight) == np.asarray(ref.weight)
+    assert same.mean() > 0.95
+    assert np.abs(np.asarray(image) - np.asarray(ref.image))[same].max() < 2e-2
