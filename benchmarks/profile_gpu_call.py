@@ -77,25 +77,25 @@ def main(argv=None) -> None:
     norm = jax.jit(lambda sm, w: _integrate._normalise(jnp.stack(sm, -1), w))
     add("    normalise (jit)", lambda: jax.block_until_ready(norm(*sums)))
     if gpu:
-        for block, unroll, warps in [(256, 2, 8), (512, 2, 8), (512, 2, 4), (1024, 2, 8), (256, 4, 4)]:
-            add(f"    kernel block={block} unroll={unroll} warps={warps}", lambda b=block, u=unroll, w=warps:
-                jax.block_until_ready(_pallas.plane_sums(src, maps, hit, block=b, unroll=u, num_warps=w, **kw)))
-        for tile in [(8, 32), (16, 32), (8, 64), (16, 16), (32, 32), (4, 64), (16, 64)]:
-            for warps in (4, 8):
-                add(f"    kernel tile={tile[0]}x{tile[1]} warps={warps}", lambda tl=tile, w=warps:
-                    jax.block_until_ready(_pallas.plane_sums(src, maps, hit, tile=tl, num_warps=w, **kw)))
+        variants = [dict(), dict(masked=True), dict(tile=(16, 32)), dict(tile=(16, 32), masked=True),
+                    dict(tile=(4, 64)), dict(tile=(4, 64), masked=True), dict(tile=(16, 16), num_warps=8),
+                    dict(tile=(16, 16), num_warps=8, masked=True), dict(tile=(8, 32), unroll=4, masked=True),
+                    dict(block=512, masked=True)]
+        for v in variants:
+            add(f"    kernel {v or 'default'}", lambda v=v: jax.block_until_ready(
+                _pallas.plane_sums(src, maps, hit, **v, **kw)))
         dl = jnp.asarray(np.linspace(10.0, 40.0, args.layers), jnp.float32)
         mk = jax.jit(jax.vmap(lambda d: _kernels.plane_maps(cams, cam, nv, d, jnp.float32)))
         maps_k = mk(dl)
         hit_k = jnp.broadcast_to(hit, (args.layers,) + hit.shape)
         add(f"    stack kernel {args.layers} layers, one launch (256x2)", lambda: jax.block_until_ready(
             _pallas.plane_sums(src, maps_k, hit_k, **kw)))
-        for tile in [(8, 32), (16, 32)]:
-            add(f"    stack kernel {args.layers} layers, one launch, tile={tile[0]}x{tile[1]}", lambda tl=tile:
-                jax.block_until_ready(_pallas.plane_sums(src, maps_k, hit_k, tile=tl, **kw)))
+        for v in [dict(masked=True), dict(tile=(16, 32)), dict(tile=(16, 32), masked=True)]:
+            add(f"    stack kernel {args.layers} layers, one launch, {v}", lambda v=v:
+                jax.block_until_ready(_pallas.plane_sums(src, maps_k, hit_k, **v, **kw)))
         ref = _pallas.plane_sums(src, maps, hit, **kw)
-        got = _pallas.plane_sums(src, maps, hit, tile=(16, 32), **kw)
-        print("tiled == 1D kernel:", all(bool(jnp.array_equal(a, b)) for a, b in zip(ref[0] + (ref[1],),
+        got = _pallas.plane_sums(src, maps, hit, tile=(16, 32), masked=True, **kw)
+        print("tiled masked == 1D kernel:", all(bool(jnp.array_equal(a, b)) for a, b in zip(ref[0] + (ref[1],),
                                                                                    got[0] + (got[1],))))
     dists = list(np.linspace(10.0, 40.0, args.layers))
     add(f"focal_stack {args.layers} layers (whole call)",

@@ -26,10 +26,10 @@ def available(src, packed_channels: int, alpha) -> bool:
 
 
 @functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "block",
-                                             "unroll", "tile", "num_warps", "interpret"))
+                                             "unroll", "tile", "num_warps", "masked", "interpret"))
 def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_width: int, view_height: int,
                block: int = 256, unroll: int = 2, tile: tuple[int, int] | None = None, num_warps: int | None = None,
-               interpret: bool = False):
+               masked: bool = False, interpret: bool = False):
     """(tuple of C sums, weight sum), each (Hv, Wv), of packed images `src` (N, H * W) under plane `maps`
     (N, 4, 3) for the view pixels where `hit` (Hv, Wv) is true.
 
@@ -42,6 +42,8 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
         tile: (rows, columns) of a 2D block of output pixels per program instead of `block` (powers of two):
             vertically adjacent output pixels share source rows, which then stay in the program's cache.
         num_warps: Triton warps per program (None: Triton's default).
+        masked: masked loads of the taps of covered samples instead of clamping every sample's coordinates
+            (the same sums, fewer instructions per sample).
     """
     layered = maps.ndim == 4
     maps4 = maps if layered else maps[None]
@@ -88,13 +90,20 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
             rz = 1.0 / jnp.where(ok, z, 1.0)
             u, v = x * rz, y * rz
             inside = ok & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
-            u = jnp.where(inside, u, 0.0)
-            v = jnp.where(inside, v, 0.0)
-            u0 = jnp.clip(jnp.floor(u), 0.0, width - 2.0)
-            v0 = jnp.clip(jnp.floor(v), 0.0, height - 2.0)
+            if not masked:
+                u = jnp.where(inside, u, 0.0)
+                v = jnp.where(inside, v, 0.0)
+                u0 = jnp.clip(jnp.floor(u), 0.0, width - 2.0)
+                v0 = jnp.clip(jnp.floor(v), 0.0, height - 2.0)
+            else:
+                u0 = jnp.minimum(jnp.floor(u), width - 2.0)
+                v0 = jnp.minimum(jnp.floor(v), height - 2.0)
             fu, fv = u - u0, v - v0
             i00 = i * (width * height) + v0.astype(jnp.int32) * width + u0.astype(jnp.int32)
-            taps = [src_ref[i00], src_ref[i00 + 1], src_ref[i00 + width], src_ref[i00 + width + 1]]
+            if not masked:
+                taps = [src_ref[i00], src_ref[i00 + 1], src_ref[i00 + width], src_ref[i00 + width + 1]]
+            else:
+                taps = [plt.load(src_ref.at[i00 + o], mask=inside, other=0) for o in (0, 1, width, width + 1)]
             mf = inside.astype(jnp.float32)
             out = []
             for c in range(channels):
@@ -102,7 +111,8 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
                                 for t in taps)
                 top = a + fu * (b - a)
                 bottom = cc_ + fu * (d - cc_)
-                out.append(acc[c] + (top + fv * (bottom - top)) * mf)
+                val = top + fv * (bottom - top)
+                out.append(acc[c] + (jnp.where(inside, val, 0.0) if masked else val * mf))
             out.append(acc[channels] + mf)
             return tuple(out)
 

@@ -90,11 +90,12 @@ def test_pallas_focal_stack_in_one_launch_equals_one_launch_per_layer():
         hits.append(hit)
     kw = dict(channels=packed, width=W, height=H, view_width=21, view_height=14, interpret=True)
     stacked = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), block=64, **kw)
+    masked = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), block=64, masked=True, **kw)
     tiled = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), tile=(8, 16), unroll=3, **kw)
     for k in range(len(layers)):
         one = _pallas.plane_sums(src, maps[k], hits[k], block=64, **kw)
         assert float(one[1].sum()) > 0
-        for out in (stacked, tiled):
+        for out in (stacked, tiled, masked):
             for a, b in zip(out[0] + (out[1],), one[0] + (one[1],)):
                 np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b))
     # And the stack equals the differentiable plane path.
