@@ -107,7 +107,7 @@ def main(argv=None) -> None:
     distance = 20.0
     plane = po.Plane.at_distance(distance)
     view = n // 2
-    jsync = lambda: jax.block_until_ready(jnp.zeros(()) + 1)
+    jsync = lambda: None  # every timed function blocks on its own outputs
     nbytes = images.nbytes
 
     rows = []

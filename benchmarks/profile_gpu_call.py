@@ -39,7 +39,7 @@ def main(argv=None) -> None:
     rec = geometry_recording(images)
     plane = po.Plane.at_distance(20.0)
     view = n // 2
-    jsync = lambda: jax.block_until_ready(jnp.zeros(()) + 1)  # noqa: E731
+    jsync = lambda: None  # every timed function blocks on its own outputs  # noqa: E731
     rows = []
 
     def add(name, fn, repeat=args.repeat):
@@ -100,6 +100,13 @@ def main(argv=None) -> None:
     dists = list(np.linspace(10.0, 40.0, args.layers))
     add(f"focal_stack {args.layers} layers (whole call)",
         lambda: po.focal_stack(rec, dists, view).image.block_until_ready(), max(3, args.repeat // 2))
+    stacked = po.Plane(jnp.asarray(np.tile([0.0, 0.0, 1.0], (args.layers, 1)), jnp.float32),
+                       jnp.asarray(dists, jnp.float32))
+    add("  integrate(stacked planes) (whole call)", lambda: po.integrate(rec, stacked, view).image.block_until_ready())
+    add("  _check_surface (stack)", lambda: _integrate._check_surface(stacked, cam))
+    add("  choose_method (stack)", lambda: _integrate.choose_method(rec, stacked, cam, "auto"))
+    add(f"  _integrate_core ({core}, stack)", lambda: _integrate._integrate_core(
+        src, packed, s, s, cams, cam, stacked, None, 10 if gpu else 1, core).image.block_until_ready())
 
     print("| step | median ms | first call s |")
     print("|---|---|---|")

@@ -271,11 +271,22 @@ def _remember_host_camera(view: Camera, host: tuple) -> None:
     _HOST_CAMERAS[id(view)] = (weakref.ref(view), host)
 
 
+_HOST_SURFACES: dict[int, tuple[weakref.ref, list]] = {}
+
+
 def _host_layers(surface: Surface) -> list[Surface]:
-    """The surface (or each layer of a stacked one) with numpy leaves, fetched in one transfer."""
+    """The surface (or each layer of a stacked one) with numpy leaves, fetched in one transfer and remembered
+    while the (immutable) surface lives, so that integrating one surface again reads nothing back."""
+    got = _HOST_SURFACES.get(id(surface))
+    if got is not None and got[0]() is surface:
+        return got[1]
     host = jax.device_get(surface)
     batch = _surface_batch(host)
-    return [host] if batch is None else [jax.tree.map(lambda x, k=k: x[k], host) for k in range(batch)]
+    layers = [host] if batch is None else [jax.tree.map(lambda x, k=k: x[k], host) for k in range(batch)]
+    for key in [k for k, (ref, _) in _HOST_SURFACES.items() if ref() is None]:
+        del _HOST_SURFACES[key]
+    _HOST_SURFACES[id(surface)] = (weakref.ref(surface), layers)
+    return layers
 
 
 def _plane_seen_on_host(plane: Plane, view: Camera) -> bool:
@@ -616,8 +627,11 @@ def focal_stack(
         if all(isinstance(x, Surface) for x in items):
             stacked = stack_surfaces(items)
         else:
-            d = jnp.asarray(np.asarray(items, np.float32))
-            stacked = jax.vmap(Plane.at_distance)(d)
+            # Plane.at_distance(d) for every d, made on the host (two transfers, no device ops).
+            d = np.asarray(jax.device_get(items), np.float32).reshape(-1)
+            normals = np.zeros((d.size, 3), np.float32)
+            normals[:, 2] = 1.0
+            stacked = Plane(jnp.asarray(normals), jnp.asarray(d), frame="view")
     if _surface_batch(stacked) is None:
         stacked = jax.tree.map(lambda x: x[None], stacked)
     return integrate(recording, stacked, view, alpha=alpha, chunk=chunk, method=method)
