@@ -35,7 +35,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from ._cameras import Pose, pinhole_from_fov
 from ._errors import PeeroptError
@@ -57,6 +57,7 @@ __all__ = [
     "reach_model",
     "poses_from_params",
     "greedy_selection",
+    "exchange_improve",
     "order_path",
     "plan",
     "write_plan",
@@ -72,6 +73,13 @@ VIS_TIEBREAK = 1e-3  # greedy coverage: weight of a candidate's visibility (brea
 # Coverage objective = seen fraction + 0.05 * mean visibility: a point of coverage outweighs 0.2 of visibility,
 # so coverage comes first and visibility decides among equally covering plans.
 MEAN_WEIGHT = 0.05
+# The coverage objective's floor on mean visibility (`plan(mean_floor=...)`): each unit of mean visibility below
+# the floor costs 10 of seen fraction, so the exchange trades coverage for visibility until the floor is met.
+MEAN_FLOOR_PENALTY = 10.0
+# The exchange aims this far above the floor, so that a plan meeting it has a measurably higher mean visibility
+# than the pattern that set it (about one view in 30 seeing 6 % more of the target).
+MEAN_FLOOR_MARGIN = 0.002
+CANDIDATE_BLOCK = 256  # candidate matrices are padded to a multiple of this: one compilation serves many reaches
 
 
 class PlanError(PeeroptError, ValueError):
@@ -159,11 +167,12 @@ class ReachModel:
             self.name = "polygon"
             bx, by = np.abs(np.asarray(source.boundary)).max(0)
             span = (1.05 * bx, 1.05 * by, min(span[2], 1.05 * source.max_pan))
-        self.span = tuple(float(s) for s in span)
-        axes = [np.linspace(-s, s, n) for s, n in zip(self.span, grid, strict=True)]
-        self.axes = axes
-        Q = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        ok = self.feasible(Q).reshape(grid)
+        Q, ok = self._grid(span, grid)
+        if self.robot is not None and ok.any():
+            # Fit the grid to the robot's reach: the feasible cells' extent plus one cell (where the true edge
+            # may lie), so that the same number of grid points samples the reach more densely.
+            step = np.array([2 * s / (n - 1) for s, n in zip(self.span, grid, strict=True)])
+            Q, ok = self._grid(np.abs(Q[ok.reshape(-1)]).max(0) + step, grid)
         self.grid_feasible = ok
         self.candidates = Q[ok.reshape(-1)]
         if self.candidates.shape[0] == 0:
@@ -173,6 +182,14 @@ class ReachModel:
         # Signed distance (grid cells) to the feasible set's edge: the reach constraint of the refinement.
         self.signed_distance = (distance_transform_edt(ok) - distance_transform_edt(~ok)).astype(np.float32)
         self._apertures: dict = {}
+
+    def _grid(self, span, grid):
+        """Set span and axes to a (x, y, pan) grid of half-widths `span`; returns its points (G, 3) and their
+        feasibility reshaped to `grid`."""
+        self.span = tuple(float(s) for s in span)
+        self.axes = [np.linspace(-s, s, n) for s, n in zip(self.span, grid, strict=True)]
+        Q = np.stack(np.meshgrid(*self.axes, indexing="ij"), -1).reshape(-1, 3)
+        return Q, self.feasible(Q).reshape(grid)
 
     def feasible(self, q) -> np.ndarray:
         """(B,) whether each param row (x, y, pan) is a reachable camera pose."""
@@ -264,12 +281,13 @@ def reach_model(robot) -> ReachModel:
 # ------------------------------------------------------------------------------------------ objectives
 
 
-def _score(V, F, w, prior, prior_framed, objective: str, spread_weight: float):
+def _score(V, F, w, prior, prior_framed, objective: str, spread_weight: float, floor: float = -math.inf):
     """Exact objective value and its parts for a (N, P) visibility matrix V and framing matrix F.
 
     A point's visibility is its count of seeing views over the views that frame it (F), as the integral
     averages each pixel over the views covering it: a view that turns or shifts a point out of its image does
-    not count as occluding it.
+    not count as occluding it. Coverage: seen fraction + MEAN_WEIGHT * mean, less MEAN_FLOOR_PENALTY per unit
+    of mean visibility below `floor`.
     """
     V = jnp.asarray(V, jnp.float32)
     counts = V.sum(0) + prior
@@ -281,6 +299,8 @@ def _score(V, F, w, prior, prior_framed, objective: str, spread_weight: float):
     seen2 = (w * (counts >= 1.5)).sum() / wsum
     if objective == "coverage":
         value = seen + MEAN_WEIGHT * mean
+        if math.isfinite(floor):
+            value = value - MEAN_FLOOR_PENALTY * jnp.maximum(floor - mean, 0.0)
     else:
         value = mean - spread_weight * std
     return {"objective_value": value, "seen_fraction": seen, "seen_twice_fraction": seen2, "mean_visibility": mean,
@@ -294,13 +314,15 @@ def _host(d: dict) -> dict:
 @jax.jit(static_argnames=("n", "objective"))
 def greedy_selection(V: Float[Array, "c p"], w: Float[Array, " p"], prior: Float[Array, " p"], n: int,
                      objective: str = "coverage", spread_weight: float = 1.0, prior_views: int = 0,
-                     framed: Float[Array, "c p"] | None = None, prior_framed: Float[Array, " p"] | None = None):
+                     framed: Float[Array, "c p"] | None = None, prior_framed: Float[Array, " p"] | None = None,
+                     valid: Bool[Array, " c"] | None = None):
     """Greedy next-best-view: indices (n,) into the candidates, each maximising the objective's gain.
 
     Coverage gain of a candidate: sum over the points it sees of w * 0.3^count (count < 3) plus a tie-break
     on its visibility; contrast: the new mean - spread_weight * std of the per-point visibility (seeing views
     over framing views, `framed` (C, P); default: every candidate frames every point, and the prior scan
-    `prior_views` views), all candidates at once. A candidate is taken at most once.
+    `prior_views` views), all candidates at once. A candidate is taken at most once; one where `valid` (C,)
+    is False (padding) never (n must not exceed the valid count).
     """
     V = V.astype(jnp.float32)
     F = jnp.ones_like(V) if framed is None else jnp.asarray(framed, jnp.float32)
@@ -322,30 +344,56 @@ def greedy_selection(V: Float[Array, "c p"], w: Float[Array, " p"], prior: Float
         j = jnp.argmax(gain)
         return counts + V[j], frames + F[j], taken.at[j].set(True), idx.at[i].set(j)
 
-    init = (prior.astype(jnp.float32), f0, jnp.zeros(V.shape[0], bool), jnp.zeros(n, jnp.int32))
+    taken0 = jnp.zeros(V.shape[0], bool) if valid is None else ~jnp.asarray(valid, bool)
+    init = (prior.astype(jnp.float32), f0, taken0, jnp.zeros(n, jnp.int32))
     return jax.lax.fori_loop(0, n, step, init)[3]
 
 
 @jax.jit(static_argnames=("passes",))
-def swap_improve(V: Float[Array, "c p"], w: Float[Array, " p"], prior: Float[Array, " p"], idx, total,
-                 passes: int = 2):
-    """Local search for the coverage objective: each selected view in turn is replaced by the candidate that
-    maximises seen fraction + MEAN_WEIGHT * mean visibility with the others fixed (never lowers it)."""
+def exchange_improve(V: Float[Array, "c p"], F: Float[Array, "c p"], w: Float[Array, " p"],
+                     prior: Float[Array, " p"], prior_framed: Float[Array, " p"], idx, valid: Bool[Array, " c"],
+                     floor, passes: int = 4):
+    """Exchange local search for the coverage objective: each selected view in turn is replaced by the candidate
+    that maximises the exact objective with the others fixed (never lowers it).
+
+    The objective: seen fraction + MEAN_WEIGHT * mean visibility - MEAN_FLOOR_PENALTY * max(0, floor - mean),
+    with a point's visibility its seeing views over its framing views (V, F: (C, P); prior counts of a first
+    scan added). Below the floor a view trades coverage for visibility; above it coverage comes first and
+    visibility breaks ties. `floor` = -inf: no floor. Candidates where `valid` is False are never taken.
+    Returns the indices (n,).
+    """
     V = V.astype(jnp.float32)
+    F = F.astype(jnp.float32)
     wsum = jnp.maximum(w.sum(), 1e-12)
-    vw = V @ w
+    wn = w / wsum
+    cand = jnp.arange(V.shape[0])
+
+    def value(counts, frames):
+        mean = (counts / jnp.maximum(frames, 1.0)) @ wn
+        seen = (counts >= 0.5).astype(jnp.float32) @ wn
+        return seen + MEAN_WEIGHT * mean - MEAN_FLOOR_PENALTY * jnp.maximum(floor - mean, 0.0)
 
     def slot(k, carry):
-        idx, taken = carry
+        idx, taken, counts, frames = carry
         i = k % idx.shape[0]
-        counts = V[idx].sum(0) + prior - V[idx[i]]
-        gain = V @ (w * (counts < 0.5)) / wsum + MEAN_WEIGHT * vw / (wsum * total)
-        gain = jnp.where(taken & (jnp.arange(V.shape[0]) != idx[i]), -jnp.inf, gain)
+        c0, f0 = counts - V[idx[i]], frames - F[idx[i]]
+        gain = value(c0[None] + V, f0[None] + F)  # (C,): each candidate in slot i
+        gain = jnp.where(taken & (cand != idx[i]), -jnp.inf, gain)
         j = jnp.argmax(gain)
-        return idx.at[i].set(j), taken.at[idx[i]].set(False).at[j].set(True)
+        j = jnp.where(gain[j] > gain[idx[i]] + 1e-7, j, idx[i])  # keep the view unless strictly better
+        return idx.at[i].set(j), taken.at[idx[i]].set(False).at[j].set(True), c0 + V[j], f0 + F[j]
 
-    taken = jnp.zeros(V.shape[0], bool).at[idx].set(True)
-    return jax.lax.fori_loop(0, passes * idx.shape[0], slot, (idx, taken))[0]
+    taken = (~jnp.asarray(valid, bool)).at[idx].set(True)
+    init = (idx, taken, V[idx].sum(0) + prior, F[idx].sum(0) + prior_framed)
+    return jax.lax.fori_loop(0, passes * idx.shape[0], slot, init)[0]
+
+
+def _pad_candidates(V, F, block: int = CANDIDATE_BLOCK):
+    """Pad (C, P) candidate matrices with empty rows to a multiple of `block`; returns (V, F, valid (C',))."""
+    c = V.shape[0]
+    cc = -(-c // block) * block
+    pad = lambda a: jnp.concatenate([jnp.asarray(a), jnp.zeros((cc - c, a.shape[1]), jnp.asarray(a).dtype)])
+    return pad(V), pad(F), jnp.arange(cc) < c
 
 
 # ------------------------------------------------------------------------------------------ ordering
@@ -591,6 +639,7 @@ def plan(
     refine_steps: int = 40,
     blur: float = 0.01,
     crop: float = 0.8,
+    mean_floor: str | float | None = "start",
     progress: bool = False,
 ) -> Plan:
     """Choose `samples` reachable camera poses and order them into a path, maximising `objective`.
@@ -610,6 +659,11 @@ def plan(
         occluder_distance: recordings: depth of the occluder layer (default: estimated from the masks).
         refine: run the continuous refinement; refine_steps: its BFGS steps; blur: surrogate blur (m at 1 m).
         crop: the target points cover this central fraction of the centre view (see `target_points`).
+        mean_floor: coverage objective: the mean visibility the plan must not fall below; each unit short of it
+            costs MEAN_FLOOR_PENALTY of seen fraction, so the exchange stage gives up some coverage to meet it
+            (it aims MEAN_FLOOR_MARGIN above). "start" (default): the starting pattern's mean visibility, so
+            the plan improves on it in both measures where the reach allows; a number in [0, 1]; None: no
+            floor (coverage first, visibility only breaks ties). Ignored by "contrast".
         progress: a progress bar over the stages.
 
     Returns:
@@ -622,7 +676,11 @@ def plan(
     if int(samples) != samples or samples < 1:
         raise PlanError(f"samples must be a positive integer, got {samples}")
     samples = int(samples)
-    stages = ["reach", "visibility", "greedy", "refine", "references", "path"]
+    if not (mean_floor is None or mean_floor == "start" or (isinstance(mean_floor, int | float)
+                                                            and not isinstance(mean_floor, bool)
+                                                            and 0.0 <= mean_floor <= 1.0)):
+        raise PlanError(f"mean_floor must be 'start', None or a number in [0, 1], got {mean_floor!r}")
+    stages = ["reach", "references", "visibility", "greedy", "refine", "path"]
     bar = None
     if progress:
         from tqdm import tqdm
@@ -660,22 +718,41 @@ def plan(
         prior_framed = jnp.zeros_like(prior)
         source = f"scene:{scene.name}"
     w = tp.weight
-    V, F = V_of(cand)
+
+    def score(q, floor=-math.inf):
+        return _host(_score(*V_of(q), w, prior, prior_framed, objective, spread_weight, floor))
+
+    apertures = reach.max_apertures()
+    ref_params = {name: reach.reference_params(name, apertures[name], samples) for name in REFERENCE_MOTIONS}
+    Vr, Fr = V_of(np.concatenate([ref_params[k] for k in REFERENCE_MOTIONS]))  # one batch for the three
+    references = {}
+    for i, name in enumerate(REFERENCE_MOTIONS):
+        part = slice(i * samples, (i + 1) * samples)
+        references[name] = {"aperture_m": apertures[name], **_host(_score(
+            Vr[part], Fr[part], w, prior, prior_framed, objective, spread_weight))}
+    start_name = max(REFERENCE_MOTIONS, key=lambda k: references[k]["objective_value"])
+    floor = -math.inf
+    if objective == "coverage" and mean_floor is not None:
+        floor = references[start_name]["mean_visibility"] if mean_floor == "start" else float(mean_floor)
+    done("references")
+
+    # The candidates: the reach grid and the reference motions' poses (so the start pattern is one choice).
+    cand = np.concatenate([cand, *(ref_params[k] for k in REFERENCE_MOTIONS)])
+    V, F = V_of(cand[: reach.candidates.shape[0]])
+    V, F = jnp.concatenate([V, Vr]), jnp.concatenate([F, Fr])
     done("visibility")
 
-    def score(q):
-        return _host(_score(*V_of(q), w, prior, prior_framed, objective, spread_weight))
-
     n_pick = min(samples, cand.shape[0])
-    idx = greedy_selection(jnp.asarray(V), w, prior, n_pick, objective, spread_weight, prior_views,
-                           jnp.asarray(F), prior_framed)
+    Vp, Fp, valid = _pad_candidates(V, F)
+    idx = greedy_selection(Vp, w, prior, n_pick, objective, spread_weight, prior_views, Fp, prior_framed, valid)
     if objective == "coverage":
-        idx = swap_improve(jnp.asarray(V), w, prior, idx, jnp.float32(n_pick + prior_views))
+        idx = exchange_improve(Vp, Fp, w, prior, prior_framed, idx, valid,
+                               jnp.float32(floor + MEAN_FLOOR_MARGIN if math.isfinite(floor) else -1.0))
     idx = np.asarray(idx)
     q_greedy = cand[idx]
     if n_pick < samples:  # fewer candidates than samples: repeat the best ones
         q_greedy = np.concatenate([q_greedy, q_greedy[: samples - n_pick]])
-    greedy_score = score(q_greedy)
+    greedy_score = score(q_greedy, floor)
     done("greedy")
 
     q_refined, refined_score = None, None
@@ -689,20 +766,12 @@ def plan(
         if moved.size:
             ok = reach.feasible(q_refined[moved])
             q_refined[moved[~ok]] = q_greedy[moved[~ok]]
-        refined_score = score(q_refined)
+        refined_score = score(q_refined, floor)
     done("refine")
 
-    apertures = reach.max_apertures()
-    references = {}
-    ref_params = {}
-    for name in REFERENCE_MOTIONS:
-        qr = reach.reference_params(name, apertures[name], samples)
-        ref_params[name] = qr
-        references[name] = {"aperture_m": apertures[name], **score(qr)}
-    start_name = max(REFERENCE_MOTIONS, key=lambda k: references[k]["objective_value"])
-    done("references")
-
-    options = [("start", ref_params[start_name], references[start_name]), ("greedy", q_greedy, greedy_score)]
+    # The start meets its own floor (a numeric floor may cost it the penalty too).
+    options = [("start", ref_params[start_name], score(ref_params[start_name], floor)),
+               ("greedy", q_greedy, greedy_score)]
     if q_refined is not None:
         options.append(("refined", q_refined, refined_score))
     kept, q_best, best = max(options, key=lambda o: o[2]["objective_value"])
@@ -730,7 +799,8 @@ def plan(
         bar.close()
     stages_out = {"greedy": greedy_score["objective_value"], "kept": kept,
                   "refined": None if refined_score is None else refined_score["objective_value"],
-                  "start": references[start_name]["objective_value"], "candidates": int(cand.shape[0])}
+                  "start": references[start_name]["objective_value"], "candidates": int(cand.shape[0]),
+                  "mean_floor": floor if math.isfinite(floor) else None}
     return Plan(motion, q_best, objective, best, references, {"name": start_name, **references[start_name]},
                 stages_out, float(duration), min_duration, joints, names, np.asarray(feasible, bool), robot_min,
                 T_world_camera, prior_views, timings, source, reach.name)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -34,6 +35,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--occluder-distance", type=float, default=None,
                    help="recordings: occluder depth (m), default estimated from the masks")
     p.add_argument("--fov", type=float, default=None, help="recordings without intrinsics: field of view (deg)")
+    p.add_argument("--mean-floor", type=_mean_floor, default="start", metavar="{start,none,VALUE}",
+                   help="coverage: mean visibility the plan must not fall below (some coverage is traded to meet "
+                   "it): start (default, the best reference motion's), none, or a number in [0, 1]")
     p.add_argument("--no-refine", action="store_true", help="skip the continuous refinement")
     p.add_argument("--grid", type=int, nargs=2, default=(64, 48), metavar=("W", "H"),
                    help="target point grid (64 48)")
@@ -62,7 +66,7 @@ def run_plan(args) -> int:
         target = load_recording(src, fov_deg=args.fov)
     p = plan(target, args.robot, samples=args.samples, duration=args.duration, objective=args.objective,
              focal_distance=args.focus, occluder_distance=args.occluder_distance, refine=not args.no_refine,
-             grid=tuple(args.grid), width=args.width, progress=True)
+             grid=tuple(args.grid), width=args.width, mean_floor=args.mean_floor, progress=True)
     write_plan(p, args.out, force=args.force)
     if args.figure:
         plan_figure(p, args.figure, force=args.force)
@@ -71,6 +75,19 @@ def run_plan(args) -> int:
           f"mean visibility {p.predicted['mean_visibility']:.3f} (references: {ref})")
     print(f"wrote {args.out}" + (f" and {args.figure}" if args.figure else ""))
     return 0
+
+
+def _mean_floor(text: str):
+    """--mean-floor: "start", "none" (None) or a number in [0, 1]."""
+    if text.lower() in ("start", "none"):
+        return None if text.lower() == "none" else "start"
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected start, none or a number in [0, 1], got {text!r}")
+    return value
 
 
 def _is_scene(path: Path) -> bool:

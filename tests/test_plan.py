@@ -47,6 +47,39 @@ def test_never_worse_than_the_starting_pattern(plan_coverage):
         assert q.predicted["objective_value"] >= q.start["objective_value"] - 1e-9
 
 
+def test_mean_floor_keeps_the_start_visibility(plan_coverage):
+    # Default floor: the starting pattern's mean visibility; the plan still covers at least as much as it.
+    p = plan_coverage
+    assert p.stages["mean_floor"] == pytest.approx(p.start["mean_visibility"])
+    assert p.predicted["mean_visibility"] >= p.start["mean_visibility"] - 1e-6
+    assert p.predicted["seen_fraction"] >= p.start["seen_fraction"] - 1e-9
+    free = _plan.plan(_scene(), REACH, samples=12, mean_floor=None, refine=False, **KW)
+    assert free.stages["mean_floor"] is None
+    for bad in ("best", -0.1, 1.5, True):
+        with pytest.raises(_plan.PlanError, match="mean_floor"):
+            _plan.plan(_scene(), REACH, samples=12, mean_floor=bad, **KW)
+
+
+def test_exchange_never_lowers_the_objective():
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(3)
+    c, p, n = 40, 64, 6
+    V = rng.random((c, p)) < 0.3
+    F = V | (rng.random((c, p)) < 0.8)
+    w = (rng.random(p) < 0.9).astype(np.float32)
+    zero = jnp.zeros(p, jnp.float32)
+    valid = np.arange(c) < c - 5  # the last five are padding
+    idx0 = jnp.asarray(rng.choice(c - 5, n, replace=False), jnp.int32)
+    for floor in (-1.0, 0.5):
+        idx = np.asarray(_plan.exchange_improve(jnp.asarray(V), jnp.asarray(F), jnp.asarray(w), zero, zero, idx0,
+                                                jnp.asarray(valid), jnp.float32(floor)))
+        assert len(set(idx.tolist())) == n and valid[idx].all()
+        value = lambda i, floor=floor: float(_plan._score(V[i], F[i], jnp.asarray(w), zero, zero, "coverage", 1.0,
+                                                          floor)["objective_value"])
+        assert value(idx) >= value(np.asarray(idx0)) - 1e-6
+
+
 def test_path_timing_and_limits(plan_coverage):
     p = plan_coverage
     t = np.asarray(p.motion.times)
@@ -105,7 +138,10 @@ def test_cli_plan(tmp_path):
     assert main(argv) == 0
     assert json.loads(out.read_text())["samples"] == 12 and fig.stat().st_size > 0
     assert main(argv) == 2  # no overwrite without --force
-    assert main(argv + ["--force", "--no-refine"]) == 0
+    assert main(argv + ["--force", "--no-refine", "--mean-floor", "none"]) == 0
+    assert json.loads(out.read_text())["stages"]["mean_floor"] is None
+    with pytest.raises(SystemExit):
+        main(argv + ["--force", "--mean-floor", "2"])
 
 
 def test_integral_of_a_scattered_motion_is_registered_to_the_reference():
