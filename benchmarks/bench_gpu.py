@@ -133,7 +133,7 @@ def main(argv=None) -> None:
         block, unroll = (int(a) for a in cfg.split("x"))
         add(f"pallas kernel alone, block={block} unroll={unroll}", lambda block=block, unroll=unroll:
             jax.block_until_ready(_pallas.plane_sums(src, maps, hit, channels=3, width=s, height=s, view_width=s,
-                                                     view_height=s, block=block, unroll=unroll)))
+                                                     view_height=s, block=block, unroll=unroll, tile=None)))
     for chunk in args.chunks:
         add(f"peeropt.integrate method=plane (XLA) chunk={chunk}",
             lambda chunk=chunk: po.integrate(rec, plane, view, chunk=chunk, method="plane").image.block_until_ready())

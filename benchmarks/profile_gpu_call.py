@@ -70,17 +70,19 @@ def main(argv=None) -> None:
     hit = hit_fn(cam)
     kw = dict(channels=3, width=s, height=s, view_width=s, view_height=s)
     if gpu:
-        add("    kernel alone (256x2)", lambda: jax.block_until_ready(_pallas.plane_sums(src, maps, hit, **kw)))
+        add("    kernel alone (default: 16x32 tiles)",
+            lambda: jax.block_until_ready(_pallas.plane_sums(src, maps, hit, **kw)))
         sums = _pallas.plane_sums(src, maps, hit, **kw)
     else:
         sums = (jnp.zeros((s, s)),) * 3, jnp.ones((s, s))
     norm = jax.jit(lambda sm, w: _integrate._normalise(jnp.stack(sm, -1), w))
     add("    normalise (jit)", lambda: jax.block_until_ready(norm(*sums)))
     if gpu:
-        variants = [dict(), dict(masked=True), dict(tile=(16, 32)), dict(tile=(16, 32), masked=True),
+        variants = [dict(tile=None), dict(tile=None, masked=True), dict(tile=(16, 32)),
+                    dict(tile=(16, 32), masked=True),
                     dict(tile=(4, 64)), dict(tile=(4, 64), masked=True), dict(tile=(16, 16), num_warps=8),
                     dict(tile=(16, 16), num_warps=8, masked=True), dict(tile=(8, 32), unroll=4, masked=True),
-                    dict(block=512, masked=True)]
+                    dict(tile=None, block=512, masked=True), dict(tile=(32, 32), num_warps=8)]
         for v in variants:
             add(f"    kernel {v or 'default'}", lambda v=v: jax.block_until_ready(
                 _pallas.plane_sums(src, maps, hit, **v, **kw)))
@@ -89,11 +91,11 @@ def main(argv=None) -> None:
         maps_k = mk(dl)
         hit_k = jnp.broadcast_to(hit, (args.layers,) + hit.shape)
         add(f"    stack kernel {args.layers} layers, one launch (256x2)", lambda: jax.block_until_ready(
-            _pallas.plane_sums(src, maps_k, hit_k, **kw)))
-        for v in [dict(masked=True), dict(tile=(16, 32)), dict(tile=(16, 32), masked=True)]:
+            _pallas.plane_sums(src, maps_k, hit_k, tile=None, **kw)))
+        for v in [dict(tile=(16, 32)), dict(tile=(8, 64)), dict(tile=(32, 32), num_warps=8)]:
             add(f"    stack kernel {args.layers} layers, one launch, {v}", lambda v=v:
                 jax.block_until_ready(_pallas.plane_sums(src, maps_k, hit_k, **v, **kw)))
-        ref = _pallas.plane_sums(src, maps, hit, **kw)
+        ref = _pallas.plane_sums(src, maps, hit, tile=None, **kw)
         got = _pallas.plane_sums(src, maps, hit, tile=(16, 32), masked=True, **kw)
         print("tiled masked == 1D kernel:", all(bool(jnp.array_equal(a, b)) for a, b in zip(ref[0] + (ref[1],),
                                                                                    got[0] + (got[1],))))

@@ -292,17 +292,23 @@ def _host_layers(surface: Surface) -> list[Surface]:
 def _plane_seen_on_host(plane: Plane, view: Camera) -> bool:
     """True when a corner pixel's ray meets `plane` (numpy leaves) in front of the view, by the same test as
     `Plane.intersect` in float64 (a linear function of the pixel has its largest value at a corner)."""
+    return bool(_planes_seen_on_host([plane], view)[0])
+
+
+def _planes_seen_on_host(planes: Sequence[Plane], view: Camera) -> np.ndarray:
+    """`_plane_seen_on_host` of every plane, (K,) bools."""
     K, R, c = _host_camera(view)
-    n = np.asarray(plane.normal, np.float64)
-    d = float(np.asarray(plane.offset, np.float64))
-    if plane.frame == "world":
-        n, d = n @ R, d - float(n @ c)
+    n = np.stack([np.asarray(p.normal, np.float64) for p in planes])
+    d = np.array([float(np.asarray(p.offset, np.float64)) for p in planes])
+    world = np.array([p.frame == "world" for p in planes])
+    n_view = np.where(world[:, None], n @ R, n)
+    d_view = np.where(world, d - n @ c, d)
     w, h = view.intrinsics.width, view.intrinsics.height
     corners = np.array([[0.0, 0.0, 1.0], [w - 1.0, 0.0, 1.0], [0.0, h - 1.0, 1.0], [w - 1.0, h - 1.0, 1.0]])
-    rays = corners @ np.linalg.inv(K).T
-    nd = rays @ n
+    rays = corners @ np.linalg.inv(K).T  # (4, 3)
+    nd = n_view @ rays.T  # (K, 4)
     ok = np.abs(nd) > 1e-6
-    return bool(np.any(ok & (d / np.where(ok, nd, 1.0) > 1e-6)))
+    return np.any(ok & (d_view[:, None] / np.where(ok, nd, 1.0) > 1e-6), axis=1)
 
 
 @jax.default_matmul_precision("highest")
@@ -531,7 +537,7 @@ def _check_surface(surface: Surface, view: Camera) -> None:
     surfaces = _host_layers(surface)
     for s in surfaces:
         s.validate()
-    if all(isinstance(s, Plane) and _plane_seen_on_host(s, view) for s in surfaces):
+    if all(isinstance(s, Plane) for s in surfaces) and np.all(_planes_seen_on_host(surfaces, view)):
         return  # every layer is seen (the exact test below decides the doubtful cases)
     # One compiled check for every layer, one transfer of K booleans.
     seen = np.asarray(_any_hit(surface, view)).reshape(-1)
@@ -588,14 +594,15 @@ def integrate(
     _check_surface(surface, cam_view)
     a = _resolve_alpha(recording, alpha)
     chunk = chunk or _default_chunk()
-    m = choose_method(recording, surface, cam_view, method)
+    src, packed, cameras = _device_arrays(recording)
+    if (method == "auto" and isinstance(surface, Plane) and _pallas.available(src, packed, a)
+            and is_concrete((surface, cam_view, a))):
+        m = "pallas"  # every planar integral, translations included: no need to look for them on the host
+    else:
+        m = choose_method(recording, surface, cam_view, method)
     if m == "reference":
         return integrate_arrays(jnp.asarray(recording.images), recording.cameras(), cam_view, surface, a,
                                 chunk=chunk, method=m)
-    src, packed, cameras = _device_arrays(recording)
-    if method == "auto" and m in ("plane", "shift") and _pallas.available(src, packed, a) and is_concrete(
-            (surface, cam_view, a)):
-        m = "pallas"
     return _integrate_core(src, packed, recording.width, recording.height, cameras, cam_view, surface, a, chunk, m)
 
 

@@ -28,7 +28,7 @@ def available(src, packed_channels: int, alpha) -> bool:
 @functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "block",
                                              "unroll", "tile", "num_warps", "masked", "interpret"))
 def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_width: int, view_height: int,
-               block: int = 256, unroll: int = 2, tile: tuple[int, int] | None = None, num_warps: int | None = None,
+               block: int = 256, unroll: int = 2, tile: tuple[int, int] | None = (16, 32), num_warps: int | None = None,
                masked: bool = False, interpret: bool = False):
     """(tuple of C sums, weight sum), each (Hv, Wv), of packed images `src` (N, H * W) under plane `maps`
     (N, 4, 3) for the view pixels where `hit` (Hv, Wv) is true.
@@ -39,8 +39,9 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
     Args:
         block: output pixels per program (consecutive pixels in row-major order), when `tile` is None.
         unroll: images per loop step (independent gathers in flight together).
-        tile: (rows, columns) of a 2D block of output pixels per program instead of `block` (powers of two):
-            vertically adjacent output pixels share source rows, which then stay in the program's cache.
+        tile: (rows, columns) of a 2D block of output pixels per program (powers of two), or None for 1D blocks
+            of `block` pixels: vertically adjacent output pixels share source rows, which then stay in the
+            program's cache (on an H100, 10 layers: 17.9 ms with 16 x 32 tiles, 19.9 ms with 256-pixel rows).
         num_warps: Triton warps per program (None: Triton's default).
         masked: masked loads of the taps of covered samples instead of clamping every sample's coordinates
             (the same sums, fewer instructions per sample).

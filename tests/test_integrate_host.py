@@ -89,11 +89,11 @@ def test_pallas_focal_stack_in_one_launch_equals_one_launch_per_layer():
         maps.append(_kernels.plane_maps(cams, view, n, d, jnp.float32))
         hits.append(hit)
     kw = dict(channels=packed, width=W, height=H, view_width=21, view_height=14, interpret=True)
-    stacked = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), block=64, **kw)
-    masked = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), block=64, masked=True, **kw)
+    stacked = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), block=64, tile=None, **kw)
+    masked = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), block=64, tile=None, masked=True, **kw)
     tiled = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), tile=(8, 16), unroll=3, **kw)
     for k in range(len(layers)):
-        one = _pallas.plane_sums(src, maps[k], hits[k], block=64, **kw)
+        one = _pallas.plane_sums(src, maps[k], hits[k], block=64, tile=None, **kw)
         assert float(one[1].sum()) > 0
         for out in (stacked, tiled, masked):
             for a, b in zip(out[0] + (out[1],), one[0] + (one[1],)):
