@@ -78,11 +78,10 @@ def main(argv=None) -> None:
     norm = jax.jit(lambda sm, w: _integrate._normalise(jnp.stack(sm, -1), w))
     add("    normalise (jit)", lambda: jax.block_until_ready(norm(*sums)))
     if gpu:
-        variants = [dict(tile=None), dict(tile=None, masked=True), dict(tile=(16, 32)),
-                    dict(tile=(16, 32), masked=True),
-                    dict(tile=(4, 64)), dict(tile=(4, 64), masked=True), dict(tile=(16, 16), num_warps=8),
-                    dict(tile=(16, 16), num_warps=8, masked=True), dict(tile=(8, 32), unroll=4, masked=True),
-                    dict(tile=None, block=512, masked=True), dict(tile=(32, 32), num_warps=8)]
+        variants = [dict(tile=None), dict(tile=(16, 32)), dict(tile=(16, 32), masked=True)]
+        variants += [dict(tile=(16, 32), unroll=u, num_warps=w) for u in (1, 3, 4) for w in (2, 4)]
+        variants += [dict(tile=(32, 32), num_warps=4), dict(tile=(8, 32), num_warps=2), dict(tile=(16, 64), unroll=1),
+                     dict(tile=(16, 32), num_warps=2, masked=True)]
         for v in variants:
             add(f"    kernel {v or 'default'}", lambda v=v: jax.block_until_ready(
                 _pallas.plane_sums(src, maps, hit, **v, **kw)))
