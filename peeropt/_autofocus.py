@@ -22,6 +22,13 @@ Method (docs/conventions.md for the frames):
    miss. The symmetric second difference cancels a linear trend and turns a quadratic one into a constant.
    Tilted and curved targets are not even in u under fronto-parallel planes, so their shapes use the plain
    score.
+   With `relative=True` the detrended score is divided by the plain one, `R(u) = S(u) / s(u)`: the fraction
+   by which a plane is sharper than its neighbours `delta` away, dimensionless. Why: on an airborne recording
+   over a forest (F0) the canopy's sharpness is spread over metres of depth and dominates every absolute
+   score, while the forest floor is a weak bump on the canopy's blur tail; relative to its neighbourhood the
+   floor stands out most (5 % against at most 2 % in the canopy, figures/autofocus_f0.json). Planes with a
+   plain score <= 0 (a noise-corrected measure at its floor) get R = -inf, so use a measure whose plain score
+   stays positive ("teng").
 3. Peaks. Local maxima of the (detrended) sweep curve, ranked by prominence; the best `peaks` are kept.
 4. Refinement. All kept peaks are refined at once (a `jax.vmap` over the starts of one optimistix solve,
    `throw=False`, the outcome read from `sol.result`). Inverse distance is searched inside the peak's bracket
@@ -132,13 +139,15 @@ class AutofocusResult:
         step_inverse_distance: the sweep step in 1 / m.
         view_noise: the per-view noise (fraction of the mean brightness) used by the coverage correction.
         sweep_plain_scores: (K,) the plain measure of the sweep planes; `sweep_scores` is the detrended score
-            (the plain one when `detrend_px` = 0), on which the peaks are found.
+            (the plain one when `detrend_px` = 0; divided by the plain one when `relative`), on which the peaks
+            are found.
         detrend_px: the detrending offset (pixels of disparity across the aperture; 0 = plain score).
         measure: the focus measure used.
         polish: the full-resolution polish of the chosen peak (None when off): shift (full-resolution pixels),
             window, crop (x, y, w, h) in view pixels, steps, score, view noise and the distance before it.
             `distance`, `surface` and `score` are the polished ones; `peaks` keep the evaluation-resolution
             refinement.
+        relative: whether the sweep, peak and polish scores are relative (`S(u) / s(u)`, see `autofocus`).
     """
 
     surface: Surface
@@ -163,6 +172,7 @@ class AutofocusResult:
     detrend_px: float = 0.0
     polish: dict | None = None
     measure: str = ""
+    relative: bool = False
 
     @property
     def parameters(self) -> dict:
@@ -301,23 +311,29 @@ def _score(images, cameras, view, alpha, surface, view_noise, min_coverage, *, m
     return one(out.image, out.weight)
 
 
-def _detrend(s0, s_near, s_far, far_ok):
-    """The detrended score `s(u) - (s(u + delta) + s(u - delta)) / 2` (near side alone past infinity).
+def _detrend(s0, s_near, s_far, far_ok, relative=False):
+    """The detrended score `s(u) - (s(u + delta) + s(u - delta)) / 2` (near side alone past infinity), divided
+    by `s(u)` when `relative` (-inf where `s(u) <= 0`).
 
     A target's own score is an even function of `u - u_target` (the blur grows with |u - u_target|), while
     occluder layers nearer the camera and the falling overlap of the views add a smooth trend; the symmetric
     second difference cancels the trend's linear part and turns its quadratic part into a constant, so neither
     shifts the peak.
     """
-    return jnp.where(far_ok, s0 - 0.5 * (s_near + s_far), s0 - s_near)
+    d = jnp.where(far_ok, s0 - 0.5 * (s_near + s_far), s0 - s_near)
+    if not relative:
+        return d
+    positive = s0 > 0
+    # Double where: no division by a non-positive score even in the discarded branch.
+    return jnp.where(positive, d / jnp.where(positive, s0, 1.0), -jnp.inf)
 
 
-def _detrended_score(score_fn, kind, y, bracket, aux, delta):
+def _detrended_score(score_fn, kind, y, bracket, aux, delta, relative=False):
     """Detrended score of the surface of parameters `y`, from one focal stack of three shifted copies."""
     shifts = jnp.stack([jnp.zeros_like(delta), delta, -delta])
     surfaces = jax.vmap(lambda du: _build_surface(kind, y, bracket, aux, du))(shifts)
     s = score_fn(surfaces)
-    return _detrend(s[0], s[1], s[2], _inverse_distance(kind, y, bracket) - delta > 0)
+    return _detrend(s[0], s[1], s[2], _inverse_distance(kind, y, bracket) - delta > 0, relative)
 
 
 @functools.partial(jax.jit, static_argnames=("kind", "measure"))
@@ -330,9 +346,9 @@ def _sweep_scores(images, cameras, view, alpha, inv_distances, aux, view_noise, 
     return _score(images, cameras, view, alpha, surfaces, view_noise, min_coverage, measure=measure)
 
 
-@functools.partial(jax.jit, static_argnames=("kind", "measure", "max_steps", "rtol", "atol", "detrend"))
+@functools.partial(jax.jit, static_argnames=("kind", "measure", "max_steps", "rtol", "atol", "detrend", "relative"))
 def _refine(images, cameras, view, alpha, y0, offsets, brackets, aux, view_noise, min_coverage, scale, delta, *,
-            kind, measure, max_steps, rtol, atol, detrend):
+            kind, measure, max_steps, rtol, atol, detrend, relative=False):
     """Vmapped multi-start refinement: (y (K, ...), score (K,), result codes (K,), steps (K,))."""
 
     def score_fn(surface):
@@ -341,7 +357,7 @@ def _refine(images, cameras, view, alpha, y0, offsets, brackets, aux, view_noise
 
     def objective(y, bracket):
         if detrend and kind in ("plane", "world-plane"):
-            s = _detrended_score(score_fn, kind, y, bracket, aux, delta)
+            s = _detrended_score(score_fn, kind, y, bracket, aux, delta, relative)
         else:
             # The shape parameters are fitted on the plain score (three integrals per evaluation would triple
             # the cost); the polish then moves the fitted shape along the view axis on the detrended score.
@@ -393,9 +409,9 @@ def _tilt_grid_start(images, cameras, view, alpha, y0, brackets, aux, view_noise
     return jax.lax.map(lambda a: one(*a), (y0, brackets))
 
 
-@functools.partial(jax.jit, static_argnames=("kind", "measure", "max_steps", "detrend"))
+@functools.partial(jax.jit, static_argnames=("kind", "measure", "max_steps", "detrend", "relative"))
 def _polish(images, cameras, view, alpha, y, bracket, aux, view_noise, min_coverage, delta, half_width, *,
-            kind, measure, max_steps, detrend):
+            kind, measure, max_steps, detrend, relative=False):
     """Move a fitted surface along the view axis: golden-section search of the shift du in [-w, w] (inverse
     distance) on the (detrended) score at the polish resolution. Returns (du, score, result code, steps)."""
 
@@ -408,7 +424,7 @@ def _polish(images, cameras, view, alpha, y, bracket, aux, view_noise, min_cover
         # and the far-side test of the detrended score sees the shifted value.
         br = bracket + (2.0 * jnp.clip(t, 0.0, 1.0) - 1.0) * half_width
         if detrend:
-            s = _detrended_score(score_fn, kind, y, br, aux, delta)
+            s = _detrended_score(score_fn, kind, y, br, aux, delta, relative)
         else:
             s = score_fn(_build_surface(kind, y, br, aux))
         return -s
@@ -592,6 +608,7 @@ def autofocus(
     max_steps: int | None = None,
     tol: float = 1e-3,
     detrend_px: float = 2.0,
+    relative: bool = False,
     polish: bool = True,
     polish_pixels: int = 128 * 128,
     polish_px: float = 2.0,
@@ -631,6 +648,10 @@ def autofocus(
         detrend_px: offset delta of the detrended score `s(u) - (s(u + delta) + s(u - delta)) / 2`, in pixels
             of disparity across the aperture at the resolution being scored; 0 scores the plain measure.
             Used by "plane" and "world-plane" only.
+        relative: score planes by the detrended score divided by the plain one, `S(u) / s(u)` (the fraction by
+            which a plane is sharper than its neighbours; module docstring, step 2): peaks are found, ranked,
+            refined, chosen and polished on it. "plane" and "world-plane" with `detrend_px` > 0 only; use a
+            measure whose plain score stays positive (e.g. "teng").
         polish: move the chosen surface along the view axis at full resolution (golden-section search of the
             detrended score within `polish_px` full-resolution pixels, at least half an evaluation pixel, of the
             refined distance) on a centred crop of the ROI (or view) of at most `polish_pixels` pixels.
@@ -659,6 +680,12 @@ def autofocus(
         raise ValueError(f"peaks must be at least 1, got {peaks}")
     if not (detrend_px >= 0 and math.isfinite(detrend_px)):
         raise ValueError(f"detrend_px must be a finite number >= 0, got {detrend_px}")
+    if not isinstance(relative, (bool, np.bool_)):
+        raise ValueError(f"relative must be True or False, got {relative!r}")
+    relative = bool(relative)
+    if relative and (surface not in ("plane", "world-plane") or detrend_px == 0):
+        raise ValueError(f"relative=True needs surface 'plane' or 'world-plane' and detrend_px > 0, got surface "
+                         f"{surface!r}, detrend_px {detrend_px}")
     if len(recording) < 2:
         raise ValueError(f"autofocus needs at least 2 views with distinct centres, the recording has "
                          f"{len(recording)}")
@@ -739,6 +766,9 @@ def autofocus(
         s_far = np.interp(u - delta, asc_u, asc_s)
         sweep_scores = np.where(u - delta >= asc_u[0] - 1e-12 * abs(asc_u[0]), sweep_plain - 0.5 * (s_near + s_far),
                                 sweep_plain - s_near)
+        if relative:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                sweep_scores = np.where(sweep_plain > 0, sweep_scores / sweep_plain, -np.inf)
     else:
         sweep_scores = sweep_plain
     sweep_scores = np.where(np.isfinite(sweep_scores), sweep_scores, -np.inf)
@@ -783,7 +813,7 @@ def autofocus(
     ys, ref_scores, results, steps = _refine(
         images, cameras, view_s, alpha, y0, offsets if offsets is not None else jnp.ones((1,)), brackets, aux,
         vn, mc, scale, jnp.asarray(delta, jnp.float32), kind=surface, measure=measure, max_steps=int(max_steps),
-        rtol=float(tol), atol=float(tol), detrend=detrend)
+        rtol=float(tol), atol=float(tol), detrend=detrend, relative=relative)
     ys, ref_scores, results, steps = (np.array(a) for a in (ys, ref_scores, results, steps))
     if surface == "tilted-plane":
         # Two runs per peak (zero tilt, best grid tilt): keep the better.
@@ -823,6 +853,9 @@ def autofocus(
     dists = np.array([p.distance for p in peak_list])
     scs = np.array([p.score if math.isfinite(p.score) else -np.inf for p in peak_list])
     chosen, reason = choose_peak(dists, scs, rule, ratio)
+    if relative:
+        reason += (f"; scores relative to the plain score (the detrended score {detrend_px:g} px divided by "
+                   "the plain one)")
     if n_steps == int(max_sweep) and (u_near - u_far) / (step_px * du_px) + 1 > max_sweep:
         reason += f"; the sweep was capped at {max_sweep} planes ({(step_u / du_px):.2f} px per step)"
     best = peak_list[chosen]
@@ -845,7 +878,7 @@ def autofocus(
         du, p_score, p_result, p_steps = _polish(
             p_images, p_cams, p_view, p_alpha, jnp.asarray(ys[j]), brackets[j], aux, jnp.asarray(p_noise, jnp.float32),
             mc, jnp.asarray(delta_full, jnp.float32), jnp.asarray(half, jnp.float32), kind=surface, measure=measure,
-            max_steps=n_polish, detrend=detrend)
+            max_steps=n_polish, detrend=detrend, relative=relative)
         du = float(du)
         final_surface = _build_surface(surface, jnp.asarray(ys[j]), brackets[j] + du, aux)
         final_surface = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), final_surface)
@@ -868,7 +901,7 @@ def autofocus(
         downsample=s, aperture=aperture, focal_px=f_s, step_inverse_distance=step_u, view_noise=float(view_noise),
         sweep_plain_scores=np.where(np.isfinite(sweep_plain), sweep_plain, -np.inf),
         detrend_px=float(detrend_px) if detrend else 0.0, measure=measure,
-        polish=polish_info)
+        polish=polish_info, relative=relative)
 
 
 def result_to_dict(result: AutofocusResult) -> dict:
@@ -899,6 +932,7 @@ def result_to_dict(result: AutofocusResult) -> dict:
         "timings": result.timings,
         "measure": result.measure,
         "detrend_px": result.detrend_px,
+        "relative": result.relative,
         "sweep_plain_scores": [float(x) if math.isfinite(x) else None for x in result.sweep_plain_scores]
         if result.sweep_plain_scores is not None else None,
         "polish": result.polish,

@@ -109,6 +109,9 @@ def test_world_plane_reports_view_axis_distance(plane_scene):
         ({"surface": "cone"}, ValueError, "unknown surface kind"),
         ({"measure": "nope"}, ValueError, "unknown focus measure"),
         ({"rule": "middle"}, ValueError, "unknown peak rule"),
+        ({"relative": True, "detrend_px": 0.0}, ValueError, "relative=True needs"),
+        ({"relative": True, "surface": "tilted-plane"}, ValueError, "relative=True needs"),
+        ({"relative": "yes"}, ValueError, "relative must be True or False"),
     ],
 )
 def test_bad_arguments_raise_clear_errors(plane_scene, kwargs, error, match):
@@ -189,3 +192,39 @@ def test_polish_at_full_resolution():
     assert r.polish["crop"][2] * r.polish["crop"][3] <= 48 * 32
     assert _dof_px(r.distance, 4.0, f, 0.3) <= DOF_PX
     assert abs(r.polish["shift_px"]) <= r.polish["window_px"] + 1e-6
+
+
+def test_relative_detrended_score_is_scale_free():
+    # S(u) / s(u): a gain on the score cancels, a plane sharper than its neighbours scores > 0, and a plain
+    # score at or below 0 (a noise-corrected measure at its floor) scores -inf instead of dividing by it.
+    from peeropt._autofocus import _detrend
+
+    s0, s_near, s_far = np.array([2.0, 1.0, 0.0]), np.array([1.0, 2.0, 0.5]), np.array([1.0, 1.0, 0.5])
+    ok = np.ones(3, bool)
+    r = np.asarray(_detrend(s0, s_near, s_far, ok, relative=True))
+    assert r[:2] == pytest.approx([0.5, -0.5]) and r[2] == -np.inf
+    assert np.asarray(_detrend(10 * s0, 10 * s_near, 10 * s_far, ok, relative=True))[:2] == pytest.approx(r[:2])
+
+
+def test_relative_score_recovers_a_plane(plane_scene):
+    rec, truth = plane_scene
+    r = autofocus(rec, near=1.0, far=20.0, measure="teng", relative=True)
+    assert r.relative and "relative" in r.reason
+    assert _dof_px(r.distance, 4.0, truth["focal_px"], truth["aperture"]) <= DOF_PX
+    assert 0.0 < r.peaks[r.chosen_peak].score
+
+
+def test_f0_world_plane_finds_the_forest_floor(f0_recording):
+    # Needs ../shared/data/aos_f0 (the fixture skips with a reason where it is absent). The default F0 config
+    # (relative detrended Tenengrad, 400 planes over 10-40 m) must pick the terrain near z = 0 (world z down),
+    # not the crowns near z = -9 .. -13 where the plain score peaks; about 30 s on a 2-core CPU.
+    from experiments.autofocus_f0 import _OPTIONS
+    from experiments.common import load_config
+
+    config = load_config("autofocus_f0")
+    options = {k: config[k] for k in _OPTIONS if k in config}
+    r = autofocus(f0_recording, int(config["view"]), surface="world-plane", **options)
+    assert abs(float(r.surface.offset)) <= 1.5, (float(r.surface.offset), r.reason)
+    plain_max_distance = r.sweep_distances[int(np.argmax(r.sweep_plain_scores))]
+    assert plain_max_distance < r.distance - 8.0  # the canopy, metres nearer the cameras
+    assert r.relative and "relative" in r.reason
