@@ -12,6 +12,7 @@ the (H, W, C) accumulator.
 from __future__ import annotations
 
 import functools
+import importlib.util
 import weakref
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -143,7 +144,7 @@ def _normalise(acc, wsum):
     return jnp.where(covered[..., None], image, 0.0), jnp.where(covered, wsum, 0.0)
 
 
-METHODS = ("auto", "shift", "plane", "points", "reference", "pallas")
+METHODS = ("auto", "shift", "plane", "points", "reference", "pallas", "cpu")
 
 
 def _view_points(surface: Surface, view: Camera, dtype):
@@ -211,7 +212,7 @@ def _resolve_method(method: str, surface: Surface) -> str:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if method == "auto":
         return "plane" if isinstance(surface, Plane) else "points"
-    if method in ("plane", "shift", "pallas") and not isinstance(surface, Plane):
+    if method in ("plane", "shift", "pallas", "cpu") and not isinstance(surface, Plane):
         raise SurfaceError(f"method '{method}' needs a Plane, got {type(surface).__name__}")
     return method
 
@@ -385,13 +386,15 @@ def integrate_arrays(
         alpha: optional (N, H, W) alpha in [0, 1].
         chunk: images sampled per loop step (static).
         method: "auto" (the plane path for a Plane, else the points path; `integrate` also detects pure
-            translations on the host and then takes "shift", and on a GPU takes "pallas" for concrete planar
-            integrals of uint8 images without masks), "pallas" (a Triton kernel for planes on a GPU; forward
-            only, no gradients), "shift" (valid only when every image is a pure
+            translations on the host and then takes "shift", on a GPU takes "pallas" for concrete planar
+            integrals of uint8 images without masks, and on the CPU takes "cpu" for concrete planar
+            integrals), "pallas" (a Triton kernel for planes on a GPU; forward only, no gradients), "cpu" (a
+            numba kernel for planes on the host's cores, float32, with or without masks; concrete arrays only,
+            forward only, needs numba), "shift" (valid only when every image is a pure
             translation of the view: gather-free slices), "plane" (one homography per image),
             "points" (per-pixel surface points projected into every image) or "reference" (the original
-            formulation, kept as the oracle for the others). All give the same integral; all but "pallas" are
-            differentiable in the poses, intrinsics and surface parameters.
+            formulation, kept as the oracle for the others). All give the same integral; all but "pallas" and
+            "cpu" are differentiable in the poses, intrinsics and surface parameters.
 
     Returns:
         Integral with image (Hv, Wv, C) and weight (Hv, Wv), or (K, Hv, Wv, ...) for a batch of surfaces.
@@ -400,8 +403,64 @@ def integrate_arrays(
     if method == "reference":
         return _integrate_reference(images, cameras, view, surface, alpha, chunk)
     n, h, w, c = images.shape
+    if method == "cpu":
+        _check_cpu(images, cameras, view, surface, alpha, h, w)
+        src, packed = _source(jnp.asarray(images))
+        return _integrate_cpu(src, packed, w, h, cameras, view, surface, alpha)
     src, packed = _source(images)
     return _integrate_core(src, packed, w, h, cameras, view, surface, alpha, chunk, method)
+
+
+@functools.cache
+def _numba_installed() -> bool:
+    return importlib.util.find_spec("numba") is not None
+
+
+def _cpu_applies(images_shape, cameras, view, surface, alpha) -> bool:
+    """Whether "auto" takes the "cpu" kernel: the CPU backend, numba installed, concrete float32 inputs, images
+    of at least 2 x 2 pixels."""
+    return (jax.default_backend() == "cpu" and _numba_installed() and images_shape[1] >= 2 and images_shape[2] >= 2
+            and view.T_world_camera.rotation.dtype == jnp.float32 and is_concrete((cameras, view, surface, alpha)))
+
+
+def _check_cpu(images, cameras, view, surface, alpha, height, width) -> None:
+    if not is_concrete((images, cameras, view, surface, alpha)):
+        raise ValueError("method 'cpu' runs on concrete arrays only (not under jit, vmap or grad)")
+    if not _numba_installed():
+        raise ValueError("method 'cpu' needs numba (pip install numba)")
+    if height < 2 or width < 2:
+        raise ValueError(f"method 'cpu' needs images of at least 2 x 2 pixels, got {height} x {width}")
+
+
+@jax.default_matmul_precision("highest")
+@eqx.filter_jit
+def _plane_inputs(cameras: Camera, view: Camera, surface: Plane):
+    """Plane maps (..., N, 4, 3) and hit masks (..., Hv, Wv) of one plane or a batch of planes, float32, as
+    `_integrate_one` computes them for the "plane" path."""
+    dtype = view.T_world_camera.rotation.dtype
+
+    def one(s):
+        _, hit = _view_points(s, view, dtype)
+        n, d = _view_plane(s, view, dtype)
+        return _kernels.plane_maps(cameras, view, n, d, dtype).astype(jnp.float32), hit
+
+    return one(surface) if _surface_batch(surface) is None else jax.vmap(one)(surface)
+
+
+def _integrate_cpu(src, packed_channels: int, width: int, height: int, cameras: Camera, view: Camera,
+                   surface: Plane, alpha) -> Integral:
+    """The "cpu" method: `_cpu.plane_sums` (numba, every core) on the host copies of concrete arrays."""
+    from . import _cpu  # imports numba: only when this path runs
+
+    maps, hit = (np.asarray(x) for x in _plane_inputs(cameras, view, surface))
+    src_host = np.asarray(src)
+    a = None if alpha is None else np.asarray(alpha, np.float32).reshape(src_host.shape[0], -1)
+    batched = maps.ndim == 4
+    layers = [_cpu.normalise(_cpu.plane_sums(src_host, packed_channels, width, height, m, h, a))
+              for m, h in (zip(maps, hit) if batched else [(maps, hit)])]
+    if batched:
+        return Integral(jnp.asarray(np.stack([x[0] for x in layers])), jnp.asarray(np.stack([x[1] for x in layers])))
+    return Integral(jnp.asarray(layers[0][0]), jnp.asarray(layers[0][1]))
 
 
 def _surface_batch(surface: Surface) -> int | None:
@@ -581,7 +640,9 @@ def integrate(
         method: which sampler runs (see `integrate_arrays`; `choose_method` tells which "auto" picks): "shift"
             when the plane makes every image a pure translation of the view, else "plane" for a Plane and
             "points" for curved surfaces; on a GPU, concrete planar integrals of uint8 images without masks run
-            the forward-only "pallas" kernel. Traced (differentiated) calls always run a differentiable path.
+            the forward-only "pallas" kernel, and on the CPU concrete planar integrals run the forward-only
+            "cpu" kernel (numba, every core; the same sums as "plane"). Traced (differentiated) calls always run
+            a differentiable path.
 
     Returns:
         Integral(image (Hv, Wv, C) float32 in the images' units, weight (Hv, Wv)).
@@ -598,6 +659,12 @@ def integrate(
     if (method == "auto" and isinstance(surface, Plane) and _pallas.available(src, packed, a)
             and is_concrete((surface, cam_view, a))):
         m = "pallas"  # every planar integral, translations included: no need to look for them on the host
+    elif method == "cpu" or (method == "auto" and isinstance(surface, Plane) and _cpu_applies(
+            recording.images.shape, cameras, cam_view, surface, a)):
+        # Translations included, as for "pallas".
+        _resolve_method(method, surface)
+        _check_cpu(None, cameras, cam_view, surface, a, recording.height, recording.width)
+        return _integrate_cpu(src, packed, recording.width, recording.height, cameras, cam_view, surface, a)
     else:
         m = choose_method(recording, surface, cam_view, method)
     if m == "reference":

@@ -170,3 +170,127 @@ def test_pallas_kernel_matches_plane_path_in_interpret_mode():
                                           block=128, unroll=3, interpret=True)
         image, weight = _integrate._normalise(jnp.stack(sums, -1), weight)
         _assert_same(po.Integral(image, weight), po.integrate(rec, plane, view, method="plane"), VALUE_ATOL_U8)
+
+
+# The "cpu" kernel repeats the "plane" path's float32 arithmetic (the same terms in the same order, multiply-adds
+# fused), so coverage agrees exactly except for samples within rounding of the hull's border (a recorded camera
+# used as the view maps its own border pixels exactly onto it), where XLA's vector and scalar code may round the
+# last bit differently: those samples may count in one path and not in the other. Values may round differently
+# in the last bit of each blend.
+CPU_REL = 1e-4
+BORDER_PX = 1e-3
+
+
+def _border_samples(maps, hit, width, height):
+    """(Hv, Wv) number of images whose sample (in float64) lies within BORDER_PX of the hull's border or of
+    the front test's threshold, at pixels whose ray meets the plane."""
+    vv, uu = np.mgrid[:hit.shape[0], :hit.shape[1]].astype(np.float64)
+    q = np.einsum("nrk,khw->nrhw", maps.astype(np.float64), np.stack([uu, vv, np.ones_like(uu)]))
+    u, v = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
+    near = (np.minimum(np.abs(u), np.abs(u - (width - 1))) < BORDER_PX) | (
+        np.minimum(np.abs(v), np.abs(v - (height - 1))) < BORDER_PX) | (np.abs(q[:, 3]) < 1e-5)
+    return (near & hit).sum(0)
+
+
+def _assert_cpu_equals_plane(rec, plane, view, alpha=None):
+    from peeropt import _integrate
+
+    got = po.integrate(rec, plane, view, alpha=alpha, method="cpu")
+    want = po.integrate(rec, plane, view, alpha=alpha, method="plane")
+    maps, hit = (np.asarray(x) for x in _integrate._plane_inputs(rec.cameras(), _integrate.resolve_view(rec, view),
+                                                                 plane))
+    wg, ww = np.asarray(got.weight), np.asarray(want.weight)
+    border = _border_samples(maps, hit, rec.width, rec.height)
+    if alpha is None:
+        np.testing.assert_array_equal(wg[border == 0], ww[border == 0])
+        assert np.all(np.abs(wg - ww) <= border)
+    else:
+        np.testing.assert_allclose(wg[border == 0], ww[border == 0], rtol=CPU_REL, atol=CPU_REL)
+    same = border == 0
+    assert same.mean() > 0.7 and float(ww.max()) > 0
+    ig, iw = np.asarray(got.image), np.asarray(want.image)
+    if alpha is not None:
+        # With masks compare the sums: the mean divides by the blended alpha, which may be tiny.
+        ig, iw = ig * wg[..., None], iw * ww[..., None]
+    scale = float(np.abs(iw).max())
+    np.testing.assert_allclose(ig[same], iw[same], rtol=CPU_REL, atol=CPU_REL * scale)
+    return got, maps, hit
+
+
+@pytest.mark.parametrize("channels", [1, 3, 4])
+def test_cpu_kernel_equals_plane_path_on_rotated_cameras_and_other_views(channels):
+    rec = _recording(seed=12, channels=channels)
+    rng = np.random.default_rng(13)
+    planes = [po.Plane.at_distance(float(rng.uniform(3, 8)), float(rng.uniform(-0.3, 0.3)),
+                                   float(rng.uniform(-0.3, 0.3))), po.Plane.world_z(float(rng.uniform(3, 8)))]
+    # A view turned away from the recording sees the images with part of its field only.
+    away = po.view_camera(po.Pose(po.rotation_xyz(0.1, 0.45, -0.05), jnp.array([0.3, 0.0, -0.2])), 41, 17,
+                          fov_deg=60.0)
+    for plane in planes:
+        for view in _views(rec) + [away]:
+            out, _, _ = _assert_cpu_equals_plane(rec, plane, view)
+            if view is away:
+                assert 0 < (np.asarray(out.weight) > 0).mean() < 0.9
+
+
+def test_cpu_kernel_equals_plane_path_on_a_plane_behind_some_cameras():
+    rec = _recording(seed=14)
+    # A tilted plane 10 cm ahead of the view, which is itself 5 cm behind some cameras: parts of the plane that
+    # the view sees lie behind them.
+    plane = po.Plane.at_distance(0.1, 1.0, 0.2)
+    out, maps, hit = _assert_cpu_equals_plane(rec, plane, 2)
+    vv, uu = np.mgrid[:hit.shape[0], :hit.shape[1]]
+    front = np.einsum("nk,khw->nhw", maps[:, 3], np.stack([uu, vv, np.ones_like(uu)]).astype(np.float32)) > 0
+    assert np.any(hit & ~front.all(0)) and np.any(hit & front.any(0))
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32, np.uint16])
+def test_cpu_kernel_equals_plane_path_with_masks_and_other_pixel_types(dtype):
+    rec = _recording(seed=15, dtype=np.float32 if dtype == np.uint16 else dtype)
+    if dtype == np.uint16:
+        rec = po.Recording(images=(np.asarray(rec.images) * 65535).astype(np.uint16), rotation=rec.rotation,
+                           translation=rec.translation, fx=rec.fx, fy=rec.fy, cx=rec.cx, cy=rec.cy)
+    alpha = np.random.default_rng(16).uniform(0.0, 1.0, size=(len(rec), H, W)).astype(np.float32)
+    alpha[:, :4] = 0
+    plane = po.Plane.at_distance(5.0, 0.1, -0.2)
+    for a in (None, alpha):
+        _assert_cpu_equals_plane(rec, plane, 2, alpha=a)
+        _assert_cpu_equals_plane(rec, plane, _views(rec)[2], alpha=a)
+
+
+def test_cpu_kernel_focal_stack_and_integrate_arrays():
+    rec = _recording(seed=17)
+    distances = [3.0, 4.5, 9.0]
+    got = po.focal_stack(rec, distances, 1, method="cpu")
+    want = po.focal_stack(rec, distances, 1, method="plane")
+    for k, d in enumerate(distances):
+        one, _, _ = _assert_cpu_equals_plane(rec, po.Plane.at_distance(d), 1)
+        np.testing.assert_array_equal(np.asarray(got.weight[k]), np.asarray(one.weight))
+        np.testing.assert_array_equal(np.asarray(got.image[k]), np.asarray(one.image))
+    assert got.image.shape == want.image.shape
+    plane = po.Plane.at_distance(4.0, 0.1)
+    arrays = po.integrate_arrays(jnp.asarray(rec.images), rec.cameras(), rec.camera(1), plane, method="cpu")
+    one = po.integrate(rec, plane, 1, method="cpu")
+    np.testing.assert_array_equal(np.asarray(arrays.weight), np.asarray(one.weight))
+    np.testing.assert_array_equal(np.asarray(arrays.image), np.asarray(one.image))
+
+
+def test_auto_takes_the_cpu_kernel_for_concrete_planar_calls_only(monkeypatch):
+    from peeropt import _integrate
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the CPU kernel is the CPU backend's choice")
+    calls = []
+    real = _integrate._integrate_cpu
+    monkeypatch.setattr(_integrate, "_integrate_cpu", lambda *a, **k: calls.append(1) or real(*a, **k))
+    rec = _recording(seed=18)
+    shifted = _recording(seed=18, rotate=False, z_jitter=False)
+    for r in (rec, shifted):
+        po.integrate(r, po.Plane.at_distance(4.0), 2)
+    assert len(calls) == 2
+    po.integrate(rec, po.HalfSphere.create(5.0, sx=4.0, sy=3.0, sz=1.5), 2)
+    # Differentiated: traced surface parameters keep the XLA paths.
+    jax.grad(lambda d: po.integrate(rec, po.Plane.at_distance(d), 2).image.mean())(jnp.float32(4.0))
+    assert len(calls) == 2
+    with pytest.raises(ValueError, match="concrete"):
+        jax.jit(lambda d: po.integrate(rec, po.Plane.at_distance(d), 2, method="cpu").image)(jnp.float32(4.0))

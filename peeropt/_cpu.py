@@ -1,0 +1,248 @@
+"""The CPU integrator for concrete planar integrals: a numba kernel over host arrays, on every core.
+
+The arithmetic is that of `_kernels.accumulate` with plane maps, in float32 and in the same order, so both give
+the same sums: for view pixel (u, v) and image i, `(x, y, z, front) = M_i (u, v, 1)` row by row as
+`(m2 + m0 u) + m1 v`; the view's ray must meet the plane in front of it (`hit`) and `front > 0`; the image
+pixel `(x * (1 / z), y * (1 / z))` must lie in the hull of pixel centres `[0, W - 1] x [0, H - 1]`; its
+bilinear taps are blended horizontally first. Without masks every covered view adds weight 1; with masks the
+taps are alpha-weighted and the weight is the blended alpha.
+
+Work order: the output rows are cut into bands of a few rows, the bands are shared among the cores (`prange`),
+and for each band the loop runs over the images, then over the band's rows, so that one image's source rows
+stay in cache while they are read and the band's accumulators stay in L2 across all images. Each row of one
+image is done in three passes over small row buffers, so that the compiler vectorises the two that have no
+gathers: (1) coordinates, tap index, fractions and coverage; (2) the four taps fetched (scalar loads, one per
+tap of a packed pixel); (3) per channel, the blend added into the accumulator.
+
+numba is imported with this module, which `_integrate` imports only when the CPU path first runs; `cache=True`
+keeps the compiled kernels on disk, so later processes load them instead of compiling.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numba import prange
+
+__all__ = ["plane_sums", "normalise"]
+
+# Output rows per band and columns per tile: a tile's taps in one image cover a few kB of its rows, read left
+# to right tile after tile (a whole row of the view would walk the image along a slanted line, which defeats
+# the hardware prefetcher); 16 rows of a 1080-wide RGB view hold 276 KB of accumulators, inside L2.
+BAND = 16
+TILE = 128
+
+_jit = numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+
+
+@_jit
+def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, band, tile, acc):
+    n = maps.shape[0]
+    channels = acc.shape[0] - 1
+    hv, wv = hit.shape
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    umax, vmax = np.float32(width - 1), np.float32(height - 1)
+    u0max, v0max = np.float32(width - 2), np.float32(height - 2)
+    w32 = np.int32(width)
+    wu = np.uint64(width)
+    one_u = np.uint64(1)
+    bands = (hv + band - 1) // band
+    for b in prange(bands):
+        r0 = b * band
+        r1 = min(hv, r0 + band)
+        idx = np.empty(tile, np.uint64)
+        fus = np.empty(tile, np.float32)
+        fvs = np.empty(tile, np.float32)
+        ms = np.empty(tile, np.float32)
+        q00 = np.empty(tile, np.int32)
+        q01 = np.empty(tile, np.int32)
+        q10 = np.empty(tile, np.int32)
+        q11 = np.empty(tile, np.int32)
+        g00 = np.empty(tile, np.float32)
+        g01 = np.empty(tile, np.float32)
+        g10 = np.empty(tile, np.float32)
+        g11 = np.empty(tile, np.float32)
+        b00 = np.empty(tile, np.float32)
+        b01 = np.empty(tile, np.float32)
+        b10 = np.empty(tile, np.float32)
+        b11 = np.empty(tile, np.float32)
+        for i in range(n):
+            m00, m01, m02 = maps[i, 0, 0], maps[i, 0, 1], maps[i, 0, 2]
+            m10, m11, m12 = maps[i, 1, 0], maps[i, 1, 1], maps[i, 1, 2]
+            m20, m21, m22 = maps[i, 2, 0], maps[i, 2, 1], maps[i, 2, 2]
+            m30, m31, m32 = maps[i, 3, 0], maps[i, 3, 1], maps[i, 3, 2]
+            for c0 in range(0, wv, tile):
+                nc = min(wv, c0 + tile) - c0
+                for r in range(r0, r1):
+                    vf = np.float32(r)
+                    hrow = hit[r, c0:c0 + nc]
+                    # (1) coordinates, without branches (vectorised).
+                    for col in range(nc):
+                        uf = np.float32(c0 + col)
+                        ok = hrow[col] & (((m32 + m30 * uf) + m31 * vf) > zero)
+                        rz = one / (((m22 + m20 * uf) + m21 * vf) if ok else one)
+                        u = ((m02 + m00 * uf) + m01 * vf) * rz
+                        v = ((m12 + m10 * uf) + m11 * vf) * rz
+                        inside = ok & (u >= zero) & (u <= umax) & (v >= zero) & (v <= vmax)
+                        u = u if inside else zero
+                        v = v if inside else zero
+                        u0 = min(max(np.floor(u), zero), u0max)
+                        v0 = min(max(np.floor(v), zero), v0max)
+                        fus[col] = u - u0
+                        fvs[col] = v - v0
+                        idx[col] = np.uint64(np.int32(v0) * w32 + np.int32(u0))
+                        ms[col] = one if inside else zero
+                    # Weights: 1 per covered view, or the blended alpha.
+                    aw = acc[channels, r, c0:c0 + nc]
+                    if masked:
+                        a_i = alpha[i]
+                        for col in range(nc):
+                            k = idx[col]
+                            b00[col] = a_i[k]
+                            b01[col] = a_i[k + one_u]
+                            b10[col] = a_i[k + wu]
+                            b11[col] = a_i[k + wu + one_u]
+                        for col in range(nc):
+                            fu = fus[col]
+                            top = b00[col] + fu * (b01[col] - b00[col])
+                            bottom = b10[col] + fu * (b11[col] - b10[col])
+                            aw[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+                    else:
+                        for col in range(nc):
+                            aw[col] += ms[col]
+                    if packed:
+                        # (2) one load per tap fetches every channel of a packed pixel.
+                        img = words[i]
+                        for col in range(nc):
+                            k = idx[col]
+                            q00[col] = img[k]
+                            q01[col] = img[k + one_u]
+                            q10[col] = img[k + wu]
+                            q11[col] = img[k + wu + one_u]
+                        if channels == 3 and not masked:
+                            # (3) RGB: unpack, blend and accumulate the three channels in one pass (vectorised).
+                            a0 = acc[0, r, c0:c0 + nc]
+                            a1 = acc[1, r, c0:c0 + nc]
+                            a2 = acc[2, r, c0:c0 + nc]
+                            for col in range(nc):
+                                fu = fus[col]
+                                fv = fvs[col]
+                                m = ms[col]
+                                x00, x01, x10, x11 = q00[col], q01[col], q10[col], q11[col]
+                                p00 = np.float32(x00 & 255)
+                                p01 = np.float32(x01 & 255)
+                                p10 = np.float32(x10 & 255)
+                                p11 = np.float32(x11 & 255)
+                                top = p00 + fu * (p01 - p00)
+                                bottom = p10 + fu * (p11 - p10)
+                                a0[col] += (top + fv * (bottom - top)) * m
+                                p00 = np.float32((x00 >> 8) & 255)
+                                p01 = np.float32((x01 >> 8) & 255)
+                                p10 = np.float32((x10 >> 8) & 255)
+                                p11 = np.float32((x11 >> 8) & 255)
+                                top = p00 + fu * (p01 - p00)
+                                bottom = p10 + fu * (p11 - p10)
+                                a1[col] += (top + fv * (bottom - top)) * m
+                                p00 = np.float32((x00 >> 16) & 255)
+                                p01 = np.float32((x01 >> 16) & 255)
+                                p10 = np.float32((x10 >> 16) & 255)
+                                p11 = np.float32((x11 >> 16) & 255)
+                                top = p00 + fu * (p01 - p00)
+                                bottom = p10 + fu * (p11 - p10)
+                                a2[col] += (top + fv * (bottom - top)) * m
+                            continue
+                        # (3) any channel count: per channel, unpack, blend and accumulate (vectorised).
+                        for c in range(channels):
+                            sh = np.int32(8 * c)
+                            a = acc[c, r, c0:c0 + nc]
+                            if masked:
+                                for col in range(nc):
+                                    fu = fus[col]
+                                    p00 = np.float32((q00[col] >> sh) & 255) * b00[col]
+                                    p01 = np.float32((q01[col] >> sh) & 255) * b01[col]
+                                    p10 = np.float32((q10[col] >> sh) & 255) * b10[col]
+                                    p11 = np.float32((q11[col] >> sh) & 255) * b11[col]
+                                    top = p00 + fu * (p01 - p00)
+                                    bottom = p10 + fu * (p11 - p10)
+                                    a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+                            else:
+                                for col in range(nc):
+                                    fu = fus[col]
+                                    p00 = np.float32((q00[col] >> sh) & 255)
+                                    p01 = np.float32((q01[col] >> sh) & 255)
+                                    p10 = np.float32((q10[col] >> sh) & 255)
+                                    p11 = np.float32((q11[col] >> sh) & 255)
+                                    top = p00 + fu * (p01 - p00)
+                                    bottom = p10 + fu * (p11 - p10)
+                                    a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+                        continue
+                    for c in range(channels):
+                        # (2) the taps of one channel; (3) blend and accumulate.
+                        img_c = values[i, :, c]
+                        for col in range(nc):
+                            k = idx[col]
+                            g00[col] = np.float32(img_c[k])
+                            g01[col] = np.float32(img_c[k + one_u])
+                            g10[col] = np.float32(img_c[k + wu])
+                            g11[col] = np.float32(img_c[k + wu + one_u])
+                        a = acc[c, r, c0:c0 + nc]
+                        if masked:
+                            for col in range(nc):
+                                fu = fus[col]
+                                p00, p01 = g00[col] * b00[col], g01[col] * b01[col]
+                                p10, p11 = g10[col] * b10[col], g11[col] * b11[col]
+                                top = p00 + fu * (p01 - p00)
+                                bottom = p10 + fu * (p11 - p10)
+                                a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+                        else:
+                            for col in range(nc):
+                                fu = fus[col]
+                                top = g00[col] + fu * (g01[col] - g00[col])
+                                bottom = g10[col] + fu * (g11[col] - g10[col])
+                                a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+
+
+@_jit
+def _normalise(acc, image, weight):
+    channels = acc.shape[0] - 1
+    hv, wv = weight.shape
+    zero = np.float32(0.0)
+    for r in prange(hv):
+        for col in range(wv):
+            wsum = acc[channels, r, col]
+            covered = wsum > np.float32(1e-6)
+            weight[r, col] = wsum if covered else zero
+            for c in range(channels):
+                image[r, col, c] = acc[c, r, col] / wsum if covered else zero
+
+
+def plane_sums(src: np.ndarray, packed_channels: int, width: int, height: int, maps: np.ndarray, hit: np.ndarray,
+               alpha: np.ndarray | None) -> np.ndarray:
+    """(C + 1, Hv, Wv) float32: the C sums of (alpha-weighted) bilinear samples, then the weight sum.
+
+    Args:
+        src: (N, H * W) int32 packed pixels (`packed_channels` = C, see `_kernels.pack_pixels`) or (N, H * W, C)
+            values of any real type (`packed_channels` = 0); W, H >= 2.
+        maps: (N, 4, 3) float32 plane maps (`_kernels.plane_maps`).
+        hit: (Hv, Wv) bool, the view rays that meet the plane in front of the view.
+        alpha: (N, H * W) float32 alpha in [0, 1], or None.
+    """
+    packed = packed_channels > 0
+    channels = packed_channels if packed else src.shape[-1]
+    # The other kind of source is a dummy of the same rank, so that each kind compiles once.
+    words = src if packed else np.zeros((1, 1), np.int32)
+    values = np.zeros((1, 1, 1), np.float32) if packed else src
+    a = np.zeros((1, 1), np.float32) if alpha is None else np.asarray(alpha, np.float32)
+    acc = np.zeros((channels + 1,) + hit.shape, np.float32)
+    _plane_sums(words, values, packed, width, height, np.asarray(maps, np.float32), np.asarray(hit, np.bool_), a,
+                alpha is not None, BAND, TILE, acc)
+    return acc
+
+
+def normalise(acc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(image (Hv, Wv, C), weight (Hv, Wv)) from `plane_sums`, as `_integrate._normalise` makes them."""
+    image = np.empty(acc.shape[1:] + (acc.shape[0] - 1,), np.float32)
+    weight = np.empty(acc.shape[1:], np.float32)
+    _normalise(acc, image, weight)
+    return image, weight
