@@ -8,11 +8,14 @@ bilinear taps are blended horizontally first. Without masks every covered view a
 taps are alpha-weighted and the weight is the blended alpha.
 
 Work order: the output rows are cut into bands of a few rows, the bands are shared among the cores (`prange`),
-and for each band the loop runs over the images, then over the band's rows, so that one image's source rows
-stay in cache while they are read and the band's accumulators stay in L2 across all images. Each row of one
-image is done in three passes over small row buffers, so that the compiler vectorises the two that have no
-gathers: (1) coordinates, tap index, fractions and coverage; (2) the four taps fetched (scalar loads, one per
-tap of a packed pixel); (3) per channel, the blend added into the accumulator.
+and for each band the loop runs over the images, then over tiles of the band's columns, then over its rows, so
+that one image's source rows stay in cache while they are read and the band's accumulators stay in L2 across
+all images. Before a tile is sampled, the bounding box of its footprint in the image is read row after row, a
+word per cache line: the taps alone walk the image along slanted lines, which the hardware prefetcher does not
+follow, and each miss would then stall the tap loads. Each row of a tile is done in three passes over small
+buffers, so that the compiler vectorises the two that have no gathers: (1) coordinates, tap index, fractions
+and coverage; (2) the four taps fetched (scalar loads, one per tap of a packed pixel); (3) the blend added into
+the accumulators.
 
 numba is imported with this module, which `_integrate` imports only when the CPU path first runs; `cache=True`
 keeps the compiled kernels on disk, so later processes load them instead of compiling.
@@ -26,13 +29,41 @@ from numba import prange
 
 __all__ = ["plane_sums", "normalise"]
 
-# Output rows per band and columns per tile: a tile's taps in one image cover a few kB of its rows, read left
-# to right tile after tile (a whole row of the view would walk the image along a slanted line, which defeats
-# the hardware prefetcher); 16 rows of a 1080-wide RGB view hold 276 KB of accumulators, inside L2.
+# Output rows per band and columns per tile: 16 rows of a 1080-wide RGB view hold 276 KB of accumulators,
+# inside L2; a tile's footprint in one image is a few kB.
 BAND = 16
 TILE = 128
+# Read each tile's footprint in order before sampling it (see above): 6.1 -> 5.0 ns per sample on one core.
+TOUCH = True
 
 _jit = numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+
+
+@numba.njit(inline="always", error_model="numpy")
+def _touch(img, m, ca, cb, ra, rb, width, height, out):
+    """Read one word per cache line of the bounding box of where the view pixels [ca, cb] x [ra, rb] land in
+    the image, row after row, when all four corners lie in front (the box then holds the whole footprint)."""
+    umin, umax, vmin, vmax = 1e30, -1e30, 1e30, -1e30
+    for corner in range(4):
+        uc = float(ca if corner % 2 == 0 else cb)
+        vc = float(ra if corner < 2 else rb)
+        z = m[2, 0] * uc + m[2, 1] * vc + m[2, 2]
+        if not z > 1e-6:
+            return
+        u = (m[0, 0] * uc + m[0, 1] * vc + m[0, 2]) / z
+        v = (m[1, 0] * uc + m[1, 1] * vc + m[1, 2]) / z
+        umin, umax = min(umin, u), max(umax, u)
+        vmin, vmax = min(vmin, v), max(vmax, v)
+    x0 = max(int(np.floor(umin)), 0)
+    x1 = min(int(np.floor(umax)) + 1, width - 1)
+    y0 = max(int(np.floor(vmin)), 0)
+    y1 = min(int(np.floor(vmax)) + 1, height - 1)
+    t = np.int32(0)
+    for y in range(y0, y1 + 1):
+        base = y * width
+        for x in range(x0, x1 + 16, 16):
+            t += img[base + min(x, x1)]
+    out[0] += t
 
 
 @_jit
@@ -51,7 +82,7 @@ def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, 
     for b in prange(bands):
         r0 = b * band
         r1 = min(hv, r0 + band)
-        idx = np.empty(tile, np.uint64)
+        idx = np.empty(tile, np.uint32)
         fus = np.empty(tile, np.float32)
         fvs = np.empty(tile, np.float32)
         ms = np.empty(tile, np.float32)
@@ -67,6 +98,7 @@ def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, 
         b01 = np.empty(tile, np.float32)
         b10 = np.empty(tile, np.float32)
         b11 = np.empty(tile, np.float32)
+        touched = np.zeros(1, np.int32)
         for i in range(n):
             m00, m01, m02 = maps[i, 0, 0], maps[i, 0, 1], maps[i, 0, 2]
             m10, m11, m12 = maps[i, 1, 0], maps[i, 1, 1], maps[i, 1, 2]
@@ -74,6 +106,8 @@ def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, 
             m30, m31, m32 = maps[i, 3, 0], maps[i, 3, 1], maps[i, 3, 2]
             for c0 in range(0, wv, tile):
                 nc = min(wv, c0 + tile) - c0
+                if packed and TOUCH:
+                    _touch(words[i], maps[i], c0, c0 + nc - 1, r0, r1 - 1, width, height, touched)
                 for r in range(r0, r1):
                     vf = np.float32(r)
                     hrow = hit[r, c0:c0 + nc]
@@ -91,14 +125,14 @@ def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, 
                         v0 = min(max(np.floor(v), zero), v0max)
                         fus[col] = u - u0
                         fvs[col] = v - v0
-                        idx[col] = np.uint64(np.int32(v0) * w32 + np.int32(u0))
+                        idx[col] = np.uint32(np.int32(v0) * w32 + np.int32(u0))
                         ms[col] = one if inside else zero
                     # Weights: 1 per covered view, or the blended alpha.
                     aw = acc[channels, r, c0:c0 + nc]
                     if masked:
                         a_i = alpha[i]
                         for col in range(nc):
-                            k = idx[col]
+                            k = np.uint64(idx[col])
                             b00[col] = a_i[k]
                             b01[col] = a_i[k + one_u]
                             b10[col] = a_i[k + wu]
@@ -115,7 +149,7 @@ def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, 
                         # (2) one load per tap fetches every channel of a packed pixel.
                         img = words[i]
                         for col in range(nc):
-                            k = idx[col]
+                            k = np.uint64(idx[col])
                             q00[col] = img[k]
                             q01[col] = img[k + one_u]
                             q10[col] = img[k + wu]
@@ -181,7 +215,7 @@ def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, 
                         # (2) the taps of one channel; (3) blend and accumulate.
                         img_c = values[i, :, c]
                         for col in range(nc):
-                            k = idx[col]
+                            k = np.uint64(idx[col])
                             g00[col] = np.float32(img_c[k])
                             g01[col] = np.float32(img_c[k + one_u])
                             g10[col] = np.float32(img_c[k + wu])
