@@ -238,6 +238,119 @@ def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, 
 
 
 @_jit
+def _shift_sums(words, values, packed, width, height, maps, alpha, masked, band, acc):
+    """`_plane_sums` for maps that are pure translations (`_kernels.is_shift`), with the arithmetic of
+    `_kernels.accumulate_shift`: image i is sampled at (u + tx_i, v + ty_i), so its taps are contiguous runs of
+    pixels at one sub-pixel offset (no gathers, no per-pixel coordinates; vectorised)."""
+    n = maps.shape[0]
+    channels = acc.shape[0] - 1
+    hv, wv = acc.shape[1], acc.shape[2]
+    zero = np.float32(0.0)
+    bands = (hv + band - 1) // band
+    for b in prange(bands):
+        r0 = b * band
+        r1 = min(hv, r0 + band)
+        for i in range(n):
+            tx = maps[i, 0, 2] / maps[i, 2, 2]
+            ty = maps[i, 1, 2] / maps[i, 2, 2]
+            fx, fy = np.floor(tx), np.floor(ty)
+            fu, fv = tx - fx, ty - fy
+            if not (fx > -wv and fx < width and fy > -hv and fy < height):
+                continue
+            ox, oy = int(fx), int(fy)
+            # Samples x + fu in [0, W - 1]: x <= W - 2, or W - 1 when fu == 0 (its right tap then has weight 0
+            # and is read at x itself); likewise for rows.
+            dx = 0 if fu == zero else 1
+            dy = 0 if fv == zero else width
+            lo = max(0, -ox)
+            hi = min(wv, width - 1 - ox + (1 - dx))
+            if hi <= lo:
+                continue
+            for r in range(r0, r1):
+                y = r + oy
+                if y < 0 or y > height - 1 or (y == height - 1 and dy != 0):
+                    continue
+                # The four taps of the run as slices (loop indices the compiler knows are in bounds).
+                k = y * width + ox + lo
+                m = hi - lo
+                aw = acc[channels, r, lo:hi]
+                if masked:
+                    a00, a01 = alpha[i, k:k + m], alpha[i, k + dx:k + dx + m]
+                    a10, a11 = alpha[i, k + dy:k + dy + m], alpha[i, k + dy + dx:k + dy + dx + m]
+                    for j in range(m):
+                        top = a00[j] + fu * (a01[j] - a00[j])
+                        bottom = a10[j] + fu * (a11[j] - a10[j])
+                        aw[j] += top + fv * (bottom - top)
+                else:
+                    for j in range(m):
+                        aw[j] += np.float32(1.0)
+                if packed and channels == 3 and not masked:
+                    # RGB: the three channels in one pass.
+                    q00, q01 = words[i, k:k + m], words[i, k + dx:k + dx + m]
+                    q10, q11 = words[i, k + dy:k + dy + m], words[i, k + dy + dx:k + dy + dx + m]
+                    a0, a1, a2 = acc[0, r, lo:hi], acc[1, r, lo:hi], acc[2, r, lo:hi]
+                    for j in range(m):
+                        x00, x01, x10, x11 = q00[j], q01[j], q10[j], q11[j]
+                        p00, p01 = np.float32(x00 & 255), np.float32(x01 & 255)
+                        p10, p11 = np.float32(x10 & 255), np.float32(x11 & 255)
+                        top = p00 + fu * (p01 - p00)
+                        bottom = p10 + fu * (p11 - p10)
+                        a0[j] += top + fv * (bottom - top)
+                        p00, p01 = np.float32((x00 >> 8) & 255), np.float32((x01 >> 8) & 255)
+                        p10, p11 = np.float32((x10 >> 8) & 255), np.float32((x11 >> 8) & 255)
+                        top = p00 + fu * (p01 - p00)
+                        bottom = p10 + fu * (p11 - p10)
+                        a1[j] += top + fv * (bottom - top)
+                        p00, p01 = np.float32((x00 >> 16) & 255), np.float32((x01 >> 16) & 255)
+                        p10, p11 = np.float32((x10 >> 16) & 255), np.float32((x11 >> 16) & 255)
+                        top = p00 + fu * (p01 - p00)
+                        bottom = p10 + fu * (p11 - p10)
+                        a2[j] += top + fv * (bottom - top)
+                    continue
+                for c in range(channels):
+                    a = acc[c, r, lo:hi]
+                    if packed:
+                        q00, q01 = words[i, k:k + m], words[i, k + dx:k + dx + m]
+                        q10, q11 = words[i, k + dy:k + dy + m], words[i, k + dy + dx:k + dy + dx + m]
+                        sh = np.int32(8 * c)
+                        if masked:
+                            for j in range(m):
+                                p00 = np.float32((q00[j] >> sh) & 255) * a00[j]
+                                p01 = np.float32((q01[j] >> sh) & 255) * a01[j]
+                                p10 = np.float32((q10[j] >> sh) & 255) * a10[j]
+                                p11 = np.float32((q11[j] >> sh) & 255) * a11[j]
+                                top = p00 + fu * (p01 - p00)
+                                bottom = p10 + fu * (p11 - p10)
+                                a[j] += top + fv * (bottom - top)
+                        else:
+                            for j in range(m):
+                                p00 = np.float32((q00[j] >> sh) & 255)
+                                p01 = np.float32((q01[j] >> sh) & 255)
+                                p10 = np.float32((q10[j] >> sh) & 255)
+                                p11 = np.float32((q11[j] >> sh) & 255)
+                                top = p00 + fu * (p01 - p00)
+                                bottom = p10 + fu * (p11 - p10)
+                                a[j] += top + fv * (bottom - top)
+                    else:
+                        g00, g01 = values[i, k:k + m, c], values[i, k + dx:k + dx + m, c]
+                        g10, g11 = values[i, k + dy:k + dy + m, c], values[i, k + dy + dx:k + dy + dx + m, c]
+                        if masked:
+                            for j in range(m):
+                                p00, p01 = np.float32(g00[j]) * a00[j], np.float32(g01[j]) * a01[j]
+                                p10, p11 = np.float32(g10[j]) * a10[j], np.float32(g11[j]) * a11[j]
+                                top = p00 + fu * (p01 - p00)
+                                bottom = p10 + fu * (p11 - p10)
+                                a[j] += top + fv * (bottom - top)
+                        else:
+                            for j in range(m):
+                                p00, p01 = np.float32(g00[j]), np.float32(g01[j])
+                                p10, p11 = np.float32(g10[j]), np.float32(g11[j])
+                                top = p00 + fu * (p01 - p00)
+                                bottom = p10 + fu * (p11 - p10)
+                                a[j] += top + fv * (bottom - top)
+
+
+@_jit
 def _normalise(acc, image, weight):
     channels = acc.shape[0] - 1
     hv, wv = weight.shape
@@ -252,7 +365,7 @@ def _normalise(acc, image, weight):
 
 
 def plane_sums(src: np.ndarray, packed_channels: int, width: int, height: int, maps: np.ndarray, hit: np.ndarray,
-               alpha: np.ndarray | None) -> np.ndarray:
+               alpha: np.ndarray | None, shift: bool = False) -> np.ndarray:
     """(C + 1, Hv, Wv) float32: the C sums of (alpha-weighted) bilinear samples, then the weight sum.
 
     Args:
@@ -261,6 +374,7 @@ def plane_sums(src: np.ndarray, packed_channels: int, width: int, height: int, m
         maps: (N, 4, 3) float32 plane maps (`_kernels.plane_maps`).
         hit: (Hv, Wv) bool, the view rays that meet the plane in front of the view.
         alpha: (N, H * W) float32 alpha in [0, 1], or None.
+        shift: the maps are pure translations (`_kernels.is_shift`): the gather-free kernel.
     """
     packed = packed_channels > 0
     channels = packed_channels if packed else src.shape[-1]
@@ -269,8 +383,14 @@ def plane_sums(src: np.ndarray, packed_channels: int, width: int, height: int, m
     values = np.zeros((1, 1, 1), np.float32) if packed else src
     a = np.zeros((1, 1), np.float32) if alpha is None else np.asarray(alpha, np.float32)
     acc = np.zeros((channels + 1,) + hit.shape, np.float32)
-    _plane_sums(words, values, packed, width, height, np.asarray(maps, np.float32), np.asarray(hit, np.bool_), a,
-                alpha is not None, BAND, TILE, acc)
+    maps = np.asarray(maps, np.float32)
+    hit = np.asarray(hit, np.bool_)
+    if shift:
+        _shift_sums(words, values, packed, width, height, maps, a, alpha is not None, BAND, acc)
+        if not hit.all():
+            acc *= hit
+    else:
+        _plane_sums(words, values, packed, width, height, maps, hit, a, alpha is not None, BAND, TILE, acc)
     return acc
 
 

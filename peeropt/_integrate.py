@@ -406,7 +406,8 @@ def integrate_arrays(
     if method == "cpu":
         _check_cpu(images, cameras, view, surface, alpha, h, w)
         src, packed = _source(jnp.asarray(images))
-        return _integrate_cpu(src, packed, w, h, cameras, view, surface, alpha)
+        shift = choose_method(cameras, surface, view) == "shift"
+        return _integrate_cpu(src, packed, w, h, cameras, view, surface, alpha, shift)
     src, packed = _source(images)
     return _integrate_core(src, packed, w, h, cameras, view, surface, alpha, chunk, method)
 
@@ -448,15 +449,16 @@ def _plane_inputs(cameras: Camera, view: Camera, surface: Plane):
 
 
 def _integrate_cpu(src, packed_channels: int, width: int, height: int, cameras: Camera, view: Camera,
-                   surface: Plane, alpha) -> Integral:
-    """The "cpu" method: `_cpu.plane_sums` (numba, every core) on the host copies of concrete arrays."""
+                   surface: Plane, alpha, shift: bool = False) -> Integral:
+    """The "cpu" method: `_cpu.plane_sums` (numba, every core) on the host copies of concrete arrays; `shift`
+    (every image a pure translation of the view, see `choose_method`) takes its gather-free kernel."""
     from . import _cpu  # imports numba: only when this path runs
 
     maps, hit = (np.asarray(x) for x in _plane_inputs(cameras, view, surface))
     src_host = np.asarray(src)
     a = None if alpha is None else np.asarray(alpha, np.float32).reshape(src_host.shape[0], -1)
     batched = maps.ndim == 4
-    layers = [_cpu.normalise(_cpu.plane_sums(src_host, packed_channels, width, height, m, h, a))
+    layers = [_cpu.normalise(_cpu.plane_sums(src_host, packed_channels, width, height, m, h, a, shift=shift))
               for m, h in (zip(maps, hit) if batched else [(maps, hit)])]
     if batched:
         return Integral(jnp.asarray(np.stack([x[0] for x in layers])), jnp.asarray(np.stack([x[1] for x in layers])))
@@ -664,7 +666,8 @@ def integrate(
         # Translations included, as for "pallas".
         _resolve_method(method, surface)
         _check_cpu(None, cameras, cam_view, surface, a, recording.height, recording.width)
-        return _integrate_cpu(src, packed, recording.width, recording.height, cameras, cam_view, surface, a)
+        shift = choose_method(recording, surface, cam_view) == "shift"
+        return _integrate_cpu(src, packed, recording.width, recording.height, cameras, cam_view, surface, a, shift)
     else:
         m = choose_method(recording, surface, cam_view, method)
     if m == "reference":

@@ -294,3 +294,28 @@ def test_auto_takes_the_cpu_kernel_for_concrete_planar_calls_only(monkeypatch):
     assert len(calls) == 2
     with pytest.raises(ValueError, match="concrete"):
         jax.jit(lambda d: po.integrate(rec, po.Plane.at_distance(d), 2, method="cpu").image)(jnp.float32(4.0))
+
+
+def test_cpu_shift_kernel_equals_shift_path():
+    """Translations take the gather-free CPU kernel, with the "shift" path's arithmetic: the same coverage,
+    including samples exactly on the image borders (integer shifts) and cameras that see nothing."""
+    f = 30.0
+    n = 5
+    t = np.zeros((n, 3))
+    t[:, 0] = np.array([-60, -2, 0, 3.25, 45]) * 4.0 / f
+    t[:, 1] = np.array([0, 1, 0, -5.5, 0]) * 4.0 / f
+    rng = np.random.default_rng(19)
+    for images in (rng.integers(0, 256, size=(n, H, W, 3), dtype=np.uint8),
+                   rng.uniform(0, 1, size=(n, H, W, 1)).astype(np.float32)):
+        rec = po.Recording(images=images, rotation=np.tile(np.eye(3), (n, 1, 1)), translation=t, fx=f, fy=f,
+                           cx=(W - 1) / 2, cy=(H - 1) / 2)
+        alpha = rng.uniform(0.0, 1.0, size=(n, H, W)).astype(np.float32)
+        for a in (None, alpha):
+            for view in (2, 0):
+                assert choose_method(rec, po.Plane.at_distance(4.0), rec.camera(view)) == "shift"
+                got = po.integrate(rec, po.Plane.at_distance(4.0), view, alpha=a, method="cpu")
+                want = po.integrate(rec, po.Plane.at_distance(4.0), view, alpha=a, method="shift")
+                np.testing.assert_allclose(np.asarray(got.weight), np.asarray(want.weight), rtol=0, atol=CPU_REL)
+                scale = float(np.abs(np.asarray(want.image)).max())
+                np.testing.assert_allclose(np.asarray(got.image), np.asarray(want.image), rtol=CPU_REL,
+                                           atol=CPU_REL * scale)
