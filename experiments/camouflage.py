@@ -14,7 +14,6 @@ texture is indistinguishable from the wall's, up to 1 when only the car has edge
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -51,15 +50,11 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     import matplotlib.pyplot as plt
 
     import peeropt as po
-    from peeropt._render import LABELS, simulate
+    from peeropt._render import LABELS
 
     out_dir = Path(out_dir)
-    n, aperture = int(config["samples"]), float(config["aperture_m"])
-    size = (int(config["width_px"]), int(config["height_px"]))
-    scene = qm.load_scene(config["scene"])
-    t0 = time.perf_counter()
-    rec, gt = simulate(scene, "horizontal", samples=n, aperture=aperture, size=size, seed=int(config["seed"]))
-    render_s = time.perf_counter() - t0
+    n, aperture, size = qm.capture(config)
+    scene, rec, gt, render_s = qm.render_config_scene(config)
     focus = float(gt.target_distance)
     out = po.integrate(rec, po.Plane.at_distance(focus), gt.reference_camera)
     integral, weight = np.asarray(out.image), np.asarray(out.weight)

@@ -65,8 +65,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
 
     out_dir = Path(out_dir)
     densities = [float(d) for d in config["densities"]]
-    n, aperture = int(config["samples"]), float(config["aperture_m"])
-    size = (int(config["width_px"]), int(config["height_px"]))
+    n, aperture, size = qm.capture(config)
     base = qm.load_scene(config["scene"])
 
     images, alphas, truths = [], [], []

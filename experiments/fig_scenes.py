@@ -28,8 +28,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     from peeropt._render import LABELS, simulate
 
     out_dir = Path(out_dir)
-    n, aperture = int(config["samples"]), float(config["aperture_m"])
-    size = (int(config["width_px"]), int(config["height_px"]))
+    n, aperture, size = qm.capture(config)
     names = list(config["scenes"])
     rows, panels = {}, {}
     t_start = time.perf_counter()

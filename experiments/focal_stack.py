@@ -40,16 +40,11 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     import matplotlib.pyplot as plt
 
     import peeropt as po
-    from peeropt._render import simulate
     from peeropt._sharpness import focus_measure
 
     out_dir = Path(out_dir)
-    n, aperture = int(config["samples"]), float(config["aperture_m"])
-    size = (int(config["width_px"]), int(config["height_px"]))
-    scene = qm.load_scene(config["scene"])
-    t0 = time.perf_counter()
-    rec, gt = simulate(scene, "horizontal", samples=n, aperture=aperture, size=size, seed=int(config["seed"]))
-    render_s = time.perf_counter() - t0
+    n, aperture, size = qm.capture(config)
+    scene, rec, gt, render_s = qm.render_config_scene(config)
 
     k = int(config["layers"])
     inv = np.linspace(1.0 / float(config["near_m"]), 1.0 / float(config["far_m"]), k)

@@ -59,8 +59,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     from peeropt._render import LABELS, simulate
 
     out_dir = Path(out_dir)
-    n, aperture = int(config["samples"]), float(config["aperture_m"])
-    size = (int(config["width_px"]), int(config["height_px"]))
+    n, aperture, size = qm.capture(config)
     base = qm.load_scene(config["scene"])
     base = base.replace(sensor=dataclasses.replace(base.sensor, noise_std=float(config["sensor_noise_std"])))
     rows, results, t_render = {}, {}, 0.0

@@ -29,6 +29,24 @@ def load_scene(name: str, **changes):
     return scene.replace(**changes) if changes else scene
 
 
+def capture(config: dict) -> tuple[int, float, tuple[int, int]]:
+    """The capture an experiment config describes: (samples, aperture in metres, (width, height) in pixels)."""
+    return int(config["samples"]), float(config["aperture_m"]), (int(config["width_px"]), int(config["height_px"]))
+
+
+def render_config_scene(config: dict, motion: str = "horizontal"):
+    """Render the config's scene with its capture: (scene, recording, ground truth, seconds spent rendering)."""
+    import time
+
+    from peeropt._render import simulate
+
+    n, aperture, size = capture(config)
+    t0 = time.perf_counter()
+    scene = load_scene(config["scene"])
+    rec, gt = simulate(scene, motion, samples=n, aperture=aperture, size=size, seed=int(config["seed"]))
+    return scene, rec, gt, time.perf_counter() - t0
+
+
 def with_foliage(scene, **changes):
     """The scene with fields of its foliage replaced (density, near_m, ...)."""
     import dataclasses
