@@ -435,17 +435,48 @@ def _check_cpu(images, cameras, view, surface, alpha, height, width) -> None:
 
 @jax.default_matmul_precision("highest")
 @eqx.filter_jit
-def _plane_inputs(cameras: Camera, view: Camera, surface: Plane):
-    """Plane maps (..., N, 4, 3) and hit masks (..., Hv, Wv) of one plane or a batch of planes, float32, as
-    `_integrate_one` computes them for the "plane" path."""
+def _plane_maps_of(cameras: Camera, view: Camera, surface: Plane):
+    """Plane maps (..., N, 4, 3) of one plane or a batch of planes, float32, as `_integrate_one` computes them."""
     dtype = view.T_world_camera.rotation.dtype
 
     def one(s):
-        _, hit = _view_points(s, view, dtype)
         n, d = _view_plane(s, view, dtype)
-        return _kernels.plane_maps(cameras, view, n, d, dtype).astype(jnp.float32), hit
+        return _kernels.plane_maps(cameras, view, n, d, dtype).astype(jnp.float32)
 
     return one(surface) if _surface_batch(surface) is None else jax.vmap(one)(surface)
+
+
+@eqx.filter_jit
+def _plane_hits(view: Camera, surface: Plane):
+    """Hit masks (..., Hv, Wv) of one plane or a batch of planes, as `_integrate_one` computes them."""
+    dtype = view.T_world_camera.rotation.dtype
+    one = lambda s: _view_points(s, view, dtype)[1]
+    return one(surface) if _surface_batch(surface) is None else jax.vmap(one)(surface)
+
+
+def _plane_inputs(cameras: Camera, view: Camera, surface: Plane) -> tuple[np.ndarray, np.ndarray]:
+    """Host plane maps (..., N, 4, 3) float32 and hit masks (..., Hv, Wv) of one plane or a batch of planes.
+
+    The masks are all true, without computing them per pixel, when every corner ray of the view meets each
+    plane in front of it with a margin (t = d / (n . r) is linear in the pixel up to the division by n . r,
+    whose sign then holds over the whole view)."""
+    maps = np.asarray(_plane_maps_of(cameras, view, surface))
+    K, R, c = _host_camera(view)
+    w, h = view.intrinsics.width, view.intrinsics.height
+    corners = np.array([[0.0, 0.0, 1.0], [w - 1.0, 0.0, 1.0], [0.0, h - 1.0, 1.0], [w - 1.0, h - 1.0, 1.0]])
+    rays = corners @ np.linalg.inv(K).T
+    clear = True
+    for layer in _host_layers(surface):
+        n = np.asarray(layer.normal, np.float64)
+        d = float(np.asarray(layer.offset, np.float64))
+        if layer.frame == "world":
+            n, d = n @ R, d - float(n @ c)
+        nd = rays @ n
+        scale = np.linalg.norm(n) * np.linalg.norm(rays, axis=1)
+        clear = clear and bool(np.all(np.abs(nd) > 1e-3 * scale) and np.all(d / nd > 1e-3 * abs(d)))
+    if clear:
+        return maps, np.ones(maps.shape[:-3] + (h, w), bool)
+    return maps, np.asarray(_plane_hits(view, surface))
 
 
 def _integrate_cpu(src, packed_channels: int, width: int, height: int, cameras: Camera, view: Camera,
@@ -454,7 +485,7 @@ def _integrate_cpu(src, packed_channels: int, width: int, height: int, cameras: 
     (every image a pure translation of the view, see `choose_method`) takes its gather-free kernel."""
     from . import _cpu  # imports numba: only when this path runs
 
-    maps, hit = (np.asarray(x) for x in _plane_inputs(cameras, view, surface))
+    maps, hit = _plane_inputs(cameras, view, surface)
     src_host = np.asarray(src)
     a = None if alpha is None else np.asarray(alpha, np.float32).reshape(src_host.shape[0], -1)
     batched = maps.ndim == 4

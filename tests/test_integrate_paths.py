@@ -197,8 +197,9 @@ def _assert_cpu_equals_plane(rec, plane, view, alpha=None):
 
     got = po.integrate(rec, plane, view, alpha=alpha, method="cpu")
     want = po.integrate(rec, plane, view, alpha=alpha, method="plane")
-    maps, hit = (np.asarray(x) for x in _integrate._plane_inputs(rec.cameras(), _integrate.resolve_view(rec, view),
-                                                                 plane))
+    cam = _integrate.resolve_view(rec, view)
+    maps, hit = _integrate._plane_inputs(rec.cameras(), cam, plane)
+    np.testing.assert_array_equal(hit, np.asarray(_integrate._plane_hits(cam, plane)))  # host shortcut = per pixel
     wg, ww = np.asarray(got.weight), np.asarray(want.weight)
     border = _border_samples(maps, hit, rec.width, rec.height)
     if alpha is None:
