@@ -356,7 +356,7 @@ def _refine(images, cameras, view, alpha, y0, offsets, brackets, aux, view_noise
                       extent=kind in ("cylinder", "half-sphere"))
 
     def objective(y, bracket):
-        if detrend and kind in ("plane", "world-plane"):
+        if detrend:
             s = _detrended_score(score_fn, kind, y, bracket, aux, delta, relative)
         else:
             # The shape parameters are fitted on the plain score (three integrals per evaluation would triple
@@ -407,6 +407,36 @@ def _tilt_grid_start(images, cameras, view, alpha, y0, brackets, aux, view_noise
         return ys[jnp.argmax(s)]
 
     return jax.lax.map(lambda a: one(*a), (y0, brackets))
+
+
+_CYL_GRID_ANGLE_DEG = (-8.0, -4.0, 0.0, 4.0, 8.0)
+_CYL_GRID_RADIUS = (0.8, 0.9, 1.0, 1.1, 1.25)
+_CYL_GRID_SIZE = len(_CYL_GRID_ANGLE_DEG) * len(_CYL_GRID_RADIUS)
+
+
+@functools.partial(jax.jit, static_argnames=("measure",))
+def _cylinder_grid_start(images, cameras, view, alpha, ys, brackets, aux, view_noise, min_coverage, delta, *,
+                         measure):
+    """Starts (K, 3) of the detrended cylinder refit: each plain fit with the best of a grid of axis angles
+    (`_CYL_GRID_ANGLE_DEG` about the fitted one) and radius factors (`_CYL_GRID_RADIUS`), its front kept, on
+    the detrended score."""
+    da = jnp.asarray(_CYL_GRID_ANGLE_DEG, jnp.float32) * (math.pi / 180.0)
+    dr = jnp.log(jnp.asarray(_CYL_GRID_RADIUS, jnp.float32))
+    ga, gr = jnp.meshgrid(da, dr, indexing="ij")
+    ga, gr = ga.ravel(), gr.ravel()
+
+    def score_fn(surface):
+        return _score(images, cameras, view, alpha, surface, view_noise, min_coverage, measure=measure, extent=True)
+
+    def one(y, bracket):
+        angle = 0.5 * math.pi * jnp.tanh(y[2]) + ga
+        y_angle = jnp.arctanh(jnp.clip(angle / (0.5 * math.pi), -0.999, 0.999))
+        cand = jnp.stack([jnp.broadcast_to(y[0], ga.shape), y[1] + gr, y_angle], -1)
+        s = jax.vmap(lambda c: _detrended_score(score_fn, "cylinder", c, bracket, aux, delta))(cand)
+        s = jnp.where(jnp.isfinite(s), s, -jnp.inf)
+        return cand[jnp.argmax(s)]
+
+    return jax.lax.map(lambda a: one(*a), (ys, brackets))
 
 
 @functools.partial(jax.jit, static_argnames=("kind", "measure", "max_steps", "detrend", "relative"))
@@ -609,6 +639,7 @@ def autofocus(
     tol: float = 1e-3,
     detrend_px: float = 2.0,
     relative: bool = False,
+    shape_detrend: bool = True,
     polish: bool = True,
     polish_pixels: int = 128 * 128,
     polish_px: float = 2.0,
@@ -652,6 +683,10 @@ def autofocus(
             which a plane is sharper than its neighbours; module docstring, step 2): peaks are found, ranked,
             refined, chosen and polished on it. "plane" and "world-plane" with `detrend_px` > 0 only; use a
             measure whose plain score stays positive (e.g. "teng").
+        shape_detrend: "cylinder": after the Nelder-Mead fit on the plain score, refit all parameters on the
+            detrended score (offset `detrend_px`), starting from the best of a 5 x 5 grid of axis angles (+-8
+            degrees) and radii (x 0.8 .. 1.25) about that fit, with half the initial simplex; the
+            polish then uses the detrended score too. No effect on the other kinds or with `detrend_px` = 0.
         polish: move the chosen surface along the view axis at full resolution (golden-section search of the
             detrended score within `polish_px` full-resolution pixels, at least half an evaluation pixel, of the
             refined distance) on a centred crop of the ROI (or view) of at most `polish_pixels` pixels.
@@ -683,6 +718,8 @@ def autofocus(
     if not isinstance(relative, (bool, np.bool_)):
         raise ValueError(f"relative must be True or False, got {relative!r}")
     relative = bool(relative)
+    if not isinstance(shape_detrend, (bool, np.bool_)):
+        raise ValueError(f"shape_detrend must be True or False, got {shape_detrend!r}")
     if relative and (surface not in ("plane", "world-plane") or detrend_px == 0):
         raise ValueError(f"relative=True needs surface 'plane' or 'world-plane' and detrend_px > 0, got surface "
                          f"{surface!r}, detrend_px {detrend_px}")
@@ -828,6 +865,23 @@ def autofocus(
     per_eval = 3 if detrend and n_par == 1 else 1
     n_runs = 2 * k if surface == "tilted-plane" else k
     evaluations += n_runs * per_eval * (init_evals + int(steps.max()) * _EVALS_PER_STEP[surface] + 1)
+    shape_delta = float(detrend_px) * du_px if surface == "cylinder" and shape_detrend else 0.0
+    if shape_delta > 0:
+        # The radius is weakly determined by the plain score, which foliage in front biases (one scene: -10 %
+        # with the axis 4.5 degrees off, while the detrended score prefers the true axis and a radius within 5 %):
+        # refit all three parameters on the detrended score, from the best of a grid of axis angles and radii
+        # about the plain fit (the detrended score is bumpy: Nelder-Mead from the plain fit alone stays there).
+        d_shape = jnp.asarray(shape_delta, jnp.float32)
+        y_grid = _cylinder_grid_start(images, cameras, view_s, alpha, jnp.asarray(ys, jnp.float32), brackets, aux,
+                                      vn, mc, d_shape, measure=measure)
+        evaluations += k * 3 * _CYL_GRID_SIZE
+        ys2, sc2, res2, steps2 = _refine(
+            images, cameras, view_s, alpha, y_grid, offsets * 0.5, brackets, aux, vn, mc, scale,
+            jnp.asarray(shape_delta, jnp.float32), kind=surface, measure=measure, max_steps=int(max_steps),
+            rtol=float(tol), atol=float(tol), detrend=True)
+        ys, ref_scores, results = np.array(ys2), np.array(sc2), np.array(res2)
+        steps = steps + np.array(steps2)
+        evaluations += k * 3 * (init_evals + int(np.max(steps2)) * _EVALS_PER_STEP[surface] + 1)
     t_refined = time.perf_counter()
 
     peak_list, sources = [], []
@@ -875,10 +929,11 @@ def autofocus(
         # Golden-section steps to shrink the window to 0.05 full-resolution pixels (0.618 per step).
         n_polish = max(4, int(math.ceil(math.log(0.05 * du_full / (2.0 * half)) / math.log(0.618))))
         delta_full = float(detrend_px) * du_full
+        p_detrend = detrend or shape_delta > 0  # a cylinder refitted on the detrended score is polished on it
         du, p_score, p_result, p_steps = _polish(
             p_images, p_cams, p_view, p_alpha, jnp.asarray(ys[j]), brackets[j], aux, jnp.asarray(p_noise, jnp.float32),
             mc, jnp.asarray(delta_full, jnp.float32), jnp.asarray(half, jnp.float32), kind=surface, measure=measure,
-            max_steps=n_polish, detrend=detrend, relative=relative)
+            max_steps=n_polish, detrend=p_detrend, relative=relative)
         du = float(du)
         final_surface = _build_surface(surface, jnp.asarray(ys[j]), brackets[j] + du, aux)
         final_surface = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), final_surface)
@@ -886,9 +941,9 @@ def autofocus(
         if not math.isfinite(final_distance):
             final_distance = surface_depth(final_surface, cam_view, ray)
         final_score = float(p_score)
-        evaluations += (3 if detrend else 1) * (int(p_steps) + 2)
+        evaluations += (3 if p_detrend else 1) * (int(p_steps) + 2)
         polish_info = {"shift_px": du / du_full, "window_px": half / du_full,
-                       "detrend_px": float(detrend_px) if detrend else 0.0, "crop": list(crop),
+                       "detrend_px": float(detrend_px) if p_detrend else 0.0, "crop": list(crop),
                        "steps": int(p_steps), "score": final_score, "view_noise": float(p_noise),
                        "distance_before": best.distance}
     t_end = time.perf_counter()

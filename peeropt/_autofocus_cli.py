@@ -51,7 +51,8 @@ def cmd_autofocus(args) -> int:
     view = view_from_args(rec, args)
     try:
         result = autofocus(rec, view, surface=args.surface, roi=roi, measure=args.measure, near=args.near,
-                           far=args.far, peaks=args.peaks, rule=args.rule, ratio=args.ratio, progress=True)
+                           far=args.far, peaks=args.peaks, rule=args.rule, ratio=args.ratio,
+                           detrend_px=args.detrend_px, relative=args.relative, progress=True)
     except ValueError as exc:
         if isinstance(exc, PeeroptError):
             raise
@@ -98,6 +99,13 @@ def register(subparsers) -> None:
     p.add_argument("--peaks", type=int, default=3, help="peaks to refine (default: 3)")
     p.add_argument("--rule", default="farthest", choices=RULES, help="which refined peak to return")
     p.add_argument("--ratio", type=float, default=0.3, help="score ratio to the best peak for --rule farthest")
+    p.add_argument("--detrend-px", type=float, default=2.0,
+                   help="detrending offset d of the plane score (pixels of disparity across the aperture; 0 = plain "
+                   "score; default: 2)")
+    p.add_argument("--relative", action="store_true",
+                   help="planes: divide the detrended score by the plain one (how much sharper a plane is than its "
+                   "neighbours; lets a weak target behind a strong occluder layer win, e.g. a forest floor under "
+                   "a canopy); use with a measure whose score stays positive, e.g. --measure teng")
     p.add_argument("--json", required=True, help="output JSON file")
     p.add_argument("--image", help="also write the focused integral here (.png, .tiff, .npy)")
     add_normalize_arg(p)

@@ -156,6 +156,12 @@ def test_cli_writes_json(plane_scene, tmp_path):
     # Refuses to overwrite without --force.
     assert main(argv) == 2
     assert main(argv + ["--force"]) == 0
+    # The relative score from the command line; a bad combination is a clear error (exit code 2).
+    assert main(argv + ["--force", "--measure", "teng", "--relative", "--detrend-px", "3"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["relative"] is True and doc["detrend_px"] == 3.0
+    assert _dof_px(doc["distance"], 4.0, plane_scene[1]["focal_px"], 0.3) <= DOF_PX
+    assert main(argv + ["--force", "--relative", "--detrend-px", "0"]) == 2
 
 
 def test_accuracy_experiment_runs_on_tiny_config(tmp_path):
