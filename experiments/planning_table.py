@@ -89,6 +89,9 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
         "plan mean visibility higher": sum(r["plan_mean_vis"] > r["ref_mean_vis"] for r in rows),
         "plan visibility spread lower": sum(r["plan_std_vis"] < r["ref_std_vis"] for r in rows),
         "plan SSIM higher (fraction of scenes)": float(np.mean([r["plan_ssim"] > r["ref_ssim"] for r in rows])),
+        "plan better in all three (SSIM, mean visibility, unseen halved where >= 5 %)": sum(
+            r["plan_ssim"] > r["ref_ssim"] and r["plan_mean_vis"] > r["ref_mean_vis"]
+            and (1 - r["ref_seen"] < 0.05 or r["unseen_ratio"] <= 0.5) for r in rows),
     }
     out_dir = Path(out_dir)
     stem = Path(config["output"]).stem

@@ -70,8 +70,11 @@ REFERENCE_MOTIONS = ("rotation", "horizontal", "diagonal")
 OBJECTIVES = ("coverage", "contrast")
 COUNT_DECAY = 0.3  # coverage: a point's k-th view is worth 0.3^(k-1) of its first (k <= 3)
 VIS_TIEBREAK = 1e-3  # greedy coverage: weight of a candidate's visibility (breaks ties only)
-# Coverage objective = seen fraction + 0.05 * mean visibility: a point of coverage outweighs 0.2 of visibility,
-# so coverage comes first and visibility decides among equally covering plans.
+# Coverage objective = seen fraction + 0.05 * the mean fraction of all views seeing a point (visible samples per
+# view; a view not framing the point counts as not seeing it): a point of coverage outweighs 0.2 of it, so
+# coverage comes first and the visible samples decide among equally covering plans. The samples, not the mean
+# visibility over framing views, are the tie-break: the latter rewards turned views that frame only part of the
+# target (and leave the integral there with fewer samples); it is bounded below by the floor instead.
 MEAN_WEIGHT = 0.05
 # The coverage objective's floor on mean visibility (`plan(mean_floor=...)`): each unit of mean visibility below
 # the floor costs 10 of seen fraction, so the exchange trades coverage for visibility until the floor is met.
@@ -79,6 +82,13 @@ MEAN_FLOOR_PENALTY = 10.0
 # The exchange aims this far above the floor, so that a plan meeting it has a measurably higher mean visibility
 # than the pattern that set it (about one view in 30 seeing 6 % more of the target).
 MEAN_FLOOR_MARGIN = 0.002
+# Views closer than the minimum separation see the occluders nearly alike (a small shift moves an occluder's
+# image by less than its size); a candidate that close to a selected view costs this much, so that it is taken
+# only where every other candidate is as close.
+SEPARATION_PENALTY = 0.01
+# Default minimum separation of the camera centres: 0.7 * sqrt(area / N) for N views over the reach's area of
+# camera centres (a hexagonal packing of N views is 1.07 * sqrt(area / N) apart; 0.7 leaves room to choose).
+SEPARATION_FACTOR = 0.7
 CANDIDATE_BLOCK = 256  # candidate matrices are padded to a multiple of this: one compilation serves many reaches
 
 
@@ -89,6 +99,7 @@ class PlanError(PeeroptError, ValueError):
 # ------------------------------------------------------------------------------------------ the pose family
 
 
+@jax.jit
 def poses_from_params(q: Float[Array, "b 3"], pivot: float) -> Pose:
     """`T_start_camera` (B,) of params q = (x, y, pan): turn by pan about the vertical axis through a pivot
     `pivot` m behind the camera, then shift by (x, y) in the turned camera's image plane. Jit-able."""
@@ -281,13 +292,16 @@ def reach_model(robot) -> ReachModel:
 # ------------------------------------------------------------------------------------------ objectives
 
 
-def _score(V, F, w, prior, prior_framed, objective: str, spread_weight: float, floor: float = -math.inf):
+@jax.jit(static_argnames=("objective",))
+def _score(V, F, w, prior, prior_framed, objective: str, spread_weight: float, floor: float = -math.inf,
+           prior_views: float = 0.0):
     """Exact objective value and its parts for a (N, P) visibility matrix V and framing matrix F.
 
     A point's visibility is its count of seeing views over the views that frame it (F), as the integral
     averages each pixel over the views covering it: a view that turns or shifts a point out of its image does
-    not count as occluding it. Coverage: seen fraction + MEAN_WEIGHT * mean, less MEAN_FLOOR_PENALTY per unit
-    of mean visibility below `floor`.
+    not count as occluding it. `visible_samples`: the mean over points of the count over all N (+ prior_views)
+    views. Coverage: seen fraction + MEAN_WEIGHT * visible_samples, less MEAN_FLOOR_PENALTY per unit of mean
+    visibility below `floor`.
     """
     V = jnp.asarray(V, jnp.float32)
     counts = V.sum(0) + prior
@@ -297,14 +311,14 @@ def _score(V, F, w, prior, prior_framed, objective: str, spread_weight: float, f
     std = jnp.sqrt(jnp.maximum((w * (per - mean) ** 2).sum() / wsum, 0.0))
     seen = (w * (counts >= 0.5)).sum() / wsum
     seen2 = (w * (counts >= 1.5)).sum() / wsum
+    samples = (w * counts).sum() / wsum / jnp.maximum(V.shape[0] + prior_views, 1.0)
+    noise = (w / jnp.maximum(counts, 1.0)).sum() / wsum
     if objective == "coverage":
-        value = seen + MEAN_WEIGHT * mean
-        if math.isfinite(floor):
-            value = value - MEAN_FLOOR_PENALTY * jnp.maximum(floor - mean, 0.0)
+        value = seen + MEAN_WEIGHT * (1.0 - noise) - MEAN_FLOOR_PENALTY * jnp.maximum(floor - mean, 0.0)
     else:
         value = mean - spread_weight * std
     return {"objective_value": value, "seen_fraction": seen, "seen_twice_fraction": seen2, "mean_visibility": mean,
-            "std_visibility": std}
+            "std_visibility": std, "visible_samples": samples, "noise": noise}
 
 
 def _host(d: dict) -> dict:
@@ -315,14 +329,15 @@ def _host(d: dict) -> dict:
 def greedy_selection(V: Float[Array, "c p"], w: Float[Array, " p"], prior: Float[Array, " p"], n: int,
                      objective: str = "coverage", spread_weight: float = 1.0, prior_views: int = 0,
                      framed: Float[Array, "c p"] | None = None, prior_framed: Float[Array, " p"] | None = None,
-                     valid: Bool[Array, " c"] | None = None):
+                     valid: Bool[Array, " c"] | None = None, near: Bool[Array, "c c"] | None = None):
     """Greedy next-best-view: indices (n,) into the candidates, each maximising the objective's gain.
 
     Coverage gain of a candidate: sum over the points it sees of w * 0.3^count (count < 3) plus a tie-break
     on its visibility; contrast: the new mean - spread_weight * std of the per-point visibility (seeing views
     over framing views, `framed` (C, P); default: every candidate frames every point, and the prior scan
     `prior_views` views), all candidates at once. A candidate is taken at most once; one where `valid` (C,)
-    is False (padding) never (n must not exceed the valid count).
+    is False (padding) never (n must not exceed the valid count); with `near` (C, C), one closer than the
+    minimum separation to a view already taken only where no other is left.
     """
     V = V.astype(jnp.float32)
     F = jnp.ones_like(V) if framed is None else jnp.asarray(framed, jnp.float32)
@@ -331,7 +346,8 @@ def greedy_selection(V: Float[Array, "c p"], w: Float[Array, " p"], prior: Float
     wsum = jnp.maximum(w.sum(), 1e-12)
 
     def step(i, carry):
-        counts, frames, taken, idx = carry
+        counts, frames, taken, idx, *rest = carry
+        crowd = rest[0] if rest else None
         if objective == "coverage":
             unit = w * jnp.where(counts < 2.5, COUNT_DECAY**counts, 0.0)
             gain = V @ unit + VIS_TIEBREAK * vw / wsum
@@ -340,26 +356,35 @@ def greedy_selection(V: Float[Array, "c p"], w: Float[Array, " p"], prior: Float
             mean = per @ w / wsum
             var = jnp.maximum((per**2) @ w / wsum - mean**2, 0.0)
             gain = mean - spread_weight * jnp.sqrt(var + 1e-12)
+        if near is not None:
+            gain = gain - SEPARATION_PENALTY * crowd
         gain = jnp.where(taken, -jnp.inf, gain)
         j = jnp.argmax(gain)
+        if near is not None:
+            return counts + V[j], frames + F[j], taken.at[j].set(True), idx.at[i].set(j), crowd | near[j]
         return counts + V[j], frames + F[j], taken.at[j].set(True), idx.at[i].set(j)
 
     taken0 = jnp.zeros(V.shape[0], bool) if valid is None else ~jnp.asarray(valid, bool)
     init = (prior.astype(jnp.float32), f0, taken0, jnp.zeros(n, jnp.int32))
+    if near is not None:
+        init = (*init, jnp.zeros(V.shape[0], bool))
     return jax.lax.fori_loop(0, n, step, init)[3]
 
 
 @jax.jit(static_argnames=("passes",))
 def exchange_improve(V: Float[Array, "c p"], F: Float[Array, "c p"], w: Float[Array, " p"],
                      prior: Float[Array, " p"], prior_framed: Float[Array, " p"], idx, valid: Bool[Array, " c"],
-                     floor, passes: int = 4):
+                     floor, near: Bool[Array, "c c"] | None = None, passes: int = 4):
     """Exchange local search for the coverage objective: each selected view in turn is replaced by the candidate
     that maximises the exact objective with the others fixed (never lowers it).
 
-    The objective: seen fraction + MEAN_WEIGHT * mean visibility - MEAN_FLOOR_PENALTY * max(0, floor - mean),
-    with a point's visibility its seeing views over its framing views (V, F: (C, P); prior counts of a first
-    scan added). Below the floor a view trades coverage for visibility; above it coverage comes first and
-    visibility breaks ties. `floor` = -inf: no floor. Candidates where `valid` is False are never taken.
+    The objective (`_score`): seen fraction + MEAN_WEIGHT * visible samples (the mean over points of the
+    fraction of all n + prior_views views that see it) - MEAN_FLOOR_PENALTY * max(0, floor - mean visibility),
+    a point's visibility being its seeing views over its framing views (V, F: (C, P); prior counts of a first
+    scan added). Below the floor a view trades coverage for visibility; above it coverage comes first and the
+    visible samples break ties. `floor` = -inf: no floor. Candidates where `valid` is False are never taken;
+    with `near` (C, C): candidate pairs closer than the minimum separation, a candidate near another selected
+    view is taken only where no other is left.
     Returns the indices (n,).
     """
     V = V.astype(jnp.float32)
@@ -367,17 +392,22 @@ def exchange_improve(V: Float[Array, "c p"], F: Float[Array, "c p"], w: Float[Ar
     wsum = jnp.maximum(w.sum(), 1e-12)
     wn = w / wsum
     cand = jnp.arange(V.shape[0])
+    nearf = None if near is None else jnp.asarray(near, jnp.float32)
 
     def value(counts, frames):
         mean = (counts / jnp.maximum(frames, 1.0)) @ wn
         seen = (counts >= 0.5).astype(jnp.float32) @ wn
-        return seen + MEAN_WEIGHT * mean - MEAN_FLOOR_PENALTY * jnp.maximum(floor - mean, 0.0)
+        noise = (1.0 / jnp.maximum(counts, 1.0)) @ wn
+        return seen + MEAN_WEIGHT * (1.0 - noise) - MEAN_FLOOR_PENALTY * jnp.maximum(floor - mean, 0.0)
 
     def slot(k, carry):
         idx, taken, counts, frames = carry
         i = k % idx.shape[0]
         c0, f0 = counts - V[idx[i]], frames - F[idx[i]]
         gain = value(c0[None] + V, f0[None] + F)  # (C,): each candidate in slot i
+        if near is not None:
+            crowd = nearf[:, idx].sum(1) - nearf[:, idx[i]]  # selected views near each candidate, slot i's aside
+            gain = gain - SEPARATION_PENALTY * (crowd > 0.5)
         gain = jnp.where(taken & (cand != idx[i]), -jnp.inf, gain)
         j = jnp.argmax(gain)
         j = jnp.where(gain[j] > gain[idx[i]] + 1e-7, j, idx[i])  # keep the view unless strictly better
@@ -386,6 +416,23 @@ def exchange_improve(V: Float[Array, "c p"], F: Float[Array, "c p"], w: Float[Ar
     taken = (~jnp.asarray(valid, bool)).at[idx].set(True)
     init = (idx, taken, V[idx].sum(0) + prior, F[idx].sum(0) + prior_framed)
     return jax.lax.fori_loop(0, passes * idx.shape[0], slot, init)[0]
+
+
+def _min_separation(cand, pivot: float, samples: int, choice) -> float:
+    """The minimum separation (m) of the planned camera centres: `choice` metres, or for "auto"
+    SEPARATION_FACTOR * sqrt(area / samples), the area that of the convex hull of the candidates' centres."""
+    if choice is None:
+        return 0.0
+    if choice != "auto":
+        return float(choice)
+    xy = np.asarray(poses_from_params(jnp.asarray(cand, jnp.float32), pivot).translation, np.float64)[:, :2]
+    try:
+        from scipy.spatial import ConvexHull
+
+        area = float(ConvexHull(xy).volume)
+    except Exception:  # fewer than three distinct centres, or all on a line: no area to spread over
+        return 0.0
+    return SEPARATION_FACTOR * math.sqrt(area / max(samples, 1))
 
 
 def _pad_candidates(V, F, block: int = CANDIDATE_BLOCK):
@@ -572,7 +619,7 @@ def _field_visibility_fn(field_hard: OccupancyField, tp, intr, reach):
 
 def _refine_loss(z, args):
     """Minus the smooth objective of scaled params z (N, 3) plus the reach penalty."""
-    field, pts, w, frustum, prior, sd, span, scale, pivot, coverage, spread_weight, frames = args
+    field, pts, w, frustum, prior, sd, span, scale, pivot, coverage, spread_weight, frames, floor = args
     q = z * scale
     T = poses_from_params(q, pivot)
     v = soft_visibility(field, pts, T.translation) * frustum
@@ -580,7 +627,8 @@ def _refine_loss(z, args):
     per = (v.sum(0) + prior) / frames
     mean = (w * per).sum() / wsum
     miss = jnp.prod(1.0 - v, axis=0) * jnp.where(prior > 0.5, 0.0, 1.0)
-    cover = 1.0 - (w * miss).sum() / wsum + MEAN_WEIGHT * mean
+    noise = (w / jnp.maximum(v.sum(0) + prior, 1.0)).sum() / wsum
+    cover = 1.0 - (w * miss).sum() / wsum + MEAN_WEIGHT * (1.0 - noise) - MEAN_FLOOR_PENALTY * jax.nn.relu(floor - mean)
     var = (w * (per - mean) ** 2).sum() / wsum
     contrast = mean - spread_weight * jnp.sqrt(var + 1e-8)
     value = jnp.where(coverage, cover, contrast)
@@ -601,7 +649,7 @@ def _pad_field(field: OccupancyField, layers: int = 6, block: int = 128) -> Occu
 
 
 def _refine(q0, field: OccupancyField, tp, intr, reach: ReachModel, prior, prior_framed, objective, spread_weight,
-            max_steps: int):
+            max_steps: int, floor: float = -1.0):
     """BFGS (optimistix) on the smooth surrogate with a reach penalty; returns refined params (N, 3)."""
     global _SOLVER
     import optimistix as optx
@@ -613,7 +661,8 @@ def _refine(q0, field: OccupancyField, tp, intr, reach: ReachModel, prior, prior
     scale = jnp.asarray([reach.span[0], reach.span[1], max(reach.span[2], 1e-3)], jnp.float32)
     args = (_pad_field(field), pts, w, frustum.astype(jnp.float32), prior, jnp.asarray(reach.signed_distance),
             jnp.asarray(reach.span, jnp.float32), scale, jnp.float32(reach.pivot), jnp.asarray(objective == "coverage"),
-            jnp.float32(spread_weight), jnp.maximum(frustum.astype(jnp.float32).sum(0) + prior_framed, 1.0))
+            jnp.float32(spread_weight), jnp.maximum(frustum.astype(jnp.float32).sum(0) + prior_framed, 1.0),
+            jnp.float32(floor))
     z0 = jnp.asarray(q0, jnp.float32) / scale
     sol = optx.minimise(_refine_loss, _SOLVER, z0, args, max_steps=max_steps, throw=False)
     z = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, z0)
@@ -640,6 +689,7 @@ def plan(
     blur: float = 0.01,
     crop: float = 0.8,
     mean_floor: str | float | None = "start",
+    min_separation: str | float | None = "auto",
     progress: bool = False,
 ) -> Plan:
     """Choose `samples` reachable camera poses and order them into a path, maximising `objective`.
@@ -661,9 +711,13 @@ def plan(
         crop: the target points cover this central fraction of the centre view (see `target_points`).
         mean_floor: coverage objective: the mean visibility the plan must not fall below; each unit short of it
             costs MEAN_FLOOR_PENALTY of seen fraction, so the exchange stage gives up some coverage to meet it
-            (it aims MEAN_FLOOR_MARGIN above). "start" (default): the starting pattern's mean visibility, so
-            the plan improves on it in both measures where the reach allows; a number in [0, 1]; None: no
-            floor (coverage first, visibility only breaks ties). Ignored by "contrast".
+            (it aims MEAN_FLOOR_MARGIN above). "start" (default): the starting pattern's (the reference motion
+            with the highest seen fraction, then mean visibility), so that the plan improves on it in both
+            where the reach allows; "references": the highest of the three reference motions'; a number in
+            [0, 1]; None: no floor (coverage first). Ignored by "contrast".
+        min_separation: metres between the planned camera centres (the combinatorial stages take a candidate
+            closer than this to a chosen view only where no other is left): "auto" (default) SEPARATION_FACTOR *
+            sqrt(area / samples) over the area of the reachable camera centres; a number >= 0; None or 0: none.
         progress: a progress bar over the stages.
 
     Returns:
@@ -676,10 +730,14 @@ def plan(
     if int(samples) != samples or samples < 1:
         raise PlanError(f"samples must be a positive integer, got {samples}")
     samples = int(samples)
-    if not (mean_floor is None or mean_floor == "start" or (isinstance(mean_floor, int | float)
+    if not (mean_floor is None or mean_floor in ("references", "start") or (isinstance(mean_floor, int | float)
                                                             and not isinstance(mean_floor, bool)
                                                             and 0.0 <= mean_floor <= 1.0)):
-        raise PlanError(f"mean_floor must be 'start', None or a number in [0, 1], got {mean_floor!r}")
+        raise PlanError(f"mean_floor must be 'references', 'start', None or a number in [0, 1], got {mean_floor!r}")
+    if not (min_separation is None or min_separation == "auto" or (isinstance(min_separation, int | float)
+                                                                    and not isinstance(min_separation, bool)
+                                                                    and min_separation >= 0.0)):
+        raise PlanError(f"min_separation must be 'auto', None or a number >= 0 (m), got {min_separation!r}")
     stages = ["reach", "references", "visibility", "greedy", "refine", "path"]
     bar = None
     if progress:
@@ -720,7 +778,7 @@ def plan(
     w = tp.weight
 
     def score(q, floor=-math.inf):
-        return _host(_score(*V_of(q), w, prior, prior_framed, objective, spread_weight, floor))
+        return _host(_score(*V_of(q), w, prior, prior_framed, objective, spread_weight, floor, prior_views))
 
     apertures = reach.max_apertures()
     ref_params = {name: reach.reference_params(name, apertures[name], samples) for name in REFERENCE_MOTIONS}
@@ -729,11 +787,16 @@ def plan(
     for i, name in enumerate(REFERENCE_MOTIONS):
         part = slice(i * samples, (i + 1) * samples)
         references[name] = {"aperture_m": apertures[name], **_host(_score(
-            Vr[part], Fr[part], w, prior, prior_framed, objective, spread_weight))}
-    start_name = max(REFERENCE_MOTIONS, key=lambda k: references[k]["objective_value"])
+            Vr[part], Fr[part], w, prior, prior_framed, objective, spread_weight, prior_views=prior_views))}
+    if objective == "coverage":  # the best reference in the two measures, coverage first
+        start_name = max(REFERENCE_MOTIONS, key=lambda k: (references[k]["seen_fraction"],
+                                                           references[k]["mean_visibility"]))
+    else:
+        start_name = max(REFERENCE_MOTIONS, key=lambda k: references[k]["objective_value"])
     floor = -math.inf
     if objective == "coverage" and mean_floor is not None:
-        floor = references[start_name]["mean_visibility"] if mean_floor == "start" else float(mean_floor)
+        floor = (max(r["mean_visibility"] for r in references.values()) if mean_floor == "references" else
+                 references[start_name]["mean_visibility"] if mean_floor == "start" else float(mean_floor))
     done("references")
 
     # The candidates: the reach grid and the reference motions' poses (so the start pattern is one choice).
@@ -744,10 +807,18 @@ def plan(
 
     n_pick = min(samples, cand.shape[0])
     Vp, Fp, valid = _pad_candidates(V, F)
-    idx = greedy_selection(Vp, w, prior, n_pick, objective, spread_weight, prior_views, Fp, prior_framed, valid)
+    separation = _min_separation(cand, reach.pivot, samples, min_separation)
+    near = None
+    if separation > 0:
+        centres = np.asarray(poses_from_params(jnp.asarray(cand, jnp.float32), reach.pivot).translation, np.float64)
+        near = np.zeros((Vp.shape[0],) * 2, bool)
+        near[: len(cand), : len(cand)] = np.linalg.norm(centres[:, None] - centres[None], axis=-1) < separation
+        near = jnp.asarray(near)
+    idx = greedy_selection(Vp, w, prior, n_pick, objective, spread_weight, prior_views, Fp, prior_framed, valid,
+                           near)
     if objective == "coverage":
         idx = exchange_improve(Vp, Fp, w, prior, prior_framed, idx, valid,
-                               jnp.float32(floor + MEAN_FLOOR_MARGIN if math.isfinite(floor) else -1.0))
+                               jnp.float32(floor + MEAN_FLOOR_MARGIN if math.isfinite(floor) else -1.0), near)
     idx = np.asarray(idx)
     q_greedy = cand[idx]
     if n_pick < samples:  # fewer candidates than samples: repeat the best ones
@@ -758,7 +829,7 @@ def plan(
     q_refined, refined_score = None, None
     if refine and field is not None:
         q_refined = _refine(q_greedy, field, tp, intr, reach, prior, prior_framed, objective, spread_weight,
-                            refine_steps)
+                            refine_steps, floor + MEAN_FLOOR_MARGIN if math.isfinite(floor) else -1.0)
         # Projection: a refined pose outside the feasible grid's interior, or infeasible, keeps its greedy value.
         inside = np.asarray(reach.sd_at(jnp.asarray(q_refined, jnp.float32))) >= 0.0
         q_refined = np.where(inside[:, None], q_refined, q_greedy)
@@ -769,7 +840,7 @@ def plan(
         refined_score = score(q_refined, floor)
     done("refine")
 
-    # The start meets its own floor (a numeric floor may cost it the penalty too).
+    # The start is scored with the floor too (it costs the start nothing when the floor is its own).
     options = [("start", ref_params[start_name], score(ref_params[start_name], floor)),
                ("greedy", q_greedy, greedy_score)]
     if q_refined is not None:
@@ -800,7 +871,7 @@ def plan(
     stages_out = {"greedy": greedy_score["objective_value"], "kept": kept,
                   "refined": None if refined_score is None else refined_score["objective_value"],
                   "start": references[start_name]["objective_value"], "candidates": int(cand.shape[0]),
-                  "mean_floor": floor if math.isfinite(floor) else None}
+                  "mean_floor": floor if math.isfinite(floor) else None, "min_separation_m": separation}
     return Plan(motion, q_best, objective, best, references, {"name": start_name, **references[start_name]},
                 stages_out, float(duration), min_duration, joints, names, np.asarray(feasible, bool), robot_min,
                 T_world_camera, prior_views, timings, source, reach.name)

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
-__all__ = ["register", "run_plan"]
+__all__ = ["register", "run_plan", "enable_compile_cache"]
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -19,7 +20,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         "through a smooth visibility surrogate, and path ordering under the speed limits. The JSON holds the "
         "poses (it is a motion file for `peeropt simulate --motion`), joint trajectories, the predicted "
         "seen_fraction / mean_visibility and the same numbers for the reference motions (rotation, horizontal, "
-        "diagonal) at the same sample count and their largest reachable aperture. Metres, seconds.",
+        "diagonal) at the same sample count and their largest reachable aperture. Metres, seconds. Compiled "
+        "programs are kept in ~/.cache/peeropt/jax (PEEROPT_COMPILE_CACHE: another directory, or off).",
     )
     p.add_argument("source", type=Path, help="a scene TOML (known occluders), or a recording with masks (a first "
                    "scan: adaptive mode adds samples where it left the target unseen)")
@@ -35,9 +37,10 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--occluder-distance", type=float, default=None,
                    help="recordings: occluder depth (m), default estimated from the masks")
     p.add_argument("--fov", type=float, default=None, help="recordings without intrinsics: field of view (deg)")
-    p.add_argument("--mean-floor", type=_mean_floor, default="start", metavar="{start,none,VALUE}",
+    p.add_argument("--mean-floor", type=_mean_floor, default="start", metavar="{start,references,none,VALUE}",
                    help="coverage: mean visibility the plan must not fall below (some coverage is traded to meet "
-                   "it): start (default, the best reference motion's), none, or a number in [0, 1]")
+                   "it): start (default: the starting pattern's, the reference motion that sees most), references "
+                   "(the highest of the three reference motions'), none, or a number in [0, 1]")
     p.add_argument("--no-refine", action="store_true", help="skip the continuous refinement")
     p.add_argument("--grid", type=int, nargs=2, default=(64, 48), metavar=("W", "H"),
                    help="target point grid (64 48)")
@@ -47,6 +50,34 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=run_plan)
     return p
+
+
+def enable_compile_cache() -> str | None:
+    """Keep JAX's compiled programs on disk, so that a later `peeropt plan` loads the planner's compilations
+    (the robot's inverse kinematics, the refinement) instead of redoing them.
+
+    The directory is $PEEROPT_COMPILE_CACHE, else $XDG_CACHE_HOME/peeropt/jax (default ~/.cache/peeropt/jax);
+    PEEROPT_COMPILE_CACHE=off turns it off. A cache JAX is already configured with is kept. Returns the
+    directory in use, or None.
+    """
+    import jax
+
+    current = jax.config.jax_compilation_cache_dir
+    if current:
+        return current
+    choice = os.environ.get("PEEROPT_COMPILE_CACHE", "")
+    if choice.lower() in ("off", "0", "none"):
+        return None
+    root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    path = Path(choice) if choice else root / "peeropt" / "jax"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"peeropt plan: no compilation cache ({path}: {exc})", file=sys.stderr)
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)  # the few large compilations only
+    return str(path)
 
 
 def run_plan(args) -> int:
@@ -64,6 +95,7 @@ def run_plan(args) -> int:
         from ._recordings import load_recording
 
         target = load_recording(src, fov_deg=args.fov)
+    enable_compile_cache()
     p = plan(target, args.robot, samples=args.samples, duration=args.duration, objective=args.objective,
              focal_distance=args.focus, occluder_distance=args.occluder_distance, refine=not args.no_refine,
              grid=tuple(args.grid), width=args.width, mean_floor=args.mean_floor, progress=True)
@@ -78,15 +110,15 @@ def run_plan(args) -> int:
 
 
 def _mean_floor(text: str):
-    """--mean-floor: "start", "none" (None) or a number in [0, 1]."""
-    if text.lower() in ("start", "none"):
-        return None if text.lower() == "none" else "start"
+    """--mean-floor: "references", "start", "none" (None) or a number in [0, 1]."""
+    if text.lower() in ("references", "start", "none"):
+        return None if text.lower() == "none" else text.lower()
     try:
         value = float(text)
     except ValueError:
         value = math.nan
     if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected start, none or a number in [0, 1], got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected references, start, none or a number in [0, 1], got {text!r}")
     return value
 
 

@@ -121,6 +121,7 @@ def target_points(
     return TargetPoints(pts, weight, (int(grid[1]), int(grid[0])))
 
 
+@jax.jit
 def in_frustum(intrinsics: Intrinsics, T_world_camera: Pose, points_world: Float[Array, "p 3"]) -> Bool[Array, "n p"]:
     """(N, P) whether each camera (poses (N,), shared intrinsics) images each point inside its pixel hull."""
 
@@ -133,18 +134,18 @@ def in_frustum(intrinsics: Intrinsics, T_world_camera: Pose, points_world: Float
 
 
 def visibility_matrix(model, points_world, T_world_camera: Pose, intrinsics: Intrinsics | None = None,
-                      *, chunk: int = 256) -> Bool[Array, "n p"]:
+                      *, chunk: int = 64) -> Bool[Array, "n p"]:
     """(N, P) True where camera n sees point p unoccluded (and inside its image when `intrinsics` is given).
 
-    Exact line-of-sight tests against the scene's occluders (`peeropt._render.occluded`), in chunks of cameras
-    (a fixed shape, so one compilation serves any N).
+    Exact line-of-sight tests against the scene's occluders (`peeropt._render.occluded`), in chunks of `chunk`
+    cameras, the last one padded (a fixed shape, so one compilation serves any N).
     """
     from ._render import occluded
 
     pts = jnp.asarray(points_world, jnp.float32)
     centres = np.asarray(T_world_camera.translation, np.float32).reshape(-1, 3)
     n = centres.shape[0]
-    chunk = max(1, min(chunk, n))
+    chunk = max(1, int(chunk))
     out = []
     for s in range(0, n, chunk):
         take = np.minimum(np.arange(s, s + chunk), n - 1)
@@ -225,19 +226,21 @@ def soft_visibility(field: OccupancyField, points_world: Float[Array, "p 3"],
     crossing. Differentiable in `centres` (and the field). Jit-able."""
 
     def one(c):
-        vis = jnp.ones(points_world.shape[0], points_world.dtype)
         dz = points_world[:, 2] - c[2]
-        for k in range(field.occupancy.shape[0]):
-            ok = jnp.abs(dz) > 1e-9
+        ok = jnp.abs(dz) > 1e-9
+
+        def layer(vis, k):  # a scan over the layers: one traced layer, so compilation does not grow with them
+            occupancy, origin, texel, depth = k
             # Double where: a point level with the camera has no crossing (and no NaN gradient).
-            s = (field.depth[k] - c[2]) / jnp.where(ok, dz, 1.0)
+            s = (depth - c[2]) / jnp.where(ok, dz, 1.0)
             between = ok & (s > 0) & (s < 1)
             x = c[0] + s * (points_world[:, 0] - c[0])
             y = c[1] + s * (points_world[:, 1] - c[1])
-            occ = _bilinear(field.occupancy[k], (x - field.origin[k, 0]) / field.texel[k],
-                            (y - field.origin[k, 1]) / field.texel[k])
-            vis = vis * (1.0 - jnp.where(between, occ, 0.0))
-        return vis
+            occ = _bilinear(occupancy, (x - origin[0]) / texel, (y - origin[1]) / texel)
+            return vis * (1.0 - jnp.where(between, occ, 0.0)), None
+
+        vis0 = jnp.ones(points_world.shape[0], points_world.dtype)
+        return jax.lax.scan(layer, vis0, (field.occupancy, field.origin, field.texel, field.depth))[0]
 
     return jax.vmap(one)(centres)
 

@@ -55,9 +55,26 @@ def test_mean_floor_keeps_the_start_visibility(plan_coverage):
     assert p.predicted["seen_fraction"] >= p.start["seen_fraction"] - 1e-9
     free = _plan.plan(_scene(), REACH, samples=12, mean_floor=None, refine=False, **KW)
     assert free.stages["mean_floor"] is None
+    strict = _plan.plan(_scene(), REACH, samples=12, mean_floor="references", refine=False, **KW)
+    top = max(r["mean_visibility"] for r in strict.references.values())
+    assert strict.stages["mean_floor"] == pytest.approx(top)
+    assert strict.predicted["mean_visibility"] >= top - 1e-6
     for bad in ("best", -0.1, 1.5, True):
         with pytest.raises(_plan.PlanError, match="mean_floor"):
             _plan.plan(_scene(), REACH, samples=12, mean_floor=bad, **KW)
+
+
+def test_min_separation_spreads_the_views():
+    p = _plan.plan(_scene(), REACH, samples=12, refine=False, **KW)
+    sep = p.stages["min_separation_m"]
+    assert sep > 0
+    c = np.asarray(p.motion.T_start_camera.translation)
+    d = np.linalg.norm(c[:, None] - c[None], axis=-1)[np.triu_indices(12, 1)]
+    assert d.min() >= sep * (1 - 1e-5)  # the reach has room for 12 views this far apart
+    assert _plan.plan(_scene(), REACH, samples=12, refine=False, min_separation=None, **KW).stages[
+        "min_separation_m"] == 0.0
+    with pytest.raises(_plan.PlanError, match="min_separation"):
+        _plan.plan(_scene(), REACH, samples=12, min_separation=-0.01, **KW)
 
 
 def test_exchange_never_lowers_the_objective():
@@ -123,8 +140,12 @@ def test_adaptive_plan_adds_views_where_the_scan_left_gaps():
     assert p.predicted["seen_fraction"] > 0.9
 
 
-def test_cli_plan(tmp_path):
+def test_cli_plan(tmp_path, monkeypatch):
     from peeropt._cli import main
+    from peeropt._plan_cli import enable_compile_cache
+
+    monkeypatch.setenv("PEEROPT_COMPILE_CACHE", "off")  # the test session's compilations stay off the disk
+    assert enable_compile_cache() is None
 
     reach = tmp_path / "reach.json"
     reach.write_text(json.dumps({"motion_plane": {"boundary": REACH.boundary.tolist()},
