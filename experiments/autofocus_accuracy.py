@@ -52,7 +52,9 @@ def evaluate(spec: SceneSpec, config: dict) -> tuple[dict, object]:
     near = float(config["near_factor"]) * float(config["distance"][0])
     far = float(config["far_factor"]) * float(config["distance"][1])
     t0 = time.perf_counter()
-    r = autofocus(rec, surface=spec.kind, near=near, far=far)
+    # Optional extra autofocus options for the plane scenes (e.g. the relative score of the F0 config).
+    extra = dict(config.get("plane_options", {})) if spec.kind == "plane" else {}
+    r = autofocus(rec, surface=spec.kind, near=near, far=far, **extra)
     seconds = time.perf_counter() - t0
     f, a = truth["focal_px"], truth["aperture"]
     err_px = abs(1.0 / r.distance - 1.0 / spec.distance) * f * a if math.isfinite(r.distance) else float("inf")

@@ -43,6 +43,11 @@ Method (docs/conventions.md for the frames):
        ray.
    The multi-parameter kinds use `optx.NelderMead` with a simplex built here (the default initial simplex of
    optimistix 0.1.0 is wrong for 3 or more parameters).
+   A cylinder is then refitted on the detrended score (`shape_detrend`): its radius is weakly determined by
+   the plain score, which foliage in front biases; the refit starts from the best of a 5 x 5 grid of axis
+   angles and radii about the plain fit (Nelder-Mead alone stays at the plain fit on the bumpy detrended
+   score). On the 6 cylinder scenes of the accuracy experiment this took the worst radius error from -10.3 %
+   (axis 4.5 degrees off) to within 8 %.
 5. Choice. Occluders in front of the target (foliage, bars) make peaks nearer the camera than the target.
    `rule="farthest"` (default) takes the farthest refined peak whose score is at least `ratio` times the best
    refined score; `rule="best"` takes the best score; `rule="nearest"` the nearest peak within `ratio`.

@@ -112,6 +112,7 @@ def test_world_plane_reports_view_axis_distance(plane_scene):
         ({"relative": True, "detrend_px": 0.0}, ValueError, "relative=True needs"),
         ({"relative": True, "surface": "tilted-plane"}, ValueError, "relative=True needs"),
         ({"relative": "yes"}, ValueError, "relative must be True or False"),
+        ({"shape_detrend": 1}, ValueError, "shape_detrend must be True or False"),
     ],
 )
 def test_bad_arguments_raise_clear_errors(plane_scene, kwargs, error, match):
