@@ -1,7 +1,8 @@
 """The CPU integrator for concrete planar integrals: a numba kernel over host arrays, on every core.
 
-The arithmetic is that of `_kernels.accumulate` with plane maps, in float32 and in the same order, so both give
-the same sums: for view pixel (u, v) and image i, `(x, y, z, front) = M_i (u, v, 1)` row by row as
+The arithmetic is that of `_kernels.accumulate` with plane maps, in float32 and in the same order (multiply-adds
+fused as XLA's CPU code fuses them), so both find the same coverage and the sums differ only by the rounding of
+the blends: for view pixel (u, v) and image i, `(x, y, z, front) = M_i (u, v, 1)` row by row as
 `(m2 + m0 u) + m1 v`; the view's ray must meet the plane in front of it (`hit`) and `front > 0`; the image
 pixel `(x * (1 / z), y * (1 / z))` must lie in the hull of pixel centres `[0, W - 1] x [0, H - 1]`; its
 bilinear taps are blended horizontally first. Without masks every covered view adds weight 1; with masks the
@@ -15,7 +16,8 @@ word per cache line: the taps alone walk the image along slanted lines, which th
 follow, and each miss would then stall the tap loads. Each row of a tile is done in three passes over small
 buffers, so that the compiler vectorises the two that have no gathers: (1) coordinates, tap index, fractions
 and coverage; (2) the four taps fetched (scalar loads, one per tap of a packed pixel); (3) the blend added into
-the accumulators.
+the accumulators. Pure translations (`_kernels.is_shift`) take `_shift_sums`, with the arithmetic of
+`_kernels.accumulate_shift` and no per-pixel coordinates: each image's taps are contiguous runs of pixels.
 
 numba is imported with this module, which `_integrate` imports only when the CPU path first runs; `cache=True`
 keeps the compiled kernels on disk, so later processes load them instead of compiling.
@@ -36,6 +38,8 @@ TILE = 128
 # Read each tile's footprint in order before sampling it (see above): 6.1 -> 5.0 ns per sample on one core.
 TOUCH = True
 
+# "contract" only (no other fast-math): multiply-adds fused like XLA's, so the coverage tests round alike;
+# error_model "numpy": no ZeroDivisionError checks in the loops (divisions by zero are masked out).
 _jit = numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 
 
