@@ -81,7 +81,7 @@ def test_tilted_plane_tilt_within_two_degrees():
 
 def test_cylinder_radius_within_ten_percent():
     # 13 views: with 9 over a 1 m aperture, out-of-focus copies are 4 px apart and the radius is poorly determined.
-    # The radius is not robust across textures: seed 0 gives 1 %, seed 3 gives 14 % (see the accuracy experiment).
+    # With the detrended refit seed 0 gives +2.4 % and seed 3 +1.7 % (seed 3 gave 14 % with the plain fit alone).
     rec, truth = render(SceneSpec(kind="cylinder", distance=3.0, radius=0.8, aperture=1.0, images=13, seed=0))
     r = autofocus(rec, surface="cylinder", near=1.5, far=10.0)
     assert isinstance(r.surface, po.Cylinder)
