@@ -26,7 +26,7 @@ Method (docs/conventions.md for the frames):
    by which a plane is sharper than its neighbours `delta` away, dimensionless. Why: on an airborne recording
    over a forest (F0) the canopy's sharpness is spread over metres of depth and dominates every absolute
    score, while the forest floor is a weak bump on the canopy's blur tail; relative to its neighbourhood the
-   floor stands out most (5 % against at most 2 % in the canopy, figures/autofocus_f0.json). Planes with a
+   floor stands out most (5.5 % against at most 2.6 % for the canopy's peaks, figures/autofocus_f0.json). Planes with a
    plain score <= 0 (a noise-corrected measure at its floor) get R = -inf, so use a measure whose plain score
    stays positive ("teng").
 3. Peaks. Local maxima of the (detrended) sweep curve, ranked by prominence; the best `peaks` are kept.
