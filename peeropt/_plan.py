@@ -718,6 +718,7 @@ def plan(
         min_separation: metres between the planned camera centres (the combinatorial stages take a candidate
             closer than this to a chosen view only where no other is left): "auto" (default) SEPARATION_FACTOR *
             sqrt(area / samples) over the area of the reachable camera centres; a number >= 0; None or 0: none.
+            Coverage objective only (contrast plans choose their views by the spread they leave).
         progress: a progress bar over the stages.
 
     Returns:
@@ -807,7 +808,7 @@ def plan(
 
     n_pick = min(samples, cand.shape[0])
     Vp, Fp, valid = _pad_candidates(V, F)
-    separation = _min_separation(cand, reach.pivot, samples, min_separation)
+    separation = _min_separation(cand, reach.pivot, samples, min_separation if objective == "coverage" else None)
     near = None
     if separation > 0:
         centres = np.asarray(poses_from_params(jnp.asarray(cand, jnp.float32), reach.pivot).translation, np.float64)
