@@ -19,6 +19,9 @@ FIGURES: dict[str, tuple[str, str, str]] = {
                 "Occlusion masking: none, VDVI, depth and ground-truth masks on RGB and NIR renderings."),
     "autofocus": ("experiments.autofocus_accuracy", "autofocus",
                   "Autofocus: score curves with their peaks, and accuracy against occluder density."),
+    "autofocus_relative": ("experiments.autofocus_accuracy", "autofocus_relative",
+                           "The F0 plane settings (relative detrended Tenengrad, 6 px, best relative peak) on the "
+                           "50 procedural plane scenes."),
     "focal_stack": ("experiments.focal_stack", "focal_stack",
                     "A focal stack of 10 layers from near to far, with its timing."),
     "reach": ("experiments.reach", "reach",

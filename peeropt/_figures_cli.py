@@ -39,7 +39,8 @@ def _format(v) -> str:
 
 
 def write_index(out_dir: Path, figures: dict) -> Path:
-    """figures/README.md from the `<name>.meta.json` files the runs left (in registry order)."""
+    """figures/README.md from the `<name>.meta.json` files the runs left (in registry order), with the text of
+    `<name>.notes.md` (hand-written commentary) under each figure that has one."""
     from ._io import atomic_path
 
     parts = ["# Figures", "",
@@ -58,6 +59,9 @@ def write_index(out_dir: Path, figures: dict) -> Path:
             parts += [f"![{name}]({figure})", ""]
         parts += [f"`{module.replace('.', '/')}.py` with `configs/experiments/{config}.toml`; "
                   f"{meta['seconds']:.0f} s on {meta['date']} at commit {meta['commit']}.", ""]
+        notes = out_dir / f"{name}.notes.md"  # commentary written by hand, kept when the figure is remade
+        if notes.is_file():
+            parts += [notes.read_text().strip(), ""]
         numbers = meta.get("key_numbers") or {}
         if numbers:
             parts += ["| quantity | value |", "|---|---|"]
