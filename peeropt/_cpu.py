@@ -29,7 +29,9 @@ import numba
 import numpy as np
 from numba import prange
 
-__all__ = ["plane_sums", "normalise"]
+from ._cameras import MIN_DEPTH
+
+__all__ = ["plane_sums", "point_sums", "normalise"]
 
 # Output rows per band and columns per tile: 16 rows of a 1080-wide RGB view hold 276 KB of accumulators,
 # inside L2; a tile's footprint in one image is a few kB.
@@ -71,8 +73,9 @@ def _touch(img, m, ca, cb, ra, rb, width, height, out):
 
 
 @_jit
-def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, band, tile, acc):
-    n = maps.shape[0]
+def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, band, tile, acc, points, pmaps, pts,
+                min_depth):
+    n = pmaps.shape[0] if points else maps.shape[0]
     channels = acc.shape[0] - 1
     hv, wv = hit.shape
     one = np.float32(1.0)
@@ -104,19 +107,43 @@ def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, 
         b11 = np.empty(tile, np.float32)
         touched = np.zeros(1, np.int32)
         for i in range(n):
-            m00, m01, m02 = maps[i, 0, 0], maps[i, 0, 1], maps[i, 0, 2]
-            m10, m11, m12 = maps[i, 1, 0], maps[i, 1, 1], maps[i, 1, 2]
-            m20, m21, m22 = maps[i, 2, 0], maps[i, 2, 1], maps[i, 2, 2]
-            m30, m31, m32 = maps[i, 3, 0], maps[i, 3, 1], maps[i, 3, 2]
+            j = 0 if points else i
+            m00, m01, m02 = maps[j, 0, 0], maps[j, 0, 1], maps[j, 0, 2]
+            m10, m11, m12 = maps[j, 1, 0], maps[j, 1, 1], maps[j, 1, 2]
+            m20, m21, m22 = maps[j, 2, 0], maps[j, 2, 1], maps[j, 2, 2]
+            m30, m31, m32 = maps[j, 3, 0], maps[j, 3, 1], maps[j, 3, 2]
+            j = i if points else 0
+            a00, a01, a02, a03 = pmaps[j, 0, 0], pmaps[j, 0, 1], pmaps[j, 0, 2], pmaps[j, 0, 3]
+            a10, a11, a12, a13 = pmaps[j, 1, 0], pmaps[j, 1, 1], pmaps[j, 1, 2], pmaps[j, 1, 3]
+            a20, a21, a22, a23 = pmaps[j, 2, 0], pmaps[j, 2, 1], pmaps[j, 2, 2], pmaps[j, 2, 3]
             for c0 in range(0, wv, tile):
                 nc = min(wv, c0 + tile) - c0
-                if packed and TOUCH:
+                if packed and TOUCH and not points:
                     _touch(words[i], maps[i], c0, c0 + nc - 1, r0, r1 - 1, width, height, touched)
                 for r in range(r0, r1):
                     vf = np.float32(r)
                     hrow = hit[r, c0:c0 + nc]
+                    if points:
+                        # (1) for any surface: the view-frame points X projected as `_kernels.point_maps` does.
+                        xs, ys, zs = pts[0, r, c0:c0 + nc], pts[1, r, c0:c0 + nc], pts[2, r, c0:c0 + nc]
+                        for col in range(nc):
+                            px, py, pz = xs[col], ys[col], zs[col]
+                            z = ((a23 + a20 * px) + a21 * py) + a22 * pz
+                            ok = hrow[col] & (z > min_depth)
+                            rz = one / (z if ok else one)
+                            u = (((a03 + a00 * px) + a01 * py) + a02 * pz) * rz
+                            v = (((a13 + a10 * px) + a11 * py) + a12 * pz) * rz
+                            inside = ok & (u >= zero) & (u <= umax) & (v >= zero) & (v <= vmax)
+                            u = u if inside else zero
+                            v = v if inside else zero
+                            u0 = min(max(np.floor(u), zero), u0max)
+                            v0 = min(max(np.floor(v), zero), v0max)
+                            fus[col] = u - u0
+                            fvs[col] = v - v0
+                            idx[col] = np.uint32(np.int32(v0) * w32 + np.int32(u0))
+                            ms[col] = one if inside else zero
                     # (1) coordinates, without branches (vectorised).
-                    for col in range(nc):
+                    for col in range(0 if points else nc):
                         uf = np.float32(c0 + col)
                         ok = hrow[col] & (((m32 + m30 * uf) + m31 * vf) > zero)
                         rz = one / (((m22 + m20 * uf) + m21 * vf) if ok else one)
@@ -380,6 +407,18 @@ def plane_sums(src: np.ndarray, packed_channels: int, width: int, height: int, m
         alpha: (N, H * W) float32 alpha in [0, 1], or None.
         shift: the maps are pure translations (`_kernels.is_shift`): the gather-free kernel.
     """
+    return _sums(src, packed_channels, width, height, maps, hit, alpha, shift, None)
+
+
+def point_sums(src: np.ndarray, packed_channels: int, width: int, height: int, maps: np.ndarray, points: np.ndarray,
+               hit: np.ndarray, alpha: np.ndarray | None) -> np.ndarray:
+    """`plane_sums` for any surface: `maps` (N, 3, 4) float32 point maps (`_kernels.point_maps`) applied to the
+    view-frame surface points `points` (Hv, Wv, 3) float32 of the view pixels where `hit` is true."""
+    pts = np.ascontiguousarray(np.moveaxis(np.asarray(points, np.float32), -1, 0))
+    return _sums(src, packed_channels, width, height, np.asarray(maps, np.float32), hit, alpha, False, pts)
+
+
+def _sums(src, packed_channels, width, height, maps, hit, alpha, shift, pts):
     packed = packed_channels > 0
     channels = packed_channels if packed else src.shape[-1]
     # The other kind of source is a dummy of the same rank, so that each kind compiles once.
@@ -394,7 +433,11 @@ def plane_sums(src: np.ndarray, packed_channels: int, width: int, height: int, m
         if not hit.all():
             acc *= hit
     else:
-        _plane_sums(words, values, packed, width, height, maps, hit, a, alpha is not None, BAND, TILE, acc)
+        points = pts is not None
+        plane_maps = np.zeros((1, 4, 3), np.float32) if points else maps
+        point_maps = maps if points else np.zeros((1, 3, 4), np.float32)
+        _plane_sums(words, values, packed, width, height, plane_maps, hit, a, alpha is not None, BAND, TILE, acc,
+                    points, point_maps, pts if points else np.zeros((3, 1, 1), np.float32), np.float32(MIN_DEPTH))
     return acc
 
 

@@ -212,7 +212,7 @@ def _resolve_method(method: str, surface: Surface) -> str:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if method == "auto":
         return "plane" if isinstance(surface, Plane) else "points"
-    if method in ("plane", "shift", "pallas", "cpu") and not isinstance(surface, Plane):
+    if method in ("plane", "shift", "pallas") and not isinstance(surface, Plane):
         raise SurfaceError(f"method '{method}' needs a Plane, got {type(surface).__name__}")
     return method
 
@@ -387,10 +387,11 @@ def integrate_arrays(
         chunk: images sampled per loop step (static).
         method: "auto" (the plane path for a Plane, else the points path; `integrate` also detects pure
             translations on the host and then takes "shift", on a GPU takes "pallas" for concrete planar
-            integrals of uint8 images without masks, and on the CPU takes "cpu" for concrete planar
-            integrals), "pallas" (a Triton kernel for planes on a GPU; forward only, no gradients), "cpu" (a
-            numba kernel for planes on the host's cores, float32, with or without masks; concrete arrays only,
-            forward only, needs numba), "shift" (valid only when every image is a pure
+            integrals of uint8 images without masks, and on the CPU takes "cpu" for concrete integrals),
+            "pallas" (a Triton kernel for planes on a GPU; forward only, no gradients), "cpu" (a numba kernel
+            on the host's cores for any surface, float32, with or without masks, the "plane" path's
+            arithmetic for planes and the "points" path's otherwise; concrete arrays only, forward only, needs
+            numba), "shift" (valid only when every image is a pure
             translation of the view: gather-free slices), "plane" (one homography per image),
             "points" (per-pixel surface points projected into every image) or "reference" (the original
             formulation, kept as the oracle for the others). All give the same integral; all but "pallas" and
@@ -406,7 +407,7 @@ def integrate_arrays(
     if method == "cpu":
         _check_cpu(images, cameras, view, surface, alpha, h, w)
         src, packed = _source(jnp.asarray(images))
-        shift = choose_method(cameras, surface, view) == "shift"
+        shift = isinstance(surface, Plane) and choose_method(cameras, surface, view) == "shift"
         return _integrate_cpu(src, packed, w, h, cameras, view, surface, alpha, shift)
     src, packed = _source(images)
     return _integrate_core(src, packed, w, h, cameras, view, surface, alpha, chunk, method)
@@ -418,8 +419,8 @@ def _numba_installed() -> bool:
 
 
 def _cpu_applies(images_shape, cameras, view, surface, alpha) -> bool:
-    """Whether "auto" takes the "cpu" kernel: the CPU backend, numba installed, concrete float32 inputs, images
-    of at least 2 x 2 pixels."""
+    """Whether `integrate`'s "auto" takes the "cpu" kernel: the CPU backend, numba installed, concrete float32
+    inputs, images of at least 2 x 2 pixels."""
     return (jax.default_backend() == "cpu" and _numba_installed() and images_shape[1] >= 2 and images_shape[2] >= 2
             and view.T_world_camera.rotation.dtype == jnp.float32 and is_concrete((cameras, view, surface, alpha)))
 
@@ -479,18 +480,37 @@ def _plane_inputs(cameras: Camera, view: Camera, surface: Plane) -> tuple[np.nda
     return maps, np.asarray(_plane_hits(view, surface))
 
 
+@jax.default_matmul_precision("highest")
+@eqx.filter_jit
+def _point_inputs(cameras: Camera, view: Camera, surface: Surface):
+    """Point maps (N, 3, 4) float32, view-frame surface points (..., Hv, Wv, 3) and hit masks (..., Hv, Wv) of
+    one surface or a batch, as `_integrate_one` computes them for the "points" path."""
+    dtype = view.T_world_camera.rotation.dtype
+    maps = _kernels.point_maps(cameras, view, dtype).astype(jnp.float32)
+    one = lambda s: _view_points(s, view, dtype)
+    pts, hit = one(surface) if _surface_batch(surface) is None else jax.vmap(one)(surface)
+    return maps, pts.astype(jnp.float32), hit
+
+
 def _integrate_cpu(src, packed_channels: int, width: int, height: int, cameras: Camera, view: Camera,
-                   surface: Plane, alpha, shift: bool = False) -> Integral:
+                   surface: Surface, alpha, shift: bool = False) -> Integral:
     """The "cpu" method: `_cpu.plane_sums` (numba, every core) on the host copies of concrete arrays; `shift`
-    (every image a pure translation of the view, see `choose_method`) takes its gather-free kernel."""
+    (every image a pure translation of the view, see `choose_method`) takes its gather-free kernel, and a
+    curved surface `_cpu.point_sums` on its per-pixel points."""
     from . import _cpu  # imports numba: only when this path runs
 
-    maps, hit = _plane_inputs(cameras, view, surface)
     src_host = np.asarray(src)
     a = None if alpha is None else np.asarray(alpha, np.float32).reshape(src_host.shape[0], -1)
-    batched = maps.ndim == 4
-    layers = [_cpu.normalise(_cpu.plane_sums(src_host, packed_channels, width, height, m, h, a, shift=shift))
-              for m, h in (zip(maps, hit) if batched else [(maps, hit)])]
+    if isinstance(surface, Plane):
+        maps, hit = _plane_inputs(cameras, view, surface)
+        batched = maps.ndim == 4
+        layers = [_cpu.normalise(_cpu.plane_sums(src_host, packed_channels, width, height, m, h, a, shift=shift))
+                  for m, h in (zip(maps, hit) if batched else [(maps, hit)])]
+    else:
+        maps, pts, hit = (np.asarray(x) for x in _point_inputs(cameras, view, surface))
+        batched = hit.ndim == 3
+        layers = [_cpu.normalise(_cpu.point_sums(src_host, packed_channels, width, height, maps, p, h, a))
+                  for p, h in (zip(pts, hit) if batched else [(pts, hit)])]
     if batched:
         return Integral(jnp.asarray(np.stack([x[0] for x in layers])), jnp.asarray(np.stack([x[1] for x in layers])))
     return Integral(jnp.asarray(layers[0][0]), jnp.asarray(layers[0][1]))
@@ -673,9 +693,9 @@ def integrate(
         method: which sampler runs (see `integrate_arrays`; `choose_method` tells which "auto" picks): "shift"
             when the plane makes every image a pure translation of the view, else "plane" for a Plane and
             "points" for curved surfaces; on a GPU, concrete planar integrals of uint8 images without masks run
-            the forward-only "pallas" kernel, and on the CPU concrete planar integrals run the forward-only
-            "cpu" kernel (numba, every core; the same sums as "plane"). Traced (differentiated) calls always run
-            a differentiable path.
+            the forward-only "pallas" kernel, and on the CPU concrete integrals run the forward-only "cpu"
+            kernel (numba, every core; the same sums as "plane", "shift" or "points"). Traced (differentiated)
+            calls always run a differentiable path.
 
     Returns:
         Integral(image (Hv, Wv, C) float32 in the images' units, weight (Hv, Wv)).
@@ -692,12 +712,12 @@ def integrate(
     if (method == "auto" and isinstance(surface, Plane) and _pallas.available(src, packed, a)
             and is_concrete((surface, cam_view, a))):
         m = "pallas"  # every planar integral, translations included: no need to look for them on the host
-    elif method == "cpu" or (method == "auto" and isinstance(surface, Plane) and _cpu_applies(
-            recording.images.shape, cameras, cam_view, surface, a)):
-        # Translations included, as for "pallas".
+    elif method == "cpu" or (method == "auto" and _cpu_applies(recording.images.shape, cameras, cam_view, surface,
+                                                               a)):
+        # Translations included, as for "pallas"; curved surfaces too.
         _resolve_method(method, surface)
         _check_cpu(None, cameras, cam_view, surface, a, recording.height, recording.width)
-        shift = choose_method(recording, surface, cam_view) == "shift"
+        shift = isinstance(surface, Plane) and choose_method(recording, surface, cam_view) == "shift"
         return _integrate_cpu(src, packed, recording.width, recording.height, cameras, cam_view, surface, a, shift)
     else:
         m = choose_method(recording, surface, cam_view, method)

@@ -276,7 +276,34 @@ def test_cpu_kernel_focal_stack_and_integrate_arrays():
     np.testing.assert_array_equal(np.asarray(arrays.image), np.asarray(one.image))
 
 
-def test_auto_takes_the_cpu_kernel_for_concrete_planar_calls_only(monkeypatch):
+@pytest.mark.parametrize("kind", ["cylinder", "half-sphere", "sphere"])
+def test_cpu_kernel_equals_points_path_on_curved_surfaces(kind):
+    from peeropt import _integrate
+
+    rec = _recording(seed=20)
+    surf = {"cylinder": po.Cylinder(jnp.array([0.0, 0.0, 7.0]), jnp.array([0.0, 1.0, 0.2]), jnp.float32(2.5)),
+            "half-sphere": po.HalfSphere.create(5.0, sx=4.0, sy=3.0, sz=1.5, rx=0.1, ry=-0.1),
+            "sphere": po.Sphere(jnp.array([0.0, 0.0, 8.0]), jnp.float32(3.0))}[kind]
+    alpha = np.random.default_rng(21).uniform(0.0, 1.0, size=(len(rec), H, W)).astype(np.float32)
+    for view in _views(rec):
+        for a in (None, alpha):
+            got = po.integrate(rec, surf, view, alpha=a, method="cpu")
+            want = po.integrate(rec, surf, view, alpha=a, method="points")
+            wg, ww = np.asarray(got.weight), np.asarray(want.weight)
+            # Coverage as the points path finds it, up to samples within rounding of a border (see CPU_REL).
+            same = np.isclose(wg, ww, rtol=0, atol=CPU_REL)
+            assert same.mean() >= 0.99 and (ww > 0).mean() > 0.3
+            ig, iw = np.asarray(got.image) * wg[..., None], np.asarray(want.image) * ww[..., None]
+            np.testing.assert_allclose(ig[same], iw[same], rtol=CPU_REL, atol=CPU_REL * float(np.abs(iw).max()))
+    stack = po.stack_surfaces([surf, surf])
+    cam = _integrate.resolve_view(rec, 2)
+    one = po.integrate(rec, surf, 2, method="cpu")
+    both = _integrate._integrate_cpu(*_integrate._device_arrays(rec)[:2], W, H, rec.cameras(), cam, stack, None)
+    # A batch of surfaces computes its points under vmap, which may round border samples otherwise.
+    assert np.mean(np.asarray(both.weight[1]) == np.asarray(one.weight)) >= 0.98
+
+
+def test_auto_takes_the_cpu_kernel_for_concrete_calls_only(monkeypatch):
     from peeropt import _integrate
 
     if jax.default_backend() != "cpu":
@@ -288,11 +315,12 @@ def test_auto_takes_the_cpu_kernel_for_concrete_planar_calls_only(monkeypatch):
     shifted = _recording(seed=18, rotate=False, z_jitter=False)
     for r in (rec, shifted):
         po.integrate(r, po.Plane.at_distance(4.0), 2)
-    assert len(calls) == 2
     po.integrate(rec, po.HalfSphere.create(5.0, sx=4.0, sy=3.0, sz=1.5), 2)
+    po.focal_stack(rec, [3.0, 5.0], 2)
+    assert len(calls) == 4
     # Differentiated: traced surface parameters keep the XLA paths.
     jax.grad(lambda d: po.integrate(rec, po.Plane.at_distance(d), 2).image.mean())(jnp.float32(4.0))
-    assert len(calls) == 2
+    assert len(calls) == 4
     with pytest.raises(ValueError, match="concrete"):
         jax.jit(lambda d: po.integrate(rec, po.Plane.at_distance(d), 2, method="cpu").image)(jnp.float32(4.0))
 
