@@ -76,7 +76,7 @@ def enable_compile_cache() -> str | None:
         print(f"peeropt plan: no compilation cache ({path}: {exc})", file=sys.stderr)
         return None
     jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)  # the few large compilations only
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # the many small ones add up too
     return str(path)
 
 
