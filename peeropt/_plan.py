@@ -3,9 +3,13 @@
 Method:
   1. candidates: a dense grid of poses in a 3-parameter family q = (x, y, pan) that contains the three
      reference motions (horizontal and diagonal shifts: pan = 0; axial rotation: x = y = 0), each checked for
-     reach (inverse kinematics of the robot, or a polygon);
+     reach (inverse kinematics of the robot, or a polygon; for a robot the grid is refitted to the feasible
+     cells' extent), plus the reference motions' own poses, so that the starting pattern is one of the choices;
   2. greedy next-best-view over the candidates on exact visibility (line of sight through the scene's
-     occluders, or an occluder layer estimated from a first scan's masks);
+     occluders, or an occluder layer estimated from a first scan's masks), then (coverage) an exchange pass:
+     each chosen view in turn replaced by the candidate that raises the exact objective most; both keep the
+     camera centres a minimum separation apart where the reach has room (closer views see the occluders
+     nearly alike);
   3. continuous refinement of the N poses with optimistix (BFGS) through the smooth surrogate (blurred
      occupancy), with reach as a penalty on a signed-distance field of the feasible grid, then projection:
      a refined pose that leaves the reach falls back to its greedy pose;
@@ -14,8 +18,9 @@ Method:
      limits), sample times of a stop-at-each-pose path, and the robot's joint trajectory (`check_motion`).
 
 Objectives (a point's visibility: its seeing views over the views that frame it, as in an integral): "coverage"
-(with occlusion masking: the fraction of target points seen by at least one view; ties
-broken by points seen twice and by mean visibility) and "contrast" (without masking: mean visibility minus
+(with occlusion masking: the fraction of target points seen by at least one view, with a floor on the mean
+visibility, by default the starting pattern's, below which coverage is traded for visibility; ties broken by
+the masked integral's noise, the mean of 1 / count) and "contrast" (without masking: mean visibility minus
 `spread_weight` times its standard deviation over the target).
 
 Convention: poses `T_start_camera` relative to the centre (nominal) camera, OpenCV axes, metres, radians.
