@@ -250,15 +250,32 @@ def choose_method(recording_or_cameras, surface: Surface, view: Camera, method: 
     return "shift"
 
 
-_HOST_CAMERAS: dict[int, tuple[weakref.ref, tuple]] = {}
+class _ByIdentity:
+    """Values kept per live object, keyed by its identity (cameras and surfaces are immutable but not
+    hashable); an entry goes when its object is collected."""
+
+    def __init__(self):
+        self._items: dict[int, tuple[weakref.ref, object]] = {}
+
+    def get(self, obj):
+        got = self._items.get(id(obj))
+        return got[1] if got is not None and got[0]() is obj else None
+
+    def put(self, obj, value) -> None:
+        key = id(obj)
+        self._items[key] = (weakref.ref(obj, lambda _, key=key: self._items.pop(key, None)), value)
+
+
+_HOST_CAMERAS = _ByIdentity()
+_HOST_SURFACES = _ByIdentity()
 
 
 def _host_camera(view: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(K, R, c) of an unbatched camera in float64 numpy, fetched in one transfer (and remembered for the
     cameras `resolve_view` makes from a recording, which are reused call after call)."""
-    got = _HOST_CAMERAS.get(id(view))
-    if got is not None and got[0]() is view:
-        return got[1]
+    got = _HOST_CAMERAS.get(view)
+    if got is not None:
+        return got
     vi = view.intrinsics
     fx, fy, cx, cy, R, c = jax.device_get((vi.fx, vi.fy, vi.cx, vi.cy, view.T_world_camera.rotation,
                                            view.T_world_camera.translation))
@@ -266,38 +283,22 @@ def _host_camera(view: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return K, np.asarray(R, np.float64), np.asarray(c, np.float64)
 
 
-def _remember_host_camera(view: Camera, host: tuple) -> None:
-    for key in [k for k, (ref, _) in _HOST_CAMERAS.items() if ref() is None]:
-        del _HOST_CAMERAS[key]
-    _HOST_CAMERAS[id(view)] = (weakref.ref(view), host)
-
-
-_HOST_SURFACES: dict[int, tuple[weakref.ref, list]] = {}
-
-
 def _host_layers(surface: Surface) -> list[Surface]:
     """The surface (or each layer of a stacked one) with numpy leaves, fetched in one transfer and remembered
     while the (immutable) surface lives, so that integrating one surface again reads nothing back."""
-    got = _HOST_SURFACES.get(id(surface))
-    if got is not None and got[0]() is surface:
-        return got[1]
-    host = jax.device_get(surface)
-    batch = _surface_batch(host)
-    layers = [host] if batch is None else [jax.tree.map(lambda x, k=k: x[k], host) for k in range(batch)]
-    for key in [k for k, (ref, _) in _HOST_SURFACES.items() if ref() is None]:
-        del _HOST_SURFACES[key]
-    _HOST_SURFACES[id(surface)] = (weakref.ref(surface), layers)
+    layers = _HOST_SURFACES.get(surface)
+    if layers is None:
+        host = jax.device_get(surface)
+        batch = _surface_batch(host)
+        layers = [host] if batch is None else [jax.tree.map(lambda x, k=k: x[k], host) for k in range(batch)]
+        _HOST_SURFACES.put(surface, layers)
     return layers
 
 
-def _plane_seen_on_host(plane: Plane, view: Camera) -> bool:
-    """True when a corner pixel's ray meets `plane` (numpy leaves) in front of the view, by the same test as
-    `Plane.intersect` in float64 (a linear function of the pixel has its largest value at a corner)."""
-    return bool(_planes_seen_on_host([plane], view)[0])
-
-
-def _planes_seen_on_host(planes: Sequence[Plane], view: Camera) -> np.ndarray:
-    """`_plane_seen_on_host` of every plane, (K,) bools."""
+def _corner_rays(planes: Sequence[Plane], view: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each plane (numpy leaves) and each corner pixel of the view, in float64 and the view frame:
+    (n . r (K, 4), offsets d (K,), |n| |r| (K, 4)), r the corner's ray K_v^-1 (u, v, 1) and n . X = d the plane.
+    The ray meets the plane at t = d / (n . r), whose denominator is linear in the pixel."""
     K, R, c = _host_camera(view)
     n = np.stack([np.asarray(p.normal, np.float64) for p in planes])
     d = np.array([float(np.asarray(p.offset, np.float64)) for p in planes])
@@ -307,9 +308,16 @@ def _planes_seen_on_host(planes: Sequence[Plane], view: Camera) -> np.ndarray:
     w, h = view.intrinsics.width, view.intrinsics.height
     corners = np.array([[0.0, 0.0, 1.0], [w - 1.0, 0.0, 1.0], [0.0, h - 1.0, 1.0], [w - 1.0, h - 1.0, 1.0]])
     rays = corners @ np.linalg.inv(K).T  # (4, 3)
-    nd = n_view @ rays.T  # (K, 4)
+    scale = np.linalg.norm(n_view, axis=1)[:, None] * np.linalg.norm(rays, axis=1)[None, :]
+    return n_view @ rays.T, d_view, scale
+
+
+def _planes_seen_on_host(planes: Sequence[Plane], view: Camera) -> np.ndarray:
+    """(K,) bools: a corner pixel's ray meets the plane (numpy leaves) in front of the view, by the same test as
+    `Plane.intersect` in float64 (a linear function of the pixel has its largest value at a corner)."""
+    nd, d, _ = _corner_rays(planes, view)
     ok = np.abs(nd) > 1e-6
-    return np.any(ok & (d_view[:, None] / np.where(ok, nd, 1.0) > 1e-6), axis=1)
+    return np.any(ok & (d[:, None] / np.where(ok, nd, 1.0) > 1e-6), axis=1)
 
 
 @jax.default_matmul_precision("highest")
@@ -462,19 +470,9 @@ def _plane_inputs(cameras: Camera, view: Camera, surface: Plane) -> tuple[np.nda
     plane in front of it with a margin (t = d / (n . r) is linear in the pixel up to the division by n . r,
     whose sign then holds over the whole view)."""
     maps = np.asarray(_plane_maps_of(cameras, view, surface))
-    K, R, c = _host_camera(view)
     w, h = view.intrinsics.width, view.intrinsics.height
-    corners = np.array([[0.0, 0.0, 1.0], [w - 1.0, 0.0, 1.0], [0.0, h - 1.0, 1.0], [w - 1.0, h - 1.0, 1.0]])
-    rays = corners @ np.linalg.inv(K).T
-    clear = True
-    for layer in _host_layers(surface):
-        n = np.asarray(layer.normal, np.float64)
-        d = float(np.asarray(layer.offset, np.float64))
-        if layer.frame == "world":
-            n, d = n @ R, d - float(n @ c)
-        nd = rays @ n
-        scale = np.linalg.norm(n) * np.linalg.norm(rays, axis=1)
-        clear = clear and bool(np.all(np.abs(nd) > 1e-3 * scale) and np.all(d / nd > 1e-3 * abs(d)))
+    nd, d, scale = _corner_rays(_host_layers(surface), view)
+    clear = bool(np.all(np.abs(nd) > 1e-3 * scale) and np.all(d[:, None] / nd > 1e-3 * np.abs(d)[:, None]))
     if clear:
         return maps, np.ones(maps.shape[:-3] + (h, w), bool)
     return maps, np.asarray(_plane_hits(view, surface))
@@ -609,8 +607,8 @@ def _recorded_camera(recording: Recording, index: int) -> Camera:
     cam = Camera(intr, Pose(leaves[4], leaves[5]))
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     # The host copy of what the device holds (float32 values, as the kernels see them).
-    _remember_host_camera(cam, (K.astype(np.float32).astype(np.float64), R.astype(np.float32).astype(np.float64),
-                                c.astype(np.float32).astype(np.float64)))
+    _HOST_CAMERAS.put(cam, (K.astype(np.float32).astype(np.float64), R.astype(np.float32).astype(np.float64),
+                            c.astype(np.float32).astype(np.float64)))
     views[i] = cam
     return cam
 

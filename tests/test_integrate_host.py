@@ -65,7 +65,7 @@ def test_host_plane_check_never_contradicts_the_compiled_check():
         plane = _random_plane(rng)
         for view in views:
             exact = bool(_integrate._any_hit(plane, view)[0])
-            host = _integrate._plane_seen_on_host(jax.device_get(plane), view)
+            host = bool(_integrate._planes_seen_on_host([jax.device_get(plane)], view)[0])
             assert not (host and not exact), (plane, view)  # the host test only ever says "seen" when it is
             positives += host
             if exact:
