@@ -8,10 +8,10 @@ import json
 import math
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
-import tomllib
 
 from ._errors import PeeroptError
 
@@ -222,9 +222,14 @@ def cmd_view(args) -> int:
     return 0
 
 
+QUICK_DEMO = {"samples": 10, "size": (128, 96)}
+
+
 def cmd_demo(args) -> int:
     from ._demo import run_demo
 
+    if args.quick:
+        return run_demo(Path(args.out), force=args.force, **QUICK_DEMO)
     return run_demo(Path(args.out), force=args.force)
 
 
@@ -279,6 +284,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Generate a small occluded scene, integrate it, and write a report.")
     p.add_argument("--out", required=True, help="a new output directory")
     p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
+    p.add_argument("--quick", action="store_true",
+                   help=f"a small run to check an install: {QUICK_DEMO['samples']} views of "
+                        f"{QUICK_DEMO['size'][0]} x {QUICK_DEMO['size'][1]} pixels instead of the defaults")
     p.set_defaults(func=cmd_demo)
 
     for name in _COMMAND_MODULES:

@@ -15,28 +15,20 @@ from pathlib import Path
 
 import numpy as np
 
+from ._errors import OutputExistsError
 from ._io import atomic_dir, write_image
+from ._resources import config_path
 
 __all__ = ["run_demo", "DEMO_DEFAULTS"]
 
 DEMO_DEFAULTS = {
-    "scene": "fence_foliage",  # a configs/scenes name (embedded copy under peeropt/assets/scenes if absent)
+    "scene": "fence_foliage",  # a configs/scenes name (a wheel carries a copy: peeropt/_resources.py)
     "fence_orientation": "grid",  # vertical + horizontal bars: a horizontal motion leaves the horizontal ones
     "robot": "anymal_like",
     "samples": 30,
     "size": (256, 192),
 }
 VDVI_RAMP = (0.1, 0.05, 0.15)  # T, LB, UB of the vegetation mask ramp
-
-
-def _asset(kind: str, name: str) -> Path:
-    """A config from the checkout's configs/ (or the copy packaged under peeropt/assets/)."""
-    here = Path(__file__).resolve().parent
-    for base in (here.parent / "configs" / kind, here / "assets" / kind):
-        p = base / f"{name}.toml"
-        if p.is_file():
-            return p
-    raise FileNotFoundError(f"no {kind} config '{name}' in configs/{kind} or peeropt/assets/{kind}")
 
 
 def _png(img):
@@ -56,16 +48,18 @@ def run_demo(out: Path, *, force: bool = False, samples: int | None = None, size
     from ._surfaces import surface_to_dict
 
     out = Path(out)
+    if out.exists() and not force:  # refuse before the work, not after it
+        raise OutputExistsError(f"{out} exists already: pass --force to overwrite it")
     cfg = dict(DEMO_DEFAULTS)
     n = int(samples or cfg["samples"])
     size = tuple(size or cfg["size"])
     t_start = time.perf_counter()
     steps = tqdm(total=4, desc="demo", unit="step")
-    scene = load_scene(_asset("scenes", cfg["scene"]))
+    scene = load_scene(config_path("scenes", cfg["scene"]))
     if scene.fence is not None:
         scene = scene.replace(fence=dataclasses.replace(scene.fence, orientation=cfg["fence_orientation"],
                                                         bar_width_m=0.012))
-    robot = str(_asset("robots", cfg["robot"]))
+    robot = str(config_path("robots", cfg["robot"]))
     steps.set_postfix_str("reach + plan + render")
     p, results, timings = compare_motions(scene, robot, samples=n, size=size)
     steps.update()

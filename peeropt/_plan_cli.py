@@ -26,7 +26,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("source", type=Path, help="a scene TOML (known occluders), or a recording with masks (a first "
                    "scan: adaptive mode adds samples where it left the target unseen)")
     p.add_argument("--robot", required=True, type=Path,
-                   help="robot config TOML (needs mujoco-mjx), or a reach description JSON from `peeropt reach`")
+                   help="robot config TOML or name (anymal_like; needs mujoco-mjx), or a reach description JSON from "
+                        "`peeropt reach`")
     p.add_argument("--samples", type=int, required=True, help="number of camera poses N")
     p.add_argument("--duration", type=float, default=None, help="seconds the path may take (default: its minimum)")
     p.add_argument("--objective", default="coverage", choices=["coverage", "contrast"],

@@ -251,7 +251,7 @@ def describe_reach(
     return {
         "robot": cfg.name,
         "config": str(cfg.source) if cfg.source else None,
-        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "convention": "camera offsets relative to the nominal standing camera (OpenCV: x right, y down, "
         "z forward); rotation Rz(roll) Ry(pan) Rx(tilt); metres and radians; robot world z up",
         "T_world_camera_nominal": _round(robot.T_world_camera_nominal.as_matrix()),

@@ -9,13 +9,13 @@ import dataclasses
 import json
 import math
 import os
+import tomllib
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
-import tomllib
 
 from ._cameras import Camera, Intrinsics, Pose, check_rotation
 from ._errors import RecordingError

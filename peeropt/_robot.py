@@ -6,15 +6,18 @@ coordinates to world coordinates. The feet stay at fixed footholds (a stance); a
 inverse kinematics puts every foot within `foot_tolerance` of its foothold with every joint inside its limits
 and the centre of mass projects inside the support polygon with `com_margin` to spare.
 
-mujoco and mujoco.mjx are imported inside the functions that need them, so `import peeropt` works without
-them.
+mujoco and mujoco.mjx are imported inside the functions that need them (mjx through `_mjx()`, which keeps its
+optional-backend import messages out of the user's terminal), so `import peeropt` works without them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import io
 import math
+import sys
 from pathlib import Path
 
 import equinox as eqx
@@ -45,6 +48,25 @@ __all__ = [
 ASSETS = Path(__file__).parent / "assets"
 IK_STEPS = 16  # LM iterations: feasible stance poses converge to < 1e-6 m in under 10
 CHUNK = 1024  # poses per compiled IK call; every batch is padded to a multiple of this (one compilation)
+
+# Lines mujoco.mjx prints at import when its optional Warp backend is not installed (peeropt never uses it).
+_MJX_IMPORT_NOISE = ("Failed to import warp", "Failed to import mujoco_warp")
+
+
+def _mjx():
+    """`mujoco.mjx`, imported with the optional-backend messages it prints on stdout dropped (any other output of
+    the import is passed on unchanged, and import errors propagate)."""
+    if "mujoco.mjx" in sys.modules:
+        return sys.modules["mujoco.mjx"]
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(captured):
+            from mujoco import mjx
+    finally:
+        kept = [ln for ln in captured.getvalue().splitlines(keepends=True) if not ln.startswith(_MJX_IMPORT_NOISE)]
+        sys.stdout.write("".join(kept))
+    return mjx
+
 
 # Bit flags of `IKResult.reasons`.
 REASON_FOOT = 1
@@ -114,13 +136,13 @@ def _tuple(x, n=None, name="value"):
 
 
 def load_robot_config(path) -> RobotConfig:
-    """Read a robot config TOML (configs/robots/*.toml). The model path is relative to the file, else to
-    peeropt/assets/."""
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python 3.10
-        import tomli as tomllib
-    path = Path(path)
+    """Read a robot config TOML (configs/robots/*.toml), or one peeropt carries by its name ("anymal_like"). The
+    model path is relative to the file, else to peeropt/assets/."""
+    import tomllib
+
+    from ._resources import resolve_config
+
+    path = resolve_config("robots", path)
     with open(path, "rb") as f:
         raw = tomllib.load(f)
     try:
@@ -327,8 +349,8 @@ class Robot:
 
     def __init__(self, config: RobotConfig):
         import mujoco
-        from mujoco import mjx
 
+        mjx = _mjx()
         self.config = config
         m = mujoco.MjModel.from_xml_path(str(config.model))
         self.mj_model = m
@@ -453,9 +475,7 @@ class Robot:
         return qpos.at[self._base_qpos + 3 : self._base_qpos + 7].set(quat)
 
     def _kin(self, mx, d0, qpos_base, q):
-        from mujoco import mjx
-
-        return mjx.kinematics(mx, d0.replace(qpos=qpos_base.at[self._joint_qpos].set(q)))
+        return _mjx().kinematics(mx, d0.replace(qpos=qpos_base.at[self._joint_qpos].set(q)))
 
     def _fk_one(self, mx, d0, T_world_base: Pose, q):
         d = self._kin(mx, d0, self._base_qpos_of(T_world_base), q)
@@ -708,6 +728,8 @@ def _load_cached(path: str) -> Robot:
 
 def load_robot(config) -> Robot:
     """A Robot from a config path (cached per resolved path: compiled once per process) or a RobotConfig."""
+    from ._resources import resolve_config
+
     if isinstance(config, RobotConfig):
         return Robot(config)
-    return _load_cached(str(Path(config).resolve()))
+    return _load_cached(str(resolve_config("robots", config).resolve()))

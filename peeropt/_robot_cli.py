@@ -19,7 +19,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         "axes and the largest aperture of each reference motion (metres and radians, camera frame OpenCV).",
     )
     p.add_argument(
-        "--robot", required=True, type=Path, help="robot config TOML, e.g. configs/robots/anymal_like.toml"
+        "--robot", required=True, type=Path,
+        help="robot config TOML (e.g. configs/robots/anymal_like.toml) or a robot's name (anymal_like)"
     )
     p.add_argument("--out", required=True, type=Path, help="output JSON (written atomically)")
     p.add_argument("--figure", type=Path, default=None, help="also draw the reach figure (PNG)")

@@ -16,12 +16,11 @@ import dataclasses
 import math
 import os
 import statistics
+import tomllib
 import typing
-from pathlib import Path
 
 import cv2
 import numpy as np
-import tomllib
 
 from ._errors import PeeroptError
 
@@ -351,8 +350,11 @@ class Scene:
 
 
 def load_scene(path: str | os.PathLike) -> Scene:
-    """Read a scene from a TOML file (see configs/scenes/)."""
-    path = Path(path)
+    """Read a scene from a TOML file (see configs/scenes/), or one of the scenes peeropt carries by its name
+    (`load_scene("fence_foliage")`)."""
+    from ._resources import resolve_config
+
+    path = resolve_config("scenes", path)
     try:
         doc = tomllib.loads(path.read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:

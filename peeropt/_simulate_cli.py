@@ -30,7 +30,9 @@ def register(subparsers) -> argparse.ArgumentParser:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("scene", type=Path, help="scene TOML file (see configs/scenes/)")
+    p.add_argument("scene", type=Path,
+                   help="scene TOML file, or the name of a scene peeropt carries (e.g. fence_foliage; see "
+                        "configs/scenes/)")
     p.add_argument("--motion", default="horizontal",
                    help="horizontal | vertical | diagonal | rotation, or a JSON/TOML file of camera offsets or "
                         "poses relative to the centre camera (default: horizontal)")
@@ -77,7 +79,7 @@ def write_simulation(recording, truth, out: Path, *, force: bool = False, extra:
 
 
 def run(args) -> int:
-    from ._errors import OutputExistsError, PeeroptError
+    from ._errors import PeeroptError
     from ._render import simulate
 
     if args.out.exists() and not args.force:
@@ -91,10 +93,9 @@ def run(args) -> int:
                "seed": truth.scene.seed, "leaf_probability": truth.calibration.probability,
                "density_measured": truth.calibration.density}
         write_simulation(rec, truth, args.out, force=args.force, extra={"simulation": sim})
-    except OutputExistsError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except (PeeroptError, ValueError, OSError) as exc:
+    except PeeroptError:
+        raise  # the command line reports these with exit 2
+    except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     cal = truth.calibration

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
+
+import pytest
 
 SCRIPT = textwrap.dedent(
     """
@@ -36,3 +40,45 @@ def test_import_and_integrate_without_mujoco_or_matplotlib():
     proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip().endswith("OK")
+
+
+def test_configs_resolve_by_name_or_path(tmp_path):
+    from peeropt._resources import ConfigNotFoundError, config_names, resolve_config
+
+    assert {"fence_foliage", "sparse_foliage"} <= set(config_names("scenes"))
+    assert {"anymal_like", "small_quadruped"} <= set(config_names("robots"))
+    p = resolve_config("scenes", "fence_foliage")
+    assert p.is_file() and p.name == "fence_foliage.toml"
+    assert resolve_config("robots", "anymal_like").parent.name == "robots"
+    # Anything with a suffix or a directory part is a path, used as it is (a missing file stays missing).
+    assert resolve_config("scenes", "fence_foliage.toml") == Path("fence_foliage.toml")
+    assert resolve_config("scenes", tmp_path / "x") == tmp_path / "x"
+    # A file of that bare name in the working directory wins over the packaged config.
+    local = tmp_path / "fence_foliage"
+    local.write_text("name = 'mine'\n")
+    cwd = os.getcwd()
+    try:
+        os.chdir(tmp_path)
+        assert resolve_config("scenes", "fence_foliage") == Path("fence_foliage")
+    finally:
+        os.chdir(cwd)
+    with pytest.raises(ConfigNotFoundError, match=r"no scene config named 'no_such_scene' \(known: .*fence_foliage"):
+        resolve_config("scenes", "no_such_scene")
+
+
+def test_scene_and_robot_loaders_take_names():
+    import peeropt as po
+    from peeropt._robot import load_robot_config
+
+    assert po.load_scene("fence_foliage").name == "fence_foliage"
+    cfg = load_robot_config("anymal_like")
+    assert cfg.model.is_file() and cfg.model.suffix == ".xml"
+
+
+def test_cli_names_an_unknown_config(tmp_path, capsys):
+    from peeropt._cli import main
+
+    assert main(["simulate", "no_such_scene", "--out", str(tmp_path / "sim")]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_scene" in err and "fence_foliage" in err
+    assert not (tmp_path / "sim").exists()
