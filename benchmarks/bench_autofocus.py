@@ -1,6 +1,6 @@
 """Benchmark: plane autofocus of 30 grey images of 512 x 512 after compilation.
 
-A textured plane at 10 m seen by 30 cameras on a 1 m line (exact renders, `peeropt._synthetic`), default
+A textured plane at 10 m seen by 30 cameras on a 1 m line (exact renders, `peeropt._scenes.synthetic`), default
 autofocus settings (TENV, detrended score, full-resolution polish on a 128 x 128 centre crop). Prints one row
 per repeat: seconds (sweep / refine / polish / total), the number of integrator
 evaluations (integrals computed), the sweep length and the error in pixels of disparity across the aperture.
@@ -17,8 +17,8 @@ import time
 import jax
 import numpy as np
 
-from peeropt._autofocus import autofocus
-from peeropt._synthetic import plane_recording, random_texture
+from peeropt._autofocus.search import autofocus
+from peeropt._scenes.synthetic import plane_recording, random_texture
 
 
 def main() -> None:

@@ -123,7 +123,8 @@ def main(argv=None) -> None:
     add("peeropt.integrate (auto: pallas kernel)", lambda: po.integrate(rec, plane, view).image.block_until_ready())
     stats1 = dev.memory_stats() or {}
     # The kernel alone at other block sizes (same maps, no host-side checks).
-    from peeropt import _kernels, _pallas
+    from peeropt._integrate import pallas as _pallas
+    from peeropt._integrate import xla as _kernels
     src, packed, cams = po._integrate._device_arrays(rec)
     vcam = rec.camera(view)
     nv, dv = po._integrate._view_plane(plane, vcam, jnp.float32)

@@ -12,15 +12,15 @@ ROOT = Path(__file__).resolve().parents[1]
 def main(robot: str = "polygon") -> None:
     import numpy as np
 
-    from peeropt import _plan
-    from peeropt._scenes import load_scene
+    from peeropt._planning import plan as _plan
+    from peeropt._scenes.model import load_scene
 
     t0 = time.perf_counter()
     if robot == "polygon":
         a = np.linspace(0, 2 * np.pi, 48, endpoint=False)
         reach = _plan.PlanarReach(np.stack([0.138 * np.cos(a), 0.10 * np.sin(a)], 1), max_pan=np.radians(20))
     else:
-        from peeropt._robot import load_robot
+        from peeropt._robot.model import load_robot
 
         reach = load_robot(robot)
     load = time.perf_counter() - t0

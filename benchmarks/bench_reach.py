@@ -24,7 +24,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
 
-    from peeropt._robot import CHUNK, IK_STEPS, load_robot
+    from peeropt._robot.model import CHUNK, IK_STEPS, load_robot
 
     t = time.perf_counter()
     robot = load_robot(args.robot)

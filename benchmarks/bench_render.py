@@ -21,10 +21,10 @@ if "--devices" in sys.argv:  # must be set before jax starts: one CPU device per
 
 import jax  # noqa: E402
 
-from peeropt._cameras import pinhole_from_fov  # noqa: E402
-from peeropt._motions import horizontal_shift  # noqa: E402
-from peeropt._render import _render_chunked, build_scene_model  # noqa: E402
-from peeropt._scenes import load_scene  # noqa: E402
+from peeropt._geometry.cameras import pinhole_from_fov  # noqa: E402
+from peeropt._geometry.motions import horizontal_shift  # noqa: E402
+from peeropt._scenes.model import load_scene  # noqa: E402
+from peeropt._scenes.render import _render_chunked, build_scene_model  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ["dense_foliage", "fence_foliage", "car_behind_plants", "ducts_behind_plants"]

@@ -2,7 +2,7 @@
 
 F0 is airborne (world z down, cameras near z = -26 m, terrain near 0, crowns near -9 .. -13). The canopy's
 sharpness dominates every absolute score, so the config scores planes relative to their neighbourhood
-(`relative=True`, see peeropt._autofocus); the figure shows that curve with the plain one, the chosen plane's
+(`relative=True`, see peeropt._autofocus.search); the figure shows that curve with the plain one, the chosen plane's
 integral, the canopy's (the plain score's maximum) and the other refined peaks.
 """
 
@@ -30,7 +30,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     import matplotlib.pyplot as plt
 
     import peeropt as po
-    from peeropt._autofocus import autofocus, result_to_dict
+    from peeropt._autofocus.search import autofocus, result_to_dict
 
     t0 = time.perf_counter()
     root = shared_data(config["recording"])

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from peeropt._recordings import Recording
+from peeropt._io.recordings import Recording
 
 
 @dataclasses.dataclass(frozen=True)

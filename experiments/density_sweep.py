@@ -61,7 +61,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from peeropt._render import LABELS, simulate
+    from peeropt._scenes.render import LABELS, simulate
 
     out_dir = Path(out_dir)
     densities = [float(d) for d in config["densities"]]

@@ -22,7 +22,7 @@ SSIM_WINDOW_PX = 7  # skimage's default window (uniform weights)
 
 def load_scene(name: str, **changes):
     """The scene configs/scenes/NAME.toml (or a path), with top-level fields replaced (`Scene.replace`)."""
-    from peeropt._scenes import load_scene as _load
+    from peeropt._scenes.model import load_scene as _load
 
     p = Path(name)
     scene = _load(p if p.suffix else SCENES / f"{name}.toml")
@@ -38,7 +38,7 @@ def render_config_scene(config: dict, motion: str = "horizontal"):
     """Render the config's scene with its capture: (scene, recording, ground truth, seconds spent rendering)."""
     import time
 
-    from peeropt._render import simulate
+    from peeropt._scenes.render import simulate
 
     n, aperture, size = capture(config)
     t0 = time.perf_counter()
@@ -92,7 +92,7 @@ def psnr(image: np.ndarray, reference: np.ndarray, mask: np.ndarray, data_range:
 
 
 # --------------------------------------------------------------------------------------- visibility model
-# The statistical model is the library's (peeropt._visibility): a target point is hidden in one view with
+# The statistical model is the library's (peeropt._planning.visibility): a target point is hidden in one view with
 # probability D; N views over an aperture A see independent occluders (size s, depth z_o; focus z_f) only
 # N_eff = min(N, 1 + A (1 - z_o / z_f) / s) times. The per-pixel visible fraction of the integral has mean 1 - D
 # and variance D (1 - D) / N_eff. The share of points seen by at least one view, 1 - D ** N_eff, follows from
@@ -100,21 +100,22 @@ def psnr(image: np.ndarray, reference: np.ndarray, mask: np.ndarray, data_range:
 
 
 def n_eff(samples, aperture_m, occluder_depth_m, focus_depth_m, occluder_size_m):
-    """Effective number of independent views (`peeropt._visibility.effective_views`), as numpy."""
-    from peeropt._visibility import effective_views
+    """Effective number of independent views (`peeropt._planning.visibility.effective_views`), as numpy."""
+    from peeropt._planning.visibility import effective_views
 
     return np.asarray(effective_views(samples, aperture_m, occluder_size_m, occluder_depth_m, focus_depth_m),
                       np.float64)
 
 
 def visible_mean(density):
-    from peeropt._visibility import expected_visible_fraction
+    from peeropt._planning.visibility import expected_visible_fraction
 
     return np.asarray(expected_visible_fraction(np.asarray(density, np.float32)), np.float64)
 
 
 def visible_std(density, neff):
-    """sqrt(D (1 - D) / N_eff) for a given N_eff (the square root of `peeropt._visibility.visibility_variance`)."""
+    """sqrt(D (1 - D) / N_eff) for a given N_eff (the square root of
+    `peeropt._planning.visibility.visibility_variance`)."""
     d = np.asarray(density, np.float64)
     return np.sqrt(d * (1.0 - d) / np.asarray(neff, np.float64))
 
@@ -136,7 +137,7 @@ def foliage_model_geometry(scene) -> tuple[float, float]:
 
 def save_csv(rows: list[dict], path: Path) -> None:
     """Rows of equal keys as a CSV file, written atomically."""
-    from peeropt._io import atomic_path
+    from peeropt._io.files import atomic_path
 
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(rows[0]))

@@ -18,7 +18,7 @@ from experiments.common import FIGURES, REPO, load_config, save_figure, save_jso
 
 def reach_for(config: dict):
     """The reach a config asks for: a robot config (IK with MJX), a `peeropt reach` JSON, or an ellipse."""
-    from peeropt import _plan
+    from peeropt._planning import plan as _plan
 
     if config.get("reach_json"):
         return _plan.PlanarReach.from_description(REPO / config["reach_json"])
@@ -37,8 +37,8 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
 
     import matplotlib.pyplot as plt
 
-    from peeropt._compare import compare_motions
-    from peeropt._scenes import load_scene
+    from peeropt._planning.compare import compare_motions
+    from peeropt._scenes.model import load_scene
 
     scene = load_scene(REPO / config["scene"])
     if scene.fence is not None and config.get("fence_orientation"):

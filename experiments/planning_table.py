@@ -15,7 +15,7 @@ from experiments.common import FIGURES, load_config, save_figure, save_json  # n
 
 def scenes(config: dict):
     """The scene set: foliage densities x leaf sizes, then horizontal and diagonal fences (with light leaves)."""
-    from peeropt import _scenes as sc
+    from peeropt._scenes import model as sc
 
     cam = sc.CameraSpec(50.0, int(config["plan_width"]), int(round(config["plan_width"] * 0.75)))
     target = sc.Target(distance_m=4.0, texture=sc.Texture("checker", 0.25, ("concrete", "white")),
@@ -52,8 +52,8 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from peeropt import _plan
-    from peeropt._render import simulate
+    from peeropt._planning import plan as _plan
+    from peeropt._scenes.render import simulate
 
     if config.get("robot"):
         robot = str(Path(__file__).resolve().parents[1] / config["robot"])
@@ -99,7 +99,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
     w.writeheader()
     w.writerows(rows)
-    from peeropt._io import atomic_path
+    from peeropt._io.files import atomic_path
 
     with atomic_path(out_dir / f"{stem}.csv", force=True) as tmp:
         tmp.write_text(buf.getvalue())

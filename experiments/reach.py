@@ -12,10 +12,10 @@ from experiments.common import FIGURES, REPO, load_config, save_json  # noqa: E4
 
 
 def run(config: dict, out_dir: Path = FIGURES) -> dict:
-    from peeropt._plan import plan
-    from peeropt._reach import describe_reach, reach_figure
-    from peeropt._robot import load_robot
-    from peeropt._scenes import load_scene
+    from peeropt._planning.plan import plan
+    from peeropt._robot.model import load_robot
+    from peeropt._robot.reach import describe_reach, reach_figure
+    from peeropt._scenes.model import load_scene
 
     robot = load_robot(REPO / config["robot"])
     desc = describe_reach(robot, samples=int(config["reach_samples"]), seed=int(config["seed"]), progress=True)

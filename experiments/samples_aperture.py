@@ -37,8 +37,8 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     import matplotlib.pyplot as plt
 
     import peeropt as po
-    from peeropt._motions import ordered_points
-    from peeropt._render import LABELS, simulate
+    from peeropt._geometry.motions import ordered_points
+    from peeropt._scenes.render import LABELS, simulate
     from peeropt._sweeps import sharded_map
 
     out_dir = Path(out_dir)

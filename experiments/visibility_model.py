@@ -17,7 +17,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from peeropt import _visibility as vis
+    from peeropt._planning import visibility as vis
 
     s, zo, zf = config["occluder_size_m"], config["occluder_distance_m"], config["focal_distance_m"]
     pts, seed = int(config["points"]), int(config["seed"])

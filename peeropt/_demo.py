@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from ._errors import OutputExistsError
-from ._io import atomic_dir, write_image
-from ._resources import config_path
+from ._io.files import atomic_dir, write_image
+from ._io.resources import config_path
 
 __all__ = ["run_demo", "DEMO_DEFAULTS"]
 
@@ -38,14 +38,14 @@ def _png(img):
 def run_demo(out: Path, *, force: bool = False, samples: int | None = None, size=None) -> int:
     from tqdm import tqdm
 
-    from ._autofocus import autofocus
-    from ._compare import compare_motions
-    from ._integrate import integrate
-    from ._masks import vdvi_alpha
-    from ._plan import plan_figure
-    from ._recordings import save_recording
-    from ._scenes import load_scene
-    from ._surfaces import surface_to_dict
+    from ._autofocus.search import autofocus
+    from ._geometry.surfaces import surface_to_dict
+    from ._integrate.api import integrate
+    from ._io.masks import vdvi_alpha
+    from ._io.recordings import save_recording
+    from ._planning.compare import compare_motions
+    from ._planning.plan import plan_figure
+    from ._scenes.model import load_scene
 
     out = Path(out)
     if out.exists() and not force:  # refuse before the work, not after it

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import peeropt as po
-from peeropt._autofocus import autofocus, find_peaks
-from peeropt._synthetic import bars_occluder, plane_recording, random_texture
+from peeropt._autofocus.search import autofocus, find_peaks
+from peeropt._scenes.synthetic import bars_occluder, plane_recording, random_texture
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.autofocus_scenes import SceneSpec, render  # noqa: E402
@@ -139,7 +139,7 @@ def test_find_peaks_ranks_by_prominence():
 
 
 def test_cli_writes_json(plane_scene, tmp_path):
-    from peeropt._cli import main
+    from peeropt._cli.main import main
 
     rec_dir = tmp_path / "rec"
     po.save_recording(plane_scene[0], rec_dir)
@@ -178,7 +178,7 @@ def test_accuracy_experiment_runs_on_tiny_config(tmp_path):
 def test_detrended_score_cancels_a_smooth_trend():
     # A target score even in u - u0 plus an occluder-like trend (linear + quadratic): the plain maximum moves,
     # the detrended one stays at u0.
-    from peeropt._autofocus import _detrend
+    from peeropt._autofocus.search import _detrend
 
     u = np.linspace(0.0, 2.0, 2001)
     u0, delta = 0.8, 0.1
@@ -204,7 +204,7 @@ def test_polish_at_full_resolution():
 def test_relative_detrended_score_is_scale_free():
     # S(u) / s(u): a gain on the score cancels, a plane sharper than its neighbours scores > 0, and a plain
     # score at or below 0 (a noise-corrected measure at its floor) scores -inf instead of dividing by it.
-    from peeropt._autofocus import _detrend
+    from peeropt._autofocus.search import _detrend
 
     s0, s_near, s_far = np.array([2.0, 1.0, 0.0]), np.array([1.0, 2.0, 0.5]), np.array([1.0, 1.0, 0.5])
     ok = np.ones(3, bool)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import peeropt as po
-from peeropt._cli import main, to_png8
-from peeropt._synthetic import plane_recording
+from peeropt._cli.main import main, to_png8
+from peeropt._scenes.synthetic import plane_recording
 
 
 @pytest.fixture(scope="module")

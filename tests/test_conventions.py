@@ -78,7 +78,7 @@ def test_rotation_order_and_look_at():
 
 
 def test_default_view_is_middle_image_and_integral_layout():
-    from peeropt._synthetic import plane_recording
+    from peeropt._scenes.synthetic import plane_recording
 
     rec, _ = plane_recording(width=W, height=H, samples=4)
     view = po.default_view(rec)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from peeropt._figures_cli import write_index
+from peeropt._cli.figures import write_index
 
 
 def test_index_lists_runs_in_registry_order_and_keeps_notes(tmp_path):

@@ -115,7 +115,7 @@ def test_wheel_from_the_lock_runs_outside_the_checkout(tmp_path):
 
     # The robot configs and their MJCF models travel too (loading the model, no inverse kinematics), with
     # mujoco.mjx's optional-backend messages kept out of the terminal.
-    robot = _run([py, "-c", "from peeropt._robot import _mjx, load_robot_config; _mjx(); "
+    robot = _run([py, "-c", "from peeropt._robot.model import _mjx, load_robot_config; _mjx(); "
                   "c = load_robot_config('anymal_like'); assert c.model.is_file(), c.model; print(c.model)"],
                  cwd=empty, env=env)
     assert Path(robot.stdout.strip()).resolve().is_relative_to(venv.resolve()), robot.stdout

@@ -11,7 +11,7 @@ import pytest
 from tolerances import EXACT_F32, FOCUSED_REL, GRAD_REL, TRANSFORM_F32
 
 import peeropt as po
-from peeropt._synthetic import bars_occluder, plane_recording, random_texture, render_plane, smooth_texture
+from peeropt._scenes.synthetic import bars_occluder, plane_recording, random_texture, render_plane, smooth_texture
 
 W, H = 96, 64  # deliberately H != W
 DIST = 4.0

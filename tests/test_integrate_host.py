@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 import peeropt as po
-from peeropt import _integrate, _kernels, _pallas
+from peeropt._integrate import api as _integrate
+from peeropt._integrate import pallas as _pallas
+from peeropt._integrate import xla as _kernels
 
 H, W = 19, 33
 

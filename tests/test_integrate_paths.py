@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import peeropt as po
-from peeropt._integrate import choose_method
+from peeropt._integrate.api import choose_method
 
 # Samplers differ from the reference only in float32 rounding of the projected coordinates (~1e-5 pixel):
 # values agree to that times the image gradient (up to 255 grey levels a pixel for random uint8 pixels), and a
@@ -156,7 +156,9 @@ def test_unknown_method_and_plane_only_methods_are_refused():
 
 def test_pallas_kernel_matches_plane_path_in_interpret_mode():
     """The GPU kernel's arithmetic, run by the Pallas interpreter on the CPU."""
-    from peeropt import _integrate, _kernels, _pallas
+    from peeropt._integrate import api as _integrate
+    from peeropt._integrate import pallas as _pallas
+    from peeropt._integrate import xla as _kernels
 
     rec = _recording(n=3, seed=11)
     src, packed, cams = _integrate._device_arrays(rec)
@@ -193,7 +195,7 @@ def _border_samples(maps, hit, width, height):
 
 
 def _assert_cpu_equals_plane(rec, plane, view, alpha=None):
-    from peeropt import _integrate
+    from peeropt._integrate import api as _integrate
 
     got = po.integrate(rec, plane, view, alpha=alpha, method="cpu")
     want = po.integrate(rec, plane, view, alpha=alpha, method="plane")
@@ -278,7 +280,7 @@ def test_cpu_kernel_focal_stack_and_integrate_arrays():
 
 @pytest.mark.parametrize("kind", ["cylinder", "half-sphere", "sphere"])
 def test_cpu_kernel_equals_points_path_on_curved_surfaces(kind):
-    from peeropt import _integrate
+    from peeropt._integrate import api as _integrate
 
     rec = _recording(seed=20)
     surf = {"cylinder": po.Cylinder(jnp.array([0.0, 0.0, 7.0]), jnp.array([0.0, 1.0, 0.2]), jnp.float32(2.5)),
@@ -304,7 +306,7 @@ def test_cpu_kernel_equals_points_path_on_curved_surfaces(kind):
 
 
 def test_auto_takes_the_cpu_kernel_for_concrete_calls_only(monkeypatch):
-    from peeropt import _integrate
+    from peeropt._integrate import api as _integrate
 
     if jax.default_backend() != "cpu":
         pytest.skip("the CPU kernel is the CPU backend's choice")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import peeropt as po
-from peeropt._masks import depth_alpha, depth_score, parse_ramp, ramp, vdvi, vdvi_alpha
+from peeropt._io.masks import depth_alpha, depth_score, parse_ramp, ramp, vdvi, vdvi_alpha
 
 
 def test_vdvi_known_values():

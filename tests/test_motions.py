@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from peeropt._cameras import Pose
-from peeropt._motions import (
+from peeropt._geometry.cameras import Pose
+from peeropt._geometry.motions import (
     Motion,
     axial_rotation,
     diagonal_shift,
@@ -171,6 +171,6 @@ def test_shift_symmetric_about_centre(aperture, samples, angle):
 
 
 def test_motions_module_does_not_import_mujoco():
-    code = "import sys, peeropt._motions; print(any(m.split('.')[0] == 'mujoco' for m in sys.modules))"
+    code = "import sys, peeropt._geometry.motions; print(any(m.split('.')[0] == 'mujoco' for m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False", out.stderr

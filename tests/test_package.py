@@ -23,7 +23,7 @@ SCRIPT = textwrap.dedent(
     sys.meta_path.insert(0, Block())
     import numpy as np
     import peeropt as po
-    from peeropt._synthetic import plane_recording
+    from peeropt._scenes.synthetic import plane_recording
 
     rec, _ = plane_recording(width=32, height=24, samples=3)
     out = po.integrate(rec, po.Plane.at_distance(4.0))
@@ -43,7 +43,7 @@ def test_import_and_integrate_without_mujoco_or_matplotlib():
 
 
 def test_configs_resolve_by_name_or_path(tmp_path):
-    from peeropt._resources import ConfigNotFoundError, config_names, resolve_config
+    from peeropt._io.resources import ConfigNotFoundError, config_names, resolve_config
 
     assert {"fence_foliage", "sparse_foliage"} <= set(config_names("scenes"))
     assert {"anymal_like", "small_quadruped"} <= set(config_names("robots"))
@@ -68,7 +68,7 @@ def test_configs_resolve_by_name_or_path(tmp_path):
 
 def test_scene_and_robot_loaders_take_names():
     import peeropt as po
-    from peeropt._robot import load_robot_config
+    from peeropt._robot.model import load_robot_config
 
     assert po.load_scene("fence_foliage").name == "fence_foliage"
     cfg = load_robot_config("anymal_like")
@@ -76,7 +76,7 @@ def test_scene_and_robot_loaders_take_names():
 
 
 def test_cli_names_an_unknown_config(tmp_path, capsys):
-    from peeropt._cli import main
+    from peeropt._cli.main import main
 
     assert main(["simulate", "no_such_scene", "--out", str(tmp_path / "sim")]) == 2
     err = capsys.readouterr().err

@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from peeropt import _plan
-from peeropt import _scenes as sc
-from peeropt._reach import inside_boundary
-from peeropt._render import load_motion_file, simulate
+from peeropt._planning import plan as _plan
+from peeropt._robot.reach import inside_boundary
+from peeropt._scenes import model as sc
+from peeropt._scenes.render import load_motion_file, simulate
 
 A = np.linspace(0, 2 * np.pi, 48, endpoint=False)
 # About the anymal_like motion-plane reach (a polygon, so these tests need no MJX compilation).
@@ -141,8 +141,8 @@ def test_adaptive_plan_adds_views_where_the_scan_left_gaps():
 
 
 def test_cli_plan(tmp_path, monkeypatch):
-    from peeropt._cli import main
-    from peeropt._plan_cli import enable_compile_cache
+    from peeropt._cli.main import main
+    from peeropt._cli.plan import enable_compile_cache
 
     monkeypatch.setenv("PEEROPT_COMPILE_CACHE", "off")  # the test session's compilations stay off the disk
     assert enable_compile_cache() is None
@@ -168,7 +168,7 @@ def test_cli_plan(tmp_path, monkeypatch):
 def test_integral_of_a_scattered_motion_is_registered_to_the_reference():
     # compare_motions scores a plan's integral against the centre camera's clean reference: it must be made
     # from that camera, wherever the plan's middle view lies (a clear scene integrates back to the reference).
-    from peeropt._compare import integral_quality
+    from peeropt._planning.compare import integral_quality
 
     q = np.array([[0.1, 0.08, 0.2], [-0.1, 0.05, -0.1], [0.05, -0.08, 0.0]])
     T = _plan.poses_from_params(q, REACH.pivot_distance)

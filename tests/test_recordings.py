@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import peeropt as po
-from peeropt._io import read_image, write_image
+from peeropt._io.files import read_image, write_image
 
 
 def _rot(rx, ry, rz):

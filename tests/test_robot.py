@@ -10,9 +10,9 @@ import pytest
 pytest.importorskip("mujoco")
 pytest.importorskip("mujoco.mjx")
 
-from peeropt._cameras import Pose, rotation_xyz  # noqa: E402
-from peeropt._motions import horizontal_shift, motion_by_name  # noqa: E402
-from peeropt._robot import (  # noqa: E402
+from peeropt._geometry.cameras import Pose, rotation_xyz  # noqa: E402
+from peeropt._geometry.motions import horizontal_shift, motion_by_name  # noqa: E402
+from peeropt._robot.model import (  # noqa: E402
     REASON_BALANCE,
     REASON_FOOT,
     REASON_JOINT,

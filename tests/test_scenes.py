@@ -17,12 +17,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from skimage.metrics import structural_similarity
 
-from peeropt._cameras import Camera, Pose, pinhole_from_fov
-from peeropt._integrate import integrate
-from peeropt._motions import axial_rotation, diagonal_shift, horizontal_shift
-from peeropt._recordings import load_recording, save_recording
-from peeropt._render import LABELS, build_scene_model, load_motion_file, render_views, resolve_motion, simulate
-from peeropt._scenes import (
+from peeropt._geometry.cameras import Camera, Pose, pinhole_from_fov
+from peeropt._geometry.motions import axial_rotation, diagonal_shift, horizontal_shift
+from peeropt._geometry.surfaces import Plane
+from peeropt._integrate.api import integrate
+from peeropt._io.recordings import load_recording, save_recording
+from peeropt._scenes.model import (
     Backdrop,
     Fence,
     Foliage,
@@ -35,7 +35,7 @@ from peeropt._scenes import (
     scene_to_dict,
     vdvi,
 )
-from peeropt._surfaces import Plane
+from peeropt._scenes.render import LABELS, build_scene_model, load_motion_file, render_views, resolve_motion, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 W, H = 128, 96
@@ -281,7 +281,7 @@ def test_simulate_save_load_round_trip(tmp_path, fence_foliage):
 
 
 def test_cli_writes_recording_and_truth_and_refuses_to_overwrite(tmp_path, capsys):
-    from peeropt._simulate_cli import main
+    from peeropt._cli.simulate import main
 
     scene_file = tmp_path / "scene.toml"
     import tomli_w

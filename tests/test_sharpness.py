@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from peeropt._sharpness import (
+from peeropt._autofocus.measures import (
     MEASURES,
     _masked_median,
     estimate_view_noise,

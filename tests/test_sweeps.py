@@ -20,7 +20,7 @@ SCRIPT = textwrap.dedent(
     import jax, jax.numpy as jnp, numpy as np
     import peeropt as po
     from peeropt._sweeps import sharded_map
-    from peeropt._synthetic import plane_recording
+    from peeropt._scenes.synthetic import plane_recording
 
     assert len(jax.devices()) == 4, jax.devices()
     rec, _ = plane_recording(width=40, height=24, samples=4, aperture=0.2)

@@ -8,11 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from peeropt import _render as rd
-from peeropt import _scenes as sc
-from peeropt import _visibility as vis
-from peeropt._cameras import Pose, pinhole_from_fov
-from peeropt._motions import diagonal_shift, horizontal_shift
+from peeropt._geometry.cameras import Pose, pinhole_from_fov
+from peeropt._geometry.motions import diagonal_shift, horizontal_shift
+from peeropt._planning import visibility as vis
+from peeropt._scenes import model as sc
+from peeropt._scenes import render as rd
 
 INTR = pinhole_from_fov(50.0, 64, 48)
 GRID = (32, 24)
@@ -124,7 +124,7 @@ def test_recording_visibility_from_masks_matches_geometry():
     h, _, _ = _motions(0.2, 5)
     fence = sc.Fence(distance_m=1.5, orientation="horizontal", bar_width_m=0.02, spacing_m=0.08)
     rec, truth = rd.simulate(_scene(fence=fence), h, with_masks=True)
-    from peeropt._surfaces import Plane
+    from peeropt._geometry.surfaces import Plane
 
     out = vis.recording_visibility(rec, Plane.at_distance(4.0))
     # Horizontal bars, horizontal sway: each target pixel is hidden in all views or none.

@@ -10,9 +10,9 @@ import sys
 import time
 from pathlib import Path
 
-from ._errors import PeeroptError
+from .._errors import PeeroptError
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]  # the checkout holding peeropt/
 
 
 def _registry():
@@ -41,7 +41,7 @@ def _format(v) -> str:
 def write_index(out_dir: Path, figures: dict) -> Path:
     """figures/README.md from the `<name>.meta.json` files the runs left (in registry order), with the text of
     `<name>.notes.md` (hand-written commentary) under each figure that has one."""
-    from ._io import atomic_path
+    from .._io.files import atomic_path
 
     parts = ["# Figures", "",
              "Made by `peeropt figures` (or `peeropt figures --only NAME`); each comes from the experiment script "
@@ -83,7 +83,7 @@ def run_figures(only: list[str] | None, out_dir: Path, config_dir: Path | None =
         raise PeeroptError(f"unknown figure(s) {unknown}; choose from {sorted(figures)}")
     from experiments.common import load_config
 
-    from ._io import atomic_path
+    from .._io.files import atomic_path
 
     out_dir.mkdir(parents=True, exist_ok=True)
     failed = []

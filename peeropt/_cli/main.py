@@ -13,16 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ._errors import PeeroptError
+from .._errors import PeeroptError
 
 # Modules that add their own subcommands with `register(subparsers)`; imported lazily by name so that a heavy
 # dependency (mujoco) is loaded only when its command runs.
 _COMMAND_MODULES = (
-    "peeropt._simulate_cli",
-    "peeropt._autofocus_cli",
-    "peeropt._robot_cli",
-    "peeropt._plan_cli",
-    "peeropt._figures_cli",
+    "peeropt._cli.simulate",
+    "peeropt._cli.autofocus",
+    "peeropt._cli.reach",
+    "peeropt._cli.plan",
+    "peeropt._cli.figures",
 )
 
 PNG_HELP = (
@@ -64,8 +64,8 @@ def add_surface_args(p: argparse.ArgumentParser, required: bool = True) -> None:
 
 
 def load_from_args(args):
-    from ._masks import parse_ramp, vdvi_alpha
-    from ._recordings import load_recording
+    from .._io.masks import parse_ramp, vdvi_alpha
+    from .._io.recordings import load_recording
 
     rec = load_recording(args.recording, fov_deg=args.fov, poses=args.poses, images=args.images,
                          masks=getattr(args, "masks", None), progress=True)
@@ -77,7 +77,7 @@ def load_from_args(args):
 
 
 def surface_from_args(args):
-    from ._surfaces import Plane, surface_from_dict
+    from .._geometry.surfaces import Plane, surface_from_dict
 
     if args.distance is not None:
         if args.distance <= 0:
@@ -135,7 +135,7 @@ def to_png8(image: np.ndarray, weight: np.ndarray | None, value_max: float, mode
 
 def write_output(path, image, weight, value_max, *, normalize="auto", force=False) -> None:
     """Write an integral to PNG (8-bit, normalised) or TIFF/NPY (float32 raw), atomically."""
-    from ._io import atomic_path, write_image
+    from .._io.files import atomic_path, write_image
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -153,7 +153,7 @@ def write_output(path, image, weight, value_max, *, normalize="auto", force=Fals
 
 
 def cmd_integrate(args) -> int:
-    from ._integrate import integrate
+    from .._integrate.api import integrate
 
     if args.weight_out and Path(args.weight_out).exists() and not args.force:
         raise PeeroptError(f"{args.weight_out} exists already: pass --force to overwrite it")
@@ -175,8 +175,8 @@ def cmd_integrate(args) -> int:
 
 
 def cmd_focal_stack(args) -> int:
-    from ._integrate import focal_stack
-    from ._io import atomic_dir
+    from .._integrate.api import focal_stack
+    from .._io.files import atomic_dir
 
     if not (0 < args.near < args.far):
         raise PeeroptError(f"need 0 < --near < --far, got near={args.near}, far={args.far}")
@@ -209,7 +209,7 @@ def cmd_focal_stack(args) -> int:
 
 
 def cmd_view(args) -> int:
-    from ._integrate import pinhole_view
+    from .._integrate.api import pinhole_view
 
     rec = load_from_args(args)
     surface = None
@@ -226,7 +226,7 @@ QUICK_DEMO = {"samples": 10, "size": (128, 96)}
 
 
 def cmd_demo(args) -> int:
-    from ._demo import run_demo
+    from .._demo import run_demo
 
     if args.quick:
         return run_demo(Path(args.out), force=args.force, **QUICK_DEMO)

@@ -10,7 +10,7 @@ Method (docs/conventions.md for the frames):
    evaluation resolution: `du = step_px / (f_s A)`, with `f_s` the evaluation focal length in pixels and `A`
    the aperture, the largest distance between two camera centres projected on the view's image plane (the
    view frame's x-y plane). The planes are integrated as focal stacks in batches of `batch` and scored with
-   `peeropt._sharpness.focus_measure`: coverage-corrected (noise floor from a per-view noise estimated once
+   `peeropt._autofocus.measures.focus_measure`: coverage-corrected (noise floor from a per-view noise estimated once
    on the view's own raw image), normalised by the mean brightness, and evaluated only on pixels covered by
    at least `min_coverage` times the best-covered pixel of that integral, so a score does not rise just
    because fewer views overlap near the cameras.
@@ -75,12 +75,12 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ._cameras import Camera, Intrinsics
-from ._errors import SurfaceError
-from ._integrate import integrate_arrays, resolve_view
-from ._recordings import Recording
-from ._sharpness import MEASURES, estimate_view_noise, focus_measure
-from ._surfaces import Cylinder, HalfSphere, Plane, Surface
+from .._errors import SurfaceError
+from .._geometry.cameras import Camera, Intrinsics
+from .._geometry.surfaces import Cylinder, HalfSphere, Plane, Surface
+from .._integrate.api import integrate_arrays, resolve_view
+from .._io.recordings import Recording
+from .measures import MEASURES, estimate_view_noise, focus_measure
 
 __all__ = ["AutofocusResult", "Peak", "autofocus", "KINDS", "RULES", "sweep_geometry"]
 
@@ -658,7 +658,7 @@ def autofocus(
         surface: "plane" (fronto-parallel), "tilted-plane", "world-plane" (Z = z, e.g. airborne ground),
             "cylinder" or "half-sphere".
         roi: optional (x, y, w, h) in view pixels (x = column) scored instead of the whole view.
-        measure: a focus measure of `peeropt._sharpness.MEASURES` (or "tenengrad"); default "tenv" for the
+        measure: a focus measure of `peeropt._autofocus.measures.MEASURES` (or "tenengrad"); default "tenv" for the
             one-parameter kinds (on foliage scenes its peak is the least pulled towards the occluders) and
             "tenengrad" for the shape fits (its mean gradient energy rewards a surface that is sharp over the
             whole target; the variance of TENV rewards a surface that makes a few edges very sharp).
@@ -966,7 +966,7 @@ def autofocus(
 
 def result_to_dict(result: AutofocusResult) -> dict:
     """A JSON-ready description of an `AutofocusResult`."""
-    from ._surfaces import surface_to_dict
+    from .._geometry.surfaces import surface_to_dict
 
     return {
         "distance": result.distance,

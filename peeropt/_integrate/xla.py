@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from ._cameras import MIN_DEPTH, Camera
+from .._geometry.cameras import MIN_DEPTH, Camera
 
 __all__ = ["packable", "pack_pixels", "plane_maps", "point_maps", "accumulate"]
 

@@ -82,7 +82,7 @@ def enable_compile_cache() -> str | None:
 
 
 def run_plan(args) -> int:
-    from ._plan import plan, plan_figure, write_plan
+    from .._planning.plan import plan, plan_figure, write_plan
 
     outs = [args.out] + ([args.figure] if args.figure else [])
     clash = [str(o) for o in outs if Path(o).exists()]
@@ -93,7 +93,7 @@ def run_plan(args) -> int:
     if src.suffix.lower() == ".toml" and _is_scene(src):
         target = src
     else:
-        from ._recordings import load_recording
+        from .._io.recordings import load_recording
 
         target = load_recording(src, fov_deg=args.fov)
     enable_compile_cache()

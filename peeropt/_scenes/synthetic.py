@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ._recordings import Recording
+from .._io.recordings import Recording
 
 __all__ = ["smooth_texture", "random_texture", "pattern_texture", "bars_occluder", "render_plane", "plane_recording"]
 

@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from ._errors import PeeroptError
+from .._errors import PeeroptError
 
 
 def _parse_roi(text: str):
@@ -33,10 +33,10 @@ def _finite(x):
 def cmd_autofocus(args) -> int:
     import numpy as np
 
-    from ._autofocus import autofocus, result_to_dict
-    from ._cli import load_from_args, view_from_args, write_output
-    from ._integrate import integrate
-    from ._io import atomic_path
+    from .._autofocus.search import autofocus, result_to_dict
+    from .._integrate.api import integrate
+    from .._io.files import atomic_path
+    from .main import load_from_args, view_from_args, write_output
 
     outputs = [Path(args.json)] + ([Path(args.image)] if args.image else [])
     for p in outputs:
@@ -76,9 +76,9 @@ def cmd_autofocus(args) -> int:
 
 
 def register(subparsers) -> None:
-    from ._autofocus import KINDS, RULES
-    from ._cli import PNG_HELP, add_normalize_arg, add_recording_args
-    from ._sharpness import MEASURES
+    from .._autofocus.measures import MEASURES
+    from .._autofocus.search import KINDS, RULES
+    from .main import PNG_HELP, add_normalize_arg, add_recording_args
 
     p = subparsers.add_parser(
         "autofocus", help="find the sharpest focal surface (plane, tilted plane, world plane, cylinder, dome)",

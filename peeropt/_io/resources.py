@@ -14,12 +14,12 @@ import importlib.resources
 import os
 from pathlib import Path
 
-from ._errors import PeeroptError
+from .._errors import PeeroptError
 
 __all__ = ["CONFIG_KINDS", "ConfigNotFoundError", "config_dirs", "config_names", "config_path", "resolve_config"]
 
 CONFIG_KINDS = ("scenes", "robots")
-_PACKAGE = Path(__file__).resolve().parent
+_PACKAGE = Path(__file__).resolve().parents[1]  # peeropt/
 _CHECKOUT_CONFIGS = _PACKAGE.parent / "configs"
 
 

@@ -25,7 +25,7 @@ the masked integral's noise, the mean of 1 / count) and "contrast" (without mask
 
 Convention: poses `T_start_camera` relative to the centre (nominal) camera, OpenCV axes, metres, radians.
 The family: `T_start_camera(q) = P(pan) @ S(x, y)`, with P the axial-rotation pose about a pivot `pivot`
-m behind the camera (`peeropt._motions.axial_rotation`) and S a shift in the turned camera's x-y plane.
+m behind the camera (`peeropt._geometry.motions.axial_rotation`) and S a shift in the turned camera's x-y plane.
 """
 
 from __future__ import annotations
@@ -42,10 +42,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._cameras import Pose, pinhole_from_fov
-from ._errors import PeeroptError
-from ._motions import Motion
-from ._visibility import (
+from .._errors import PeeroptError
+from .._geometry.cameras import Pose, pinhole_from_fov
+from .._geometry.motions import Motion
+from .visibility import (
     OccupancyField,
     in_frustum,
     occupancy_field,
@@ -211,7 +211,7 @@ class ReachModel:
         """(B,) whether each param row (x, y, pan) is a reachable camera pose."""
         q = np.asarray(q, np.float64).reshape(-1, 3)
         if self.robot is None:
-            from ._reach import inside_boundary
+            from .._robot.reach import inside_boundary
 
             T = poses_from_params(jnp.asarray(q, jnp.float32), self.pivot)
             xy = np.asarray(T.translation)[:, :2]
@@ -286,7 +286,7 @@ def reach_model(robot) -> ReachModel:
     if isinstance(robot, str | os.PathLike):
         if Path(robot).suffix.lower() == ".json":
             return reach_model(PlanarReach.from_description(robot))
-        from ._robot import load_robot
+        from .._robot.model import load_robot
 
         robot = load_robot(robot)
     if robot not in _REACH_CACHE:
@@ -579,8 +579,8 @@ class Plan:
 
 def _scene_task(scene, reach: ReachModel, *, grid, width, focal_distance, crop):
     """Exact visibility of the candidates for a procedural scene: model, target points, V (C, P)."""
-    from ._render import build_scene_model
-    from ._scenes import Scene, load_scene
+    from .._scenes.model import Scene, load_scene
+    from .._scenes.render import build_scene_model
 
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
@@ -729,7 +729,7 @@ def plan(
     Returns:
         Plan; its `predicted` measures are never worse than its `start` pattern's on the objective.
     """
-    from ._recordings import Recording
+    from .._io.recordings import Recording
 
     if objective not in OBJECTIVES:
         raise PlanError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
@@ -889,10 +889,10 @@ def plan(
 def _recording_task(rec, reach: ReachModel, *, grid, focal_distance: float, occluder_distance, blur: float,
                     crop: float):
     """Adaptive planning from a first scan: occluder layer from its masks, prior counts per target point."""
-    from ._cameras import Camera
-    from ._integrate import integrate
-    from ._surfaces import Plane
-    from ._visibility import mask_occupancy
+    from .._geometry.cameras import Camera
+    from .._geometry.surfaces import Plane
+    from .._integrate.api import integrate
+    from .visibility import mask_occupancy
 
     if rec.masks is None:
         raise PlanError(f"{rec.source or 'recording'}: adaptive planning needs occlusion masks (alpha)")
@@ -929,7 +929,7 @@ def _recording_task(rec, reach: ReachModel, *, grid, focal_distance: float, occl
 def estimate_occluder_distance(rec, focal_distance: float, *, depths: int = 16) -> float:
     """The depth (m, view frame of the middle camera) at which a recording's masks agree most: the plane
     where the largest fraction of the reprojected alpha is 0 in every covering view."""
-    from ._visibility import mask_occupancy
+    from .visibility import mask_occupancy
 
     zs = np.geomspace(0.15 * focal_distance, 0.9 * focal_distance, depths)
     scores = [float((mask_occupancy(rec, z, len(rec) // 2)[0] > 0.95).mean()) for z in zs]
@@ -940,7 +940,7 @@ def write_plan(p: Plan, path, *, force: bool = False) -> Path:
     """Write a plan's JSON atomically (refuses to overwrite without `force`)."""
     import json
 
-    from ._io import atomic_path
+    from .._io.files import atomic_path
 
     path = Path(path)
     with atomic_path(path, force=force) as tmp:
@@ -955,7 +955,7 @@ def plan_figure(p: Plan, path, *, force: bool = False) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ._io import atomic_path
+    from .._io.files import atomic_path
 
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4.2))
     xy = np.asarray(p.motion.T_start_camera.translation)[:, :2] * 100

@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ._errors import OutputExistsError, RecordingError
+from .._errors import OutputExistsError, RecordingError
 
 __all__ = ["read_image", "write_image", "atomic_path", "atomic_dir", "IMAGE_SUFFIXES"]
 

@@ -23,12 +23,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Shaped
 
-from . import _kernels, _pallas
-from ._cameras import MIN_DEPTH, Camera, Intrinsics, Pose
-from ._errors import MaskError, SurfaceError
-from ._masks import check_masks
-from ._recordings import Recording
-from ._surfaces import Plane, Surface, is_concrete
+from .._errors import MaskError, SurfaceError
+from .._geometry.cameras import MIN_DEPTH, Camera, Intrinsics, Pose
+from .._geometry.surfaces import Plane, Surface, is_concrete
+from .._io.masks import check_masks
+from .._io.recordings import Recording
+from . import pallas as _pallas
+from . import xla as _kernels
 
 __all__ = [
     "Integral",
@@ -785,7 +786,7 @@ def view_camera(
     T_world_view: Pose, width: int, height: int, fov_deg: float | None = None, intrinsics: Intrinsics | None = None
 ) -> Camera:
     """A virtual camera at `T_world_view` with either a field of view or explicit intrinsics."""
-    from ._cameras import pinhole_from_fov
+    from .._geometry.cameras import pinhole_from_fov
 
     if intrinsics is None:
         if fov_deg is None:

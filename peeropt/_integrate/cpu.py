@@ -29,7 +29,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from ._cameras import MIN_DEPTH
+from .._geometry.cameras import MIN_DEPTH
 
 __all__ = ["plane_sums", "point_sums", "normalise"]
 

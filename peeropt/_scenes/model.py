@@ -1,6 +1,6 @@
 """Procedural occluded scenes: frozen descriptions loaded from TOML, and their content as functions of position.
 
-A scene is what lies where; `peeropt._render` images it. Everything here is host-side numpy and deterministic
+A scene is what lies where; `peeropt._scenes.render` images it. Everything here is host-side numpy and deterministic
 for `Scene.seed`: textures and leaves are functions of world position and the seed (hashed lattices and cells),
 never of the image size or the camera path, so two recordings of one scene show the same leaves.
 
@@ -22,7 +22,7 @@ import typing
 import cv2
 import numpy as np
 
-from ._errors import PeeroptError
+from .._errors import PeeroptError
 
 __all__ = [
     "Material",
@@ -352,7 +352,7 @@ class Scene:
 def load_scene(path: str | os.PathLike) -> Scene:
     """Read a scene from a TOML file (see configs/scenes/), or one of the scenes peeropt carries by its name
     (`load_scene("fence_foliage")`)."""
-    from ._resources import resolve_config
+    from .._io.resources import resolve_config
 
     path = resolve_config("scenes", path)
     try:

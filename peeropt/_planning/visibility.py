@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._cameras import Camera, Intrinsics, Pose
+from .._geometry.cameras import Camera, Intrinsics, Pose
 
 __all__ = [
     "TargetPoints",
@@ -105,7 +105,7 @@ def target_points(
         crop: the grid spans this central fraction of the view's width and height (a region of interest that
             slightly shifted or turned views still frame, so visibility measures occlusion, not framing).
     """
-    from ._render import LABELS, render_reference
+    from .._scenes.render import LABELS, render_reference
 
     small = intrinsics.resized(int(grid[0]), int(grid[1]))
     if crop != 1.0:
@@ -137,10 +137,10 @@ def visibility_matrix(model, points_world, T_world_camera: Pose, intrinsics: Int
                       *, chunk: int = 64) -> Bool[Array, "n p"]:
     """(N, P) True where camera n sees point p unoccluded (and inside its image when `intrinsics` is given).
 
-    Exact line-of-sight tests against the scene's occluders (`peeropt._render.occluded`), in chunks of `chunk`
+    Exact line-of-sight tests against the scene's occluders (`peeropt._scenes.render.occluded`), in chunks of `chunk`
     cameras, the last one padded (a fixed shape, so one compilation serves any N).
     """
-    from ._render import occluded
+    from .._scenes.render import occluded
 
     pts = jnp.asarray(points_world, jnp.float32)
     centres = np.asarray(T_world_camera.translation, np.float32).reshape(-1, 3)
@@ -247,7 +247,7 @@ def soft_visibility(field: OccupancyField, points_world: Float[Array, "p 3"],
 
 def _occupancy_at(model, xy, z, eps=1e-3):
     """Hard occupancy (M,) of the occluder layer at depth z at points xy (M, 2): a tiny segment through it."""
-    from ._render import occluded
+    from .._scenes.render import occluded
 
     a = jnp.concatenate([xy, jnp.full((xy.shape[0], 1), z - eps)], 1)
     b = jnp.concatenate([xy, jnp.full((xy.shape[0], 1), z + eps)], 1)
@@ -259,7 +259,7 @@ def occupancy_field(model, extent: tuple[float, float, float, float], *, texel: 
     """Rasterise a scene's occluder layers and blur them (Gaussian, standard deviation `blur` metres).
 
     Args:
-        model: a `SceneModel` (`peeropt._render.build_scene_model`), calibrated.
+        model: a `SceneModel` (`peeropt._scenes.render.build_scene_model`), calibrated.
         extent: (x0, x1, y0, y1) in metres covered at the target's depth ratio 1 (the ray footprint of the
             target grid on the nearest layer is smaller; each layer gets this rectangle scaled by depth when
             `depth_scale`, plus 0.3 m of margin for camera motion).
@@ -416,8 +416,8 @@ def recording_visibility(recording, surface, view=None, *, alpha=None) -> dict:
         {"visibility" (H, W), "seen_count" (H, W), "covered" (H, W) bool, "stats": VisibilityStats over the
         covered pixels, "seen_fraction", "mean_visibility", "std_visibility"}.
     """
-    from ._errors import MaskError
-    from ._integrate import integrate
+    from .._errors import MaskError
+    from .._integrate.api import integrate
 
     a = recording.masks if alpha is None else np.asarray(alpha, np.float32)
     if a is None:
@@ -443,8 +443,8 @@ def mask_occupancy(recording, occluder_distance: float, view=None, *, alpha=None
     every view, free space only in some: occupancy = 1 - (mean alpha over the views), sharpened by taking
     the fraction of views that agree it is masked. Pixels no view covers are 0.
     """
-    from ._integrate import integrate, resolve_view
-    from ._surfaces import Plane
+    from .._geometry.surfaces import Plane
+    from .._integrate.api import integrate, resolve_view
 
     a = recording.masks if alpha is None else np.asarray(alpha, np.float32)
     rec = dataclasses.replace(recording, images=np.asarray(a, np.float32)[..., None], masks=None)

@@ -17,9 +17,9 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from ._cameras import Camera, Intrinsics, Pose, check_rotation
-from ._errors import RecordingError
-from ._io import IMAGE_SUFFIXES, atomic_dir, read_image, write_image
+from .._errors import RecordingError
+from .._geometry.cameras import Camera, Intrinsics, Pose, check_rotation
+from .files import IMAGE_SUFFIXES, atomic_dir, read_image, write_image
 
 __all__ = ["Recording", "load_recording", "save_recording", "MANIFEST_NAME"]
 

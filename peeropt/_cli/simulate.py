@@ -62,10 +62,10 @@ def _size(text: str | None):
 
 def write_simulation(recording, truth, out: Path, *, force: bool = False, extra: dict | None = None) -> Path:
     """Write a simulated recording and its ground truth to `out` atomically (refuses an existing `out`)."""
-    from ._io import atomic_dir
-    from ._recordings import save_recording
-    from ._render import save_truth
-    from ._scenes import scene_to_dict
+    from .._io.files import atomic_dir
+    from .._io.recordings import save_recording
+    from .._scenes.model import scene_to_dict
+    from .._scenes.render import save_truth
 
     tables = {"scene": scene_to_dict(truth.scene)}
     if extra:
@@ -79,8 +79,8 @@ def write_simulation(recording, truth, out: Path, *, force: bool = False, extra:
 
 
 def run(args) -> int:
-    from ._errors import PeeroptError
-    from ._render import simulate
+    from .._errors import PeeroptError
+    from .._scenes.render import simulate
 
     if args.out.exists() and not args.force:
         print(f"error: {args.out} exists already: pass --force to overwrite it", file=sys.stderr)
@@ -105,7 +105,7 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    """Run `simulate` on its own: `python -m peeropt._simulate_cli SCENE.toml --out DIR ...`."""
+    """Run `simulate` on its own: `python -m peeropt._cli.simulate SCENE.toml --out DIR ...`."""
     parser = argparse.ArgumentParser(prog="peeropt")
     sub = parser.add_subparsers(dest="command", required=True)
     register(sub)

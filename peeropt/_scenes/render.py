@@ -1,7 +1,7 @@
 """A JAX renderer of procedural occluded scenes, with ground truth, and `simulate` that makes recordings.
 
 Design (CPU speed): each surface's content is baked once on the host into a texture in its own coordinates
-(`peeropt._scenes` gives content as a function of position), at 1.5 texels per pixel footprint of the centre
+(`peeropt._scenes.model` gives content as a function of position), at 1.5 texels per pixel footprint of the centre
 camera, its bands packed into one 32-bit word per texel. Leaves are rasterised per thin layer into a code
 texture: which leaf candidate covers each texel (candidates are numbered by their presence value u0 and the
 lowest number wins). A view then costs, per pixel, a few ray-plane / ray-cylinder intersections, one lookup
@@ -30,11 +30,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, UInt8, UInt32
 
-from . import _scenes as sc
-from ._cameras import Camera, Intrinsics, Pose, pinhole_from_fov, rotation_xyz
-from ._motions import Motion, motion_by_name
-from ._recordings import Recording
-from ._scenes import Scene, SceneError
+from .._geometry.cameras import Camera, Intrinsics, Pose, pinhole_from_fov, rotation_xyz
+from .._geometry.motions import Motion, motion_by_name
+from .._io.recordings import Recording
+from . import model as sc
+from .model import Scene, SceneError
 
 __all__ = [
     "SceneModel",
@@ -858,7 +858,7 @@ def load_motion_file(path: str | os.PathLike) -> Motion:
                 rot = np.asarray(rotation_xyz(*a), np.float64)
             else:
                 rot = np.eye(3)
-            from ._cameras import check_rotation
+            from .._geometry.cameras import check_rotation
 
             why = check_rotation(rot)
             if why:
@@ -1001,7 +1001,7 @@ def save_truth(truth: GroundTruth, directory: Path, names: tuple[str, ...]) -> N
     Per-view files are named after the recording's image names, so that
     `load_recording(DIR, masks=DIR / "truth" / "alpha")` finds them.
     """
-    from ._io import write_image
+    from .._io.files import write_image
 
     directory.mkdir(parents=True, exist_ok=True)
     n = truth.masks.shape[0]

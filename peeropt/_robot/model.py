@@ -26,8 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._cameras import Pose, rotation_xyz
-from ._motions import Motion
+from .._geometry.cameras import Pose, rotation_xyz
+from .._geometry.motions import Motion
 
 __all__ = [
     "RobotConfig",
@@ -45,7 +45,7 @@ __all__ = [
     "REASON_BALANCE",
 ]
 
-ASSETS = Path(__file__).parent / "assets"
+ASSETS = Path(__file__).resolve().parents[1] / "assets"  # peeropt/assets
 IK_STEPS = 16  # LM iterations: feasible stance poses converge to < 1e-6 m in under 10
 CHUNK = 1024  # poses per compiled IK call; every batch is padded to a multiple of this (one compilation)
 
@@ -140,7 +140,7 @@ def load_robot_config(path) -> RobotConfig:
     model path is relative to the file, else to peeropt/assets/."""
     import tomllib
 
-    from ._resources import resolve_config
+    from .._io.resources import resolve_config
 
     path = resolve_config("robots", path)
     with open(path, "rb") as f:
@@ -728,7 +728,7 @@ def _load_cached(path: str) -> Robot:
 
 def load_robot(config) -> Robot:
     """A Robot from a config path (cached per resolved path: compiled once per process) or a RobotConfig."""
-    from ._resources import resolve_config
+    from .._io.resources import resolve_config
 
     if isinstance(config, RobotConfig):
         return Robot(config)

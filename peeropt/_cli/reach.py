@@ -32,8 +32,8 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run_reach(args) -> int:
-    from ._reach import describe_reach, reach_figure, write_json
-    from ._robot import load_robot
+    from .._robot.model import load_robot
+    from .._robot.reach import describe_reach, reach_figure, write_json
 
     outs = [args.out] + ([args.figure] if args.figure else [])
     clash = [str(o) for o in outs if Path(o).exists()]

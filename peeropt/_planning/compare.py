@@ -48,8 +48,8 @@ def integral_quality(rec, truth, distance: float | None = None):
     """
     from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
-    from ._integrate import integrate
-    from ._surfaces import Plane
+    from .._geometry.surfaces import Plane
+    from .._integrate.api import integrate
 
     d = float(truth.target_distance if distance is None else distance)
     out = integrate(rec, Plane.at_distance(d), truth.reference_camera)
@@ -76,8 +76,8 @@ def compare_motions(scene, reach, *, samples: int = 30, objective: str = "contra
     Returns:
         (plan, results: dict name -> MotionResult, timings: dict stage -> seconds).
     """
-    from ._plan import plan as make_plan
-    from ._render import simulate
+    from .._scenes.render import simulate
+    from .plan import plan as make_plan
 
     timings = {}
     t0 = time.perf_counter()

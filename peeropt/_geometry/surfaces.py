@@ -16,8 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._cameras import rotation_xyz
-from ._errors import SurfaceError
+from .._errors import SurfaceError
+from .cameras import rotation_xyz
 
 __all__ = ["Surface", "Plane", "Sphere", "Cylinder", "HalfSphere", "surface_from_dict", "surface_to_dict"]
 

@@ -26,8 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._cameras import Pose, rotation_xyz
-from ._motions import motion_by_name
+from .._geometry.cameras import Pose, rotation_xyz
+from .._geometry.motions import motion_by_name
 
 __all__ = [
     "AXES",
@@ -195,7 +195,7 @@ def describe_reach(
     robot, *, samples: int | None = None, seed: int | None = None, rays: int | None = None, progress=False
 ) -> dict:
     """The reach description as a JSON-ready dict (see the module docstring; lengths m, angles rad)."""
-    from ._robot import REASON_BALANCE, REASON_FOOT, REASON_JOINT
+    from .model import REASON_BALANCE, REASON_FOOT, REASON_JOINT
 
     rc = robot.config.reach
     steps = ["motion plane", "top view", "axes", "apertures", "samples"]

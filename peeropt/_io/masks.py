@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._errors import MaskError
+from .._errors import MaskError
 
 __all__ = ["vdvi", "ramp", "depth_score", "vdvi_alpha", "depth_alpha", "check_masks", "parse_ramp"]
 

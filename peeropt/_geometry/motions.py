@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._cameras import Pose
+from .cameras import Pose
 
 __all__ = [
     "Motion",

@@ -1,0 +1,2 @@
+"""Autofocus: focus measures of integrals (`measures`) and the search for the sharpest focal surface
+(`search`)."""
