@@ -1,0 +1,84 @@
+"""The public API's habits: options are keyword-only, angles are radians unless named `_deg`, and every name
+in `peeropt.__all__`-style exports resolves."""
+
+from __future__ import annotations
+
+import inspect
+import re
+
+import peeropt as po
+
+# Parameters with defaults that may be passed by position: the data a call is about, not its options.
+POSITIONAL_DATA = {
+    "autofocus": {"view"},
+    "build_scene_model": {"T_world_camera"},
+    "effective_views": {"aperture_y"},
+    "focal_stack": {"view"},
+    "integrate": {"view"},
+    "integrate_arrays": {"alpha"},
+    "look_at": {"up"},
+    "ordered_points": {"order"},
+    "pinhole_view": {"view", "surface"},
+    "recording_visibility": {"view"},
+    "simulate": {"motion"},
+    "view_camera": {"fov_deg", "intrinsics"},
+    "visibility_matrix": {"intrinsics"},
+    "visibility_stats": {"weight"},
+    "visibility_variance": {"aperture_y"},
+}
+ANGLE = re.compile(r"(angle|tilt|fov|rpy|yaw|pitch|roll|pan)")
+RADIANS = {"tilt_x", "tilt_y", "max_pan", "rx", "ry", "rz"}  # documented radians (docs/conventions.md)
+
+
+def _public_functions():
+    for name in sorted(dir(po)):
+        obj = getattr(po, name)
+        if name.startswith("_") or inspect.isclass(obj) or not callable(obj):
+            continue
+        yield name, inspect.signature(obj)
+
+
+def _public_signatures():
+    yield from _public_functions()
+    for name in sorted(dir(po)):
+        cls = getattr(po, name)
+        if name.startswith("_") or not inspect.isclass(cls):
+            continue
+        for attr, member in vars(cls).items():
+            fn = member.__func__ if isinstance(member, classmethod | staticmethod) else member
+            if (attr == "__init__" or not attr.startswith("_")) and inspect.isfunction(fn):
+                yield f"{name}.{attr}", inspect.signature(fn)
+
+
+def test_options_are_keyword_only():
+    offenders = []
+    for name, sig in _public_functions():
+        allowed = POSITIONAL_DATA.get(name, set())
+        for p in sig.parameters.values():
+            positional = p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+            if positional and p.default is not p.empty and p.name not in allowed:
+                offenders.append(f"{name}({p.name}=...)")
+    assert not offenders, "options must be keyword-only (after *): " + ", ".join(offenders)
+
+
+def test_positional_data_list_is_current():
+    """The allow-list above names only parameters that exist, so it cannot silently hide a new option."""
+    sigs = dict(_public_functions())
+    for name, allowed in POSITIONAL_DATA.items():
+        assert name in sigs, name
+        assert allowed <= set(sigs[name].parameters), (name, allowed - set(sigs[name].parameters))
+
+
+def test_angles_are_radians_unless_named_deg():
+    unclear = []
+    for name, sig in _public_signatures():
+        for p in sig.parameters:
+            if ANGLE.search(p) and not p.endswith("_deg") and p not in RADIANS:
+                unclear.append(f"{name}({p})")
+    assert not unclear, "angle parameters must end in _deg (degrees) or be documented radians: " + ", ".join(
+        unclear)
+
+
+def test_fov_deg_is_degrees():
+    cam = po.pinhole_from_fov(90.0, 101, 51)  # 90 degrees: f = (W / 2) / tan(45 deg) = W / 2
+    assert abs(float(cam.fx) - 50.5) < 1e-4
