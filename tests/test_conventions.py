@@ -61,7 +61,9 @@ def test_pose_algebra(angles, ts):
     ident = T_a_b.compose(T_a_b.inverse())
     np.testing.assert_allclose(np.asarray(ident.as_matrix()), np.eye(4), atol=1e-5)
     R = np.asarray(T_a_b.rotation, np.float64)
-    assert po._cameras.check_rotation(R) is None
+    from peeropt._geometry.cameras import check_rotation
+
+    assert check_rotation(R) is None
 
 
 def test_rotation_order_and_look_at():
