@@ -49,7 +49,7 @@ def run_demo(out: Path, *, force: bool = False, samples: int | None = None, size
 
     out = Path(out)
     if out.exists() and not force:  # refuse before the work, not after it
-        raise OutputExistsError(f"{out} exists already: pass --force to overwrite it")
+        raise OutputExistsError(out)
     cfg = dict(DEMO_DEFAULTS)
     n = int(samples or cfg["samples"])
     size = tuple(size or cfg["size"])

@@ -3,17 +3,31 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import math
+import signal
 import sys
+import threading
 import time
 import tomllib
+import traceback
 from pathlib import Path
 
 import numpy as np
 
-from .._errors import PeeroptError
+from .._errors import OptionError, PeeroptError
+from .options import (
+    IMAGE_OUTPUTS,
+    check_outputs,
+    distance,
+    field_of_view,
+    finite_float,
+    nonneg_int,
+    output_path,
+    positive_int,
+)
 
 # Modules that add their own subcommands with `register(subparsers)`; imported lazily by name so that a heavy
 # dependency (mujoco) is loaded only when its command runs.
@@ -40,7 +54,8 @@ def add_recording_args(p: argparse.ArgumentParser, masks: bool = True) -> None:
     p.add_argument("recording", help="a recording.toml, an AOS poses .json, or a directory holding one")
     p.add_argument("--poses", help="AOS poses JSON overriding the one found in RECORDING")
     p.add_argument("--images", help="image folder overriding the one found in RECORDING")
-    p.add_argument("--fov", type=float, help="horizontal field of view in degrees (AOS recordings have none)")
+    p.add_argument("--fov", type=field_of_view,
+                   help="horizontal field of view in degrees, in (0, 180) (AOS recordings have none)")
     if masks:
         g = p.add_mutually_exclusive_group()
         g.add_argument("--vdvi", metavar="T,LB,UB",
@@ -56,22 +71,50 @@ def add_normalize_arg(p: argparse.ArgumentParser) -> None:
 
 def add_surface_args(p: argparse.ArgumentParser, required: bool = True) -> None:
     g = p.add_mutually_exclusive_group(required=required)
-    g.add_argument("--distance", type=float, help="fronto-parallel plane at this distance along the view axis (m)")
-    g.add_argument("--world-z", type=float, help="the world plane Z = this value (m), e.g. the ground in AOS data")
+    g.add_argument("--distance", type=distance,
+                   help="fronto-parallel plane at this distance along the view axis (m)")
+    g.add_argument("--world-z", type=finite_float,
+                   help="the world plane Z = this value (m), e.g. the ground in AOS data")
     g.add_argument("--surface", metavar="FILE", help="a TOML/JSON surface (see docs/conventions.md)")
-    p.add_argument("--tilt-x", type=float, default=0.0, help="with --distance: tilt about the view x axis (deg)")
-    p.add_argument("--tilt-y", type=float, default=0.0, help="with --distance: tilt about the view y axis (deg)")
+    p.add_argument("--tilt-x", type=tilt, default=0.0, help="with --distance: tilt about the view x axis (deg)")
+    p.add_argument("--tilt-y", type=tilt, default=0.0, help="with --distance: tilt about the view y axis (deg)")
+
+
+def tilt(text: str) -> float:
+    """--tilt-x / --tilt-y: a finite angle in (-90, 90) degrees."""
+    value = finite_float(text)
+    if not -90.0 < value < 90.0:
+        raise argparse.ArgumentTypeError(f"must be an angle in degrees in (-90, 90), got {text!r}")
+    return value
+
+
+def add_view_arg(p: argparse.ArgumentParser, help: str) -> None:
+    """--view: the index of a recorded image (0 to N - 1)."""
+    p.add_argument("--view", type=nonneg_int, help=help)
+
+
+def ramp_from_args(args):
+    """The --vdvi ramp (T, LB, UB), parsed before any work; None without --vdvi."""
+    from .._io.masks import parse_ramp
+
+    text = getattr(args, "vdvi", None)
+    if not text:
+        return None
+    try:
+        return parse_ramp(text)
+    except PeeroptError as exc:
+        raise type(exc)(f"--vdvi {text}: {exc}") from None
 
 
 def load_from_args(args):
-    from .._io.masks import parse_ramp, vdvi_alpha
+    from .._io.masks import vdvi_alpha
     from .._io.recordings import load_recording
 
+    ramp = ramp_from_args(args)
     rec = load_recording(args.recording, fov_deg=args.fov, poses=args.poses, images=args.images,
                          masks=getattr(args, "masks", None), progress=True)
-    if getattr(args, "vdvi", None):
-        T, LB, UB = parse_ramp(args.vdvi)
-        alpha = np.asarray(vdvi_alpha(rec.images, T, LB, UB), np.float32)
+    if ramp is not None:
+        alpha = np.asarray(vdvi_alpha(rec.images, *ramp), np.float32)
         rec = rec.with_masks(alpha)
     return rec
 
@@ -85,19 +128,37 @@ def surface_from_args(args):
         return Plane.at_distance(args.distance, math.radians(args.tilt_x), math.radians(args.tilt_y))
     if args.world_z is not None:
         return Plane.world_z(args.world_z)
+    from .._errors import SurfaceError
+
     path = Path(args.surface)
     if not path.is_file():
-        raise PeeroptError(f"{path}: surface file not found")
-    text = path.read_text()
+        raise SurfaceError(f"--surface {path}: file not found")
     try:
+        text = path.read_text()
         d = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise PeeroptError(f"{path}: not a readable surface file ({exc})") from exc
-    return surface_from_dict(d.get("surface", d))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise SurfaceError(f"--surface {path}: not a readable surface file ({exc})") from exc
+    if not isinstance(d, dict):
+        raise SurfaceError(f"--surface {path}: expected a table of surface parameters")
+    try:
+        return surface_from_dict(d.get("surface", d))
+    except (ValueError, KeyError, TypeError) as exc:
+        raise SurfaceError(f"--surface {path}: {exc}") from None
 
 
 def view_from_args(rec, args):
-    return None if getattr(args, "view", None) is None else rec._index(args.view)
+    return None if getattr(args, "view", None) is None else _index_option(rec, args.view, "--view")
+
+
+def _index_option(rec, index: int, option: str) -> int:
+    from .._errors import IndexOutOfRangeError
+
+    n = len(rec)
+    if not 0 <= index < n:
+        where = rec.source or "the recording"
+        raise IndexOutOfRangeError(f"{option} {index}: out of range for the {n} images of {where} "
+                                   f"(expected 0 to {n - 1})")
+    return index
 
 
 # ---------------------------------------------------------------------------------------------- outputs
@@ -155,10 +216,9 @@ def write_output(path, image, weight, value_max, *, normalize="auto", force=Fals
 def cmd_integrate(args) -> int:
     from .._integrate.api import integrate
 
-    if args.weight_out and Path(args.weight_out).exists() and not args.force:
-        raise PeeroptError(f"{args.weight_out} exists already: pass --force to overwrite it")
-    rec = load_from_args(args)
+    check_outputs({"--out": args.out, "--weight-out": args.weight_out}, args.force)
     surface = surface_from_args(args)
+    rec = load_from_args(args)
     t0 = time.perf_counter()
     out = integrate(rec, surface, view_from_args(rec, args))
     image = np.asarray(out.image)
@@ -166,7 +226,7 @@ def cmd_integrate(args) -> int:
     dt = time.perf_counter() - t0
     write_output(args.out, image, weight, rec.value_max, normalize=args.normalize, force=args.force)
     if args.weight_out:
-        write_output(args.weight_out, weight, None, 1.0, normalize="none" if not args.weight_out.endswith(".png")
+        write_output(args.weight_out, weight, None, 1.0, normalize="none" if args.weight_out.suffix.lower() != ".png"
                      else "minmax", force=args.force)
     covered = weight > 0
     print(f"integrated {len(rec)} images of {rec.width}x{rec.height} in {dt:.2f} s (including compilation); "
@@ -178,13 +238,10 @@ def cmd_focal_stack(args) -> int:
     from .._integrate.api import focal_stack
     from .._io.files import atomic_dir
 
-    if not (0 < args.near < args.far):
-        raise PeeroptError(f"need 0 < --near < --far, got near={args.near}, far={args.far}")
-    if args.layers < 1:
-        raise PeeroptError("--layers must be at least 1")
+    if not args.near < args.far:
+        raise OptionError(f"--near {args.near} must be less than --far {args.far}")
     out_dir = Path(args.out)
-    if out_dir.exists() and not args.force:
-        raise PeeroptError(f"{out_dir} exists already: pass --force to overwrite it")
+    check_outputs({"--out": out_dir}, args.force)
     rec = load_from_args(args)
     if args.spacing == "inverse":
         dists = 1.0 / np.linspace(1.0 / args.near, 1.0 / args.far, args.layers)
@@ -211,14 +268,16 @@ def cmd_focal_stack(args) -> int:
 def cmd_view(args) -> int:
     from .._integrate.api import pinhole_view
 
-    rec = load_from_args(args)
+    check_outputs({"--out": args.out}, args.force)
     surface = None
     if args.distance is not None or args.world_z is not None or args.surface is not None:
         surface = surface_from_args(args)
-    out = pinhole_view(rec, args.index, view_from_args(rec, args), surface)
+    rec = load_from_args(args)
+    index = _index_option(rec, args.index, "--index")
+    out = pinhole_view(rec, index, view_from_args(rec, args), surface)
     write_output(args.out, np.asarray(out.image), np.asarray(out.weight), rec.value_max,
                  normalize=args.normalize, force=args.force)
-    print(f"wrote image {args.index} ({rec.names[rec._index(args.index)]}) to {args.out}")
+    print(f"wrote image {index} ({rec.names[index]}) to {args.out}")
     return 0
 
 
@@ -228,6 +287,7 @@ QUICK_DEMO = {"samples": 10, "size": (128, 96)}
 def cmd_demo(args) -> int:
     from .._demo import run_demo
 
+    check_outputs({"--out": args.out}, args.force)
     if args.quick:
         return run_demo(Path(args.out), force=args.force, **QUICK_DEMO)
     return run_demo(Path(args.out), force=args.force)
@@ -244,10 +304,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("integrate", help="integrate a recording on a focal surface",
                        description="Integrate a recording on a focal surface seen from a virtual view. " + PNG_HELP)
     add_recording_args(p)
-    p.add_argument("--view", type=int, help="index of the image whose camera is the view (default: the middle one)")
+    add_view_arg(p, "index of the image whose camera is the view (default: the middle one)")
     add_surface_args(p)
-    p.add_argument("--out", required=True, help="output image (.png, .tiff, .npy)")
-    p.add_argument("--weight-out", help="also write the weight image (views per pixel) here")
+    p.add_argument("--out", required=True, type=output_path(*IMAGE_OUTPUTS), help="output image (.png, .tiff, .npy)")
+    p.add_argument("--weight-out", type=output_path(*IMAGE_OUTPUTS),
+                   help="also write the weight image (views per pixel) here (.png, .tiff, .npy)")
     add_normalize_arg(p)
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_integrate)
@@ -256,10 +317,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description="A focal stack: K fronto-parallel planes from --near to --far (metres), "
                        "spaced uniformly in inverse distance by default. " + PNG_HELP)
     add_recording_args(p)
-    p.add_argument("--view", type=int, help="index of the image whose camera is the view")
-    p.add_argument("--near", type=float, required=True, help="nearest layer distance (m)")
-    p.add_argument("--far", type=float, required=True, help="farthest layer distance (m)")
-    p.add_argument("--layers", type=int, required=True, help="number of layers K")
+    add_view_arg(p, "index of the image whose camera is the view")
+    p.add_argument("--near", type=distance, required=True, help="nearest layer distance (m)")
+    p.add_argument("--far", type=distance, required=True, help="farthest layer distance (m)")
+    p.add_argument("--layers", type=positive_int, required=True, help="number of layers K")
     p.add_argument("--spacing", default="inverse", choices=["inverse", "linear"],
                    help="layer spacing: uniform in 1/distance (even disparity steps) or in distance")
     p.add_argument("--format", default="png", choices=["png", "tiff", "npy"], help="layer file format")
@@ -272,17 +333,17 @@ def build_parser() -> argparse.ArgumentParser:
                        description="The reference tool's pinhole mode: one image alone. With --view and a "
                        "surface, it is reprojected to that view through the surface. " + PNG_HELP)
     add_recording_args(p)
-    p.add_argument("--index", type=int, required=True, help="the image to show")
-    p.add_argument("--view", type=int, help="reproject to this image's camera (needs a surface)")
+    p.add_argument("--index", type=nonneg_int, required=True, help="the image to show (0 to N - 1)")
+    add_view_arg(p, "reproject to this image's camera (needs a surface)")
     add_surface_args(p, required=False)
     add_normalize_arg(p)
-    p.add_argument("--out", required=True, help="output image (.png, .tiff, .npy)")
+    p.add_argument("--out", required=True, type=output_path(*IMAGE_OUTPUTS), help="output image (.png, .tiff, .npy)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("demo", help="run the end-to-end demo on an embedded default scene",
                        description="Generate a small occluded scene, integrate it, and write a report.")
-    p.add_argument("--out", required=True, help="a new output directory")
+    p.add_argument("--out", required=True, type=Path, help="a new output directory")
     p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
     p.add_argument("--quick", action="store_true",
                    help=f"a small run to check an install: {QUICK_DEMO['samples']} views of "
@@ -300,17 +361,57 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C so that every cleanup runs (temporaries removed)."""
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """While inside, SIGTERM raises `Terminated` (a KeyboardInterrupt) in the main thread; the previous handler
+    is restored on leaving. Outside the main thread (where handlers cannot be set) it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Terminated(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, handler)
     try:
-        return int(args.func(args) or 0)
-    except (PeeroptError, FileNotFoundError, IndexError) as exc:
-        print(f"peeropt {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted; nothing was overwritten", file=sys.stderr)
-        return 130
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def main(argv=None) -> int:
+    """Run the command line; returns the exit status: 0 done, 2 a user error (any `PeeroptError`, reported as
+    `peeropt CMD: error: ...`), 1 a bug (any other exception, with its traceback), 130 Ctrl-C, 143 SIGTERM.
+    An option argparse rejects is reported by argparse (`peeropt CMD: error: argument --OPTION: ...`) and gives 2
+    too; --help still exits through SystemExit(0)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        if exc.code in (0, None):
+            raise
+        return exc.code if isinstance(exc.code, int) else 2
+    with sigterm_as_interrupt():
+        try:
+            return int(args.func(args) or 0)
+        except PeeroptError as exc:
+            print(f"peeropt {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+        except Terminated:
+            print(f"peeropt {args.command}: terminated; nothing was overwritten", file=sys.stderr)
+            return 143
+        except KeyboardInterrupt:
+            print(f"peeropt {args.command}: interrupted; nothing was overwritten", file=sys.stderr)
+            return 130
+        except Exception:  # noqa: BLE001 - anything that is not a user error is a bug: show where it happened
+            traceback.print_exc()
+            print(f"peeropt {args.command}: internal error (a bug in peeropt, not in the input); please report "
+                  "it with the traceback above", file=sys.stderr)
+            return 1
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import RecordingError
+from .._errors import IndexOutOfRangeError, RecordingError
 from .._geometry.cameras import Camera, Intrinsics, Pose, check_rotation
 from .files import IMAGE_SUFFIXES, atomic_dir, read_image, write_image
 
@@ -163,7 +163,9 @@ class Recording:
     def _index(self, index: int) -> int:
         n = len(self)
         if not -n <= int(index) < n:
-            raise IndexError(f"{self.source or 'recording'}: image index {index} out of range for {n} images")
+            raise IndexOutOfRangeError(
+                f"{self.source or 'recording'}: image index {index} out of range for {n} images (0 to {n - 1})"
+            )
         return int(index) % n
 
     def subset(self, indices: Sequence[int] | slice) -> Recording:
