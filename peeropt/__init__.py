@@ -11,11 +11,15 @@ from ._autofocus.measures import valid_mask as valid_mask
 from ._autofocus.search import AutofocusResult as AutofocusResult
 from ._autofocus.search import Peak as Peak
 from ._autofocus.search import autofocus as autofocus
+from ._errors import IndexOutOfRangeError as IndexOutOfRangeError
 from ._errors import MaskError as MaskError
+from ._errors import OptionError as OptionError
 from ._errors import OutputExistsError as OutputExistsError
+from ._errors import OutputPathError as OutputPathError
 from ._errors import PeeroptError as PeeroptError
 from ._errors import PeeroptWarning as PeeroptWarning
 from ._errors import RecordingError as RecordingError
+from ._errors import RobotConfigError as RobotConfigError
 from ._errors import SurfaceError as SurfaceError
 from ._geometry.cameras import Camera as Camera
 from ._geometry.cameras import Intrinsics as Intrinsics

@@ -4,19 +4,25 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
-from .._errors import PeeroptError
+from .._errors import OptionError, PeeroptError
 
 
 def _parse_roi(text: str):
     try:
         vals = [int(v) for v in text.split(",")]
     except ValueError:
-        raise PeeroptError(f"--roi must be X,Y,W,H in integer pixels, got {text!r}") from None
+        raise OptionError(f"--roi must be X,Y,W,H in integer pixels, got {text!r}") from None
     if len(vals) != 4:
-        raise PeeroptError(f"--roi must be X,Y,W,H (four integers), got {text!r}")
+        raise OptionError(f"--roi must be X,Y,W,H (four integers), got {text!r}")
     return tuple(vals)
+
+
+def _check_roi(roi, width: int, height: int) -> None:
+    x, y, w, h = roi
+    if w < 1 or h < 1 or x < 0 or y < 0 or x + w > width or y + h > height:
+        raise OptionError(f"--roi {x},{y},{w},{h}: must be a region of at least 1 x 1 pixels inside the "
+                          f"{width} x {height} view (0 <= X, X + W <= {width}, 0 <= Y, Y + H <= {height})")
 
 
 def _finite(x):
@@ -36,18 +42,25 @@ def cmd_autofocus(args) -> int:
     from .._autofocus.search import autofocus, result_to_dict
     from .._integrate.api import integrate
     from .._io.files import atomic_path
+    from .._io.masks import check_masks
     from .main import load_from_args, view_from_args, write_output
+    from .options import check_outputs
 
-    outputs = [Path(args.json)] + ([Path(args.image)] if args.image else [])
-    for p in outputs:
-        if p.exists() and not args.force:
-            raise PeeroptError(f"{p} exists already: pass --force to overwrite it")
-    if args.image and Path(args.image).suffix.lower() not in (".png", ".tif", ".tiff", ".npy"):
-        raise PeeroptError(f"{args.image}: --image must end in .png, .tif, .tiff or .npy")
+    check_outputs({"--json": args.json, "--image": args.image}, args.force)
     if (args.near is None) != (args.far is None):
-        raise PeeroptError("give both --near and --far, or neither")
+        raise OptionError("give both --near and --far, or neither")
+    if args.near is not None and not args.near < args.far:
+        raise OptionError(f"--near {args.near} must be less than --far {args.far}")
     roi = None if args.roi is None else _parse_roi(args.roi)
     rec = load_from_args(args)
+    if rec.masks is not None:
+        try:
+            check_masks(rec.masks, rec.names)
+        except PeeroptError as exc:
+            where = f"--vdvi {args.vdvi}" if args.vdvi else f"--masks {args.masks}" if args.masks else "the masks"
+            raise type(exc)(f"{args.recording}: {where}: {exc}") from None
+    if roi is not None:
+        _check_roi(roi, rec.width, rec.height)
     view = view_from_args(rec, args)
     try:
         result = autofocus(rec, view, surface=args.surface, roi=roi, measure=args.measure, near=args.near,
@@ -78,7 +91,8 @@ def cmd_autofocus(args) -> int:
 def register(subparsers) -> None:
     from .._autofocus.measures import MEASURES
     from .._autofocus.search import KINDS, RULES
-    from .main import PNG_HELP, add_normalize_arg, add_recording_args
+    from .main import PNG_HELP, add_normalize_arg, add_recording_args, add_view_arg
+    from .options import IMAGE_OUTPUTS, distance, fraction, nonneg_float, output_path, positive_int
 
     p = subparsers.add_parser(
         "autofocus", help="find the sharpest focal surface (plane, tilted plane, world plane, cylinder, dome)",
@@ -89,25 +103,26 @@ def register(subparsers) -> None:
         "curve and "
         "the peaks as JSON. " + PNG_HELP)
     add_recording_args(p)
-    p.add_argument("--view", type=int, help="index of the image whose camera is the view (default: the middle one)")
+    add_view_arg(p, "index of the image whose camera is the view (default: the middle one)")
     p.add_argument("--surface", default="plane", choices=KINDS, help="surface kind to fit (default: plane)")
     p.add_argument("--roi", metavar="X,Y,W,H", help="score only this view region (pixels; X = column)")
     p.add_argument("--measure", default=None, choices=sorted([*MEASURES, "tenengrad"]),
                    help="focus measure (default: tenv for plane and world-plane, tenengrad for the shape fits)")
-    p.add_argument("--near", type=float, help="nearest sweep distance along the view axis (m)")
-    p.add_argument("--far", type=float, help="farthest sweep distance along the view axis (m)")
-    p.add_argument("--peaks", type=int, default=3, help="peaks to refine (default: 3)")
+    p.add_argument("--near", type=distance, help="nearest sweep distance along the view axis (m)")
+    p.add_argument("--far", type=distance, help="farthest sweep distance along the view axis (m)")
+    p.add_argument("--peaks", type=positive_int, default=3, help="peaks to refine (default: 3)")
     p.add_argument("--rule", default="farthest", choices=RULES, help="which refined peak to return")
-    p.add_argument("--ratio", type=float, default=0.3, help="score ratio to the best peak for --rule farthest")
-    p.add_argument("--detrend-px", type=float, default=2.0,
+    p.add_argument("--ratio", type=fraction, default=0.3, help="score ratio to the best peak for --rule farthest")
+    p.add_argument("--detrend-px", type=nonneg_float, default=2.0,
                    help="detrending offset d of the plane score (pixels of disparity across the aperture; 0 = plain "
                    "score; default: 2)")
     p.add_argument("--relative", action="store_true",
                    help="planes: divide the detrended score by the plain one (how much sharper a plane is than its "
                    "neighbours; lets a weak target behind a strong occluder layer win, e.g. a forest floor under "
                    "a canopy); use with a measure whose score stays positive, e.g. --measure teng")
-    p.add_argument("--json", required=True, help="output JSON file")
-    p.add_argument("--image", help="also write the focused integral here (.png, .tiff, .npy)")
+    p.add_argument("--json", required=True, type=output_path(".json"), help="output JSON file")
+    p.add_argument("--image", type=output_path(*IMAGE_OUTPUTS),
+                   help="also write the focused integral here (.png, .tiff, .npy)")
     add_normalize_arg(p)
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_autofocus)

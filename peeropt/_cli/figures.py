@@ -85,6 +85,10 @@ def run_figures(only: list[str] | None, out_dir: Path, config_dir: Path | None =
 
     from .._io.files import atomic_path
 
+    if config_dir is not None:
+        missing = [f"{figures[n][1]}.toml" for n in names if not (config_dir / f"{figures[n][1]}.toml").is_file()]
+        if missing:
+            raise PeeroptError(f"--configs {config_dir}: no {', '.join(sorted(set(missing)))}")
     out_dir.mkdir(parents=True, exist_ok=True)
     failed = []
     bar = tqdm(names, desc="figures", unit="fig")
@@ -123,8 +127,16 @@ def run_figures(only: list[str] | None, out_dir: Path, config_dir: Path | None =
 
 
 def _cmd(args) -> int:
-    return run_figures(args.only, Path(args.out) if args.out else REPO / "figures",
-                       Path(args.configs) if args.configs else None)
+    from .._io.files import check_writable
+
+    out_dir = Path(args.out) if args.out else REPO / "figures"
+    configs = Path(args.configs) if args.configs else None
+    if configs is not None and not configs.is_dir():
+        raise PeeroptError(f"--configs {configs}: not a directory of experiment configs")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise PeeroptError(f"--out {out_dir}: exists and is not a directory")
+    check_writable(out_dir / "README.md")
+    return run_figures(args.only, out_dir, configs)
 
 
 def register(sub) -> None:

@@ -27,11 +27,13 @@ __all__ = [
     "check_outputs",
     "check_memory",
     "IMAGE_OUTPUTS",
+    "FIGURE_OUTPUTS",
     "MIN_DISTANCE_M",
     "MAX_DISTANCE_M",
 ]
 
 IMAGE_OUTPUTS = (".png", ".tif", ".tiff", ".npy")
+FIGURE_OUTPUTS = (".png", ".pdf", ".svg", ".jpg", ".jpeg")  # formats matplotlib writes by suffix
 MIN_DISTANCE_M = 1e-3  # 1 mm: nearer focal planes have no use and make sweeps of millions of planes
 MAX_DISTANCE_M = 1e5  # 100 km
 

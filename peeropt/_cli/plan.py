@@ -8,11 +8,15 @@ import os
 import sys
 from pathlib import Path
 
+from .._errors import OptionError
+
 __all__ = ["register", "run_plan", "enable_compile_cache"]
 
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add the `plan` command to an argparse subparsers object; it sets `func` to `run_plan`."""
+    from .options import distance, field_of_view, output_path, positive_float, positive_int
+
     p = subparsers.add_parser(
         "plan",
         help="plan camera poses inside a robot's reach that reveal the most of an occluded target",
@@ -28,26 +32,29 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--robot", required=True, type=Path,
                    help="robot config TOML or name (anymal_like; needs mujoco-mjx), or a reach description JSON from "
                         "`peeropt reach`")
-    p.add_argument("--samples", type=int, required=True, help="number of camera poses N")
-    p.add_argument("--duration", type=float, default=None, help="seconds the path may take (default: its minimum)")
+    p.add_argument("--samples", type=positive_int, required=True, help="number of camera poses N (>= 1)")
+    p.add_argument("--duration", type=positive_float, default=None,
+                   help="seconds the path may take (default: its minimum)")
     p.add_argument("--objective", default="coverage", choices=["coverage", "contrast"],
                    help="coverage (with masking: target points seen by >= 1 view) or contrast (without: mean "
                    "visibility minus its spread)")
-    p.add_argument("--focus", type=float, default=None,
+    p.add_argument("--focus", type=distance, default=None,
                    help="target distance (m); required for a recording, default the scene's target")
-    p.add_argument("--occluder-distance", type=float, default=None,
+    p.add_argument("--occluder-distance", type=distance, default=None,
                    help="recordings: occluder depth (m), default estimated from the masks")
-    p.add_argument("--fov", type=float, default=None, help="recordings without intrinsics: field of view (deg)")
+    p.add_argument("--fov", type=field_of_view, default=None,
+                   help="recordings without intrinsics: field of view (deg)")
     p.add_argument("--mean-floor", type=_mean_floor, default="start", metavar="{start,references,none,VALUE}",
                    help="coverage: mean visibility the plan must not fall below (some coverage is traded to meet "
                    "it): start (default: the starting pattern's, the reference motion that sees most), references "
                    "(the highest of the three reference motions'), none, or a number in [0, 1]")
     p.add_argument("--no-refine", action="store_true", help="skip the continuous refinement")
-    p.add_argument("--grid", type=int, nargs=2, default=(64, 48), metavar=("W", "H"),
+    p.add_argument("--grid", type=positive_int, nargs=2, default=(64, 48), metavar=("W", "H"),
                    help="target point grid (64 48)")
-    p.add_argument("--width", type=int, default=160, help="scenes: image width (px) the occluders are baked at")
-    p.add_argument("--out", required=True, type=Path, help="output plan JSON (written atomically)")
-    p.add_argument("--figure", type=Path, default=None, help="also draw the plan (PNG)")
+    p.add_argument("--width", type=positive_int, default=160,
+                   help="scenes: image width (px) the occluders are baked at")
+    p.add_argument("--out", required=True, type=output_path(".json"), help="output plan JSON (written atomically)")
+    p.add_argument("--figure", type=output_path(".png"), default=None, help="also draw the plan (PNG)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=run_plan)
     return p
@@ -83,12 +90,14 @@ def enable_compile_cache() -> str | None:
 
 def run_plan(args) -> int:
     from .._planning.plan import plan, plan_figure, write_plan
+    from .options import check_memory, check_outputs
 
-    outs = [args.out] + ([args.figure] if args.figure else [])
-    clash = [str(o) for o in outs if Path(o).exists()]
-    if clash and not args.force:
-        print(f"peeropt plan: {', '.join(clash)} exists; pass --force to overwrite", file=sys.stderr)
-        return 2
+    check_outputs({"--out": args.out, "--figure": args.figure}, args.force)
+    if args.out.resolve() == (args.figure.resolve() if args.figure else None):
+        raise OptionError(f"--out and --figure name the same file {args.out}")
+    check_robot_option(args.robot)
+    w, h = args.grid
+    check_memory(f"--samples {args.samples} over a --grid of {w} x {h} points", 64.0 * args.samples * w * h)
     src = args.source
     if src.suffix.lower() == ".toml" and _is_scene(src):
         target = src
@@ -108,6 +117,20 @@ def run_plan(args) -> int:
           f"mean visibility {p.predicted['mean_visibility']:.3f} (references: {ref})")
     print(f"wrote {args.out}" + (f" and {args.figure}" if args.figure else ""))
     return 0
+
+
+def check_robot_option(robot: Path) -> None:
+    """--robot, before any work: a reach JSON must exist; a robot config (a path or a name) must load (its file,
+    keys, values and model file are checked by `load_robot_config`)."""
+    from .._io.resources import resolve_config
+
+    if robot.suffix.lower() == ".json":
+        if not robot.is_file():
+            raise OptionError(f"--robot {robot}: reach description not found")
+        return
+    from .._robot.model import load_robot_config
+
+    load_robot_config(resolve_config("robots", robot))
 
 
 def _mean_floor(text: str):

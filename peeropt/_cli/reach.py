@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 __all__ = ["register", "run_reach"]
@@ -11,6 +10,8 @@ __all__ = ["register", "run_reach"]
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add the `reach` command to an argparse subparsers object; it sets `func` to `run_reach`."""
+    from .options import FIGURE_OUTPUTS, nonneg_int, output_path, positive_int
+
     p = subparsers.add_parser(
         "reach",
         help="reachable camera poses of a robot standing still (needs mujoco-mjx)",
@@ -22,24 +23,25 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--robot", required=True, type=Path,
         help="robot config TOML (e.g. configs/robots/anymal_like.toml) or a robot's name (anymal_like)"
     )
-    p.add_argument("--out", required=True, type=Path, help="output JSON (written atomically)")
-    p.add_argument("--figure", type=Path, default=None, help="also draw the reach figure (PNG)")
-    p.add_argument("--samples", type=int, default=None, help="random base poses (default: the config's)")
-    p.add_argument("--seed", type=int, default=None, help="sampling seed (default: the config's)")
+    p.add_argument("--out", required=True, type=output_path(".json"), help="output JSON (written atomically)")
+    p.add_argument("--figure", type=output_path(*FIGURE_OUTPUTS), default=None,
+                   help=f"also draw the reach figure ({', '.join(FIGURE_OUTPUTS)})")
+    p.add_argument("--samples", type=positive_int, default=None, help="random base poses (default: the config's)")
+    p.add_argument("--seed", type=nonneg_int, default=None, help="sampling seed (default: the config's)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=run_reach)
     return p
 
 
 def run_reach(args) -> int:
-    from .._robot.model import load_robot
+    from .._robot.model import load_robot, load_robot_config
     from .._robot.reach import describe_reach, reach_figure, write_json
+    from .options import check_memory, check_outputs
 
-    outs = [args.out] + ([args.figure] if args.figure else [])
-    clash = [str(o) for o in outs if Path(o).exists()]
-    if clash and not args.force:
-        print(f"peeropt reach: {', '.join(clash)} exists; pass --force to overwrite", file=sys.stderr)
-        return 2
+    check_outputs({"--out": args.out, "--figure": args.figure}, args.force)
+    config = load_robot_config(args.robot)  # the file, keys and values, before the model is compiled
+    samples = args.samples or config.reach.samples
+    check_memory(f"--samples {samples} base poses", 4096.0 * samples)
     robot = load_robot(args.robot)
     description = describe_reach(robot, samples=args.samples, seed=args.seed, progress=True)
     write_json(args.out, description, force=args.force)

@@ -19,11 +19,15 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 __all__ = ["register", "main", "write_simulation"]
 
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add the `simulate` command to an argparse subparsers object."""
+    from .options import field_of_view, nonneg_int, positive_float, positive_int
+
     p = subparsers.add_parser(
         "simulate",
         help="render a procedural occluded scene into a recording with ground truth",
@@ -36,11 +40,13 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--motion", default="horizontal",
                    help="horizontal | vertical | diagonal | rotation, or a JSON/TOML file of camera offsets or "
                         "poses relative to the centre camera (default: horizontal)")
-    p.add_argument("--aperture", type=float, default=0.15, help="aperture of a named motion, metres (0.15)")
-    p.add_argument("--samples", type=int, default=30, help="number of views of a named motion (30)")
-    p.add_argument("--size", default=None, help="image size WxH (default: the scene's camera)")
-    p.add_argument("--fov", type=float, default=None, help="horizontal field of view, degrees")
-    p.add_argument("--seed", type=int, default=None, help="override the scene's seed")
+    p.add_argument("--aperture", type=positive_float, default=0.15,
+                   help="aperture of a named motion, metres (0.15); the outer views must still see the target "
+                        "centre")
+    p.add_argument("--samples", type=positive_int, default=30, help="number of views of a named motion (30)")
+    p.add_argument("--size", type=_size, default=None, help="image size WxH (default: the scene's camera)")
+    p.add_argument("--fov", type=field_of_view, default=None, help="horizontal field of view, degrees")
+    p.add_argument("--seed", type=nonneg_int, default=None, help="override the scene's seed")
     p.add_argument("--with-masks", action="store_true", help="also store the true alpha as the recording's masks")
     p.add_argument("--out", type=Path, required=True, help="output directory (must not exist unless --force)")
     p.add_argument("--force", action="store_true", help="replace an existing output directory")
@@ -48,15 +54,21 @@ def register(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+MAX_PIXELS = 1 << 26  # 64 megapixels a view
+
+
 def _size(text: str | None):
+    """--size WxH: two integers >= 2 (argparse `type=`)."""
     if text is None:
         return None
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise SystemExit(f"--size must look like 640x480, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must look like 640x480 (W x H in pixels), got {text!r}") from None
     if w < 2 or h < 2:
-        raise SystemExit(f"--size must be at least 2x2, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be at least 2x2 pixels, got {text!r}")
+    if w * h > MAX_PIXELS:
+        raise argparse.ArgumentTypeError(f"must have at most {MAX_PIXELS} pixels a view, got {text!r}")
     return w, h
 
 
@@ -78,26 +90,85 @@ def write_simulation(recording, truth, out: Path, *, force: bool = False, extra:
     return out
 
 
-def run(args) -> int:
-    from .._errors import PeeroptError
-    from .._scenes.render import simulate
+def _scene_and_motion(args):
+    """The scene (with --size / --fov / --seed applied) and the motion, checked against each other."""
+    import dataclasses
 
-    if args.out.exists() and not args.force:
-        print(f"error: {args.out} exists already: pass --force to overwrite it", file=sys.stderr)
-        return 2
-    try:
-        rec, truth = simulate(args.scene, args.motion, samples=args.samples, aperture=args.aperture,
-                              size=_size(args.size), fov_deg=args.fov, seed=args.seed,
-                              with_masks=args.with_masks, progress=True)
-        sim = {"motion": str(args.motion), "aperture_m": args.aperture, "samples": len(rec),
-               "seed": truth.scene.seed, "leaf_probability": truth.calibration.probability,
-               "density_measured": truth.calibration.density}
-        write_simulation(rec, truth, args.out, force=args.force, extra={"simulation": sim})
-    except PeeroptError:
-        raise  # the command line reports these with exit 2
-    except (ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    from .._errors import OptionError, PeeroptError
+    from .._geometry.motions import MOTION_NAMES, motion_by_name
+    from .._scenes.model import load_scene
+    from .._scenes.render import load_motion_file
+
+    scene = load_scene(args.scene)
+    cam = scene.camera
+    if args.size is not None:
+        cam = dataclasses.replace(cam, width=args.size[0], height=args.size[1])
+    if args.fov is not None:
+        cam = dataclasses.replace(cam, fov_deg=args.fov)
+    scene = scene.replace(camera=cam, **({} if args.seed is None else {"seed": args.seed}))
+    motion = str(args.motion)
+    if Path(motion).is_file() or Path(motion).suffix:
+        mot = load_motion_file(motion)
+    elif motion not in MOTION_NAMES:
+        raise OptionError(f"--motion {motion!r}: not a file and not one of {', '.join(MOTION_NAMES)}")
+    else:
+        _check_aperture(args.aperture, scene)
+        _check_memory(scene, args.samples, args.with_masks)  # before the motion's poses are made
+        try:
+            mot = motion_by_name(motion, args.aperture, args.samples)
+        except ValueError as exc:
+            if isinstance(exc, PeeroptError):
+                raise
+            raise OptionError(f"--aperture {args.aperture} / --samples {args.samples}: {exc}") from None
+    d = scene.target_distance_m
+    z = np.asarray(mot.T_start_camera.translation)[:, 2]
+    if z.max() >= d:
+        raise OptionError(f"--motion {motion}: a camera {z.max():g} m forward is at or past the target at {d:g} m")
+    return scene, mot
+
+
+def _check_aperture(aperture: float, scene) -> None:
+    """Refuse a named motion's aperture whose outer views would not see the target centre (the views look along
+    +z; half the aperture off the centre against half the narrower field of view at the target distance)."""
+    import math
+
+    from .._errors import OptionError
+
+    cam = scene.camera
+    d = scene.target_distance_m
+    half_h = math.tan(math.radians(cam.fov_deg) / 2)
+    half = half_h * min(cam.width, cam.height) / cam.width
+    limit = 2 * d * half
+    if aperture >= limit:
+        raise OptionError(
+            f"--aperture {aperture:g}: the outer views ({aperture / 2:g} m off the centre) would not see the target "
+            f"centre at {d:g} m with a {cam.fov_deg:g} degree field of view; expected an aperture in (0, {limit:.3g}) m"
+        )
+
+
+def _check_memory(scene, samples: int, with_masks: bool) -> None:
+    from .options import check_memory
+
+    cam = scene.camera
+    bands = len(scene.channels)
+    # images and clean views (float32 while rendered), masks, depth, labels, clean labels, alpha
+    per_pixel = 2 * 4 * bands + 1 + 4 + 1 + 1 + (4 if with_masks else 0)
+    nbytes = float(samples) * cam.width * cam.height * per_pixel
+    check_memory(f"--samples {samples} of {cam.width}x{cam.height} pixels x {bands} bands", nbytes)
+
+
+def run(args) -> int:
+    from .._scenes.render import simulate
+    from .options import check_outputs
+
+    check_outputs({"--out": args.out}, args.force)
+    scene, mot = _scene_and_motion(args)
+    _check_memory(scene, mot.samples, args.with_masks)  # motion files too
+    rec, truth = simulate(scene, mot, with_masks=args.with_masks, progress=True)
+    sim = {"motion": str(args.motion), "aperture_m": args.aperture, "samples": len(rec),
+           "seed": truth.scene.seed, "leaf_probability": truth.calibration.probability,
+           "density_measured": truth.calibration.density}
+    write_simulation(rec, truth, args.out, force=args.force, extra={"simulation": sim})
     cal = truth.calibration
     print(f"wrote {len(rec)} views of {rec.width}x{rec.height} to {args.out} (target at "
           f"{truth.target_distance:g} m, hidden fraction {cal.density:.3f} in the centre view)")
@@ -106,11 +177,9 @@ def run(args) -> int:
 
 def main(argv=None) -> int:
     """Run `simulate` on its own: `python -m peeropt._cli.simulate SCENE.toml --out DIR ...`."""
-    parser = argparse.ArgumentParser(prog="peeropt")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    args = parser.parse_args(["simulate", *(sys.argv[1:] if argv is None else argv)])
-    return args.func(args)
+    from .main import main as peeropt_main
+
+    return peeropt_main(["simulate", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

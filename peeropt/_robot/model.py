@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from .._errors import RobotConfigError
 from .._geometry.cameras import Pose, rotation_xyz
 from .._geometry.motions import Motion
 
@@ -36,6 +37,8 @@ __all__ = [
     "LimitsConfig",
     "ReachConfig",
     "load_robot_config",
+    "check_robot_model",
+    "RobotConfigError",
     "Robot",
     "load_robot",
     "IKResult",
@@ -129,68 +132,205 @@ class RobotConfig:
 
 
 def _tuple(x, n=None, name="value"):
-    t = tuple(float(v) for v in x)
+    try:
+        t = tuple(float(v) for v in x)
+    except (TypeError, ValueError):
+        raise RobotConfigError(f"{name} must be a list of numbers, got {x!r}") from None
     if n is not None and len(t) != n:
-        raise ValueError(f"{name} must have {n} numbers, got {len(t)}")
+        raise RobotConfigError(f"{name} must have {n} numbers, got {len(t)}")
+    if not all(math.isfinite(v) for v in t):
+        raise RobotConfigError(f"{name} must hold finite numbers, got {list(t)}")
     return t
+
+
+def _number(table: dict, key: str, where: str, *, low: float | None = None, strict: bool = True,
+            integer: bool = False):
+    """table[key] as a finite float (or int), > low (>= low unless `strict`); RobotConfigError naming
+    `where.key`, the value and the range otherwise."""
+    value = table[key]
+    kind = "an integer" if integer else "a number"
+    if isinstance(value, bool) or not isinstance(value, int | float) or (integer and not isinstance(value, int)):
+        raise RobotConfigError(f"{where}.{key} = {value!r}: expected {kind}")
+    if not math.isfinite(value) or (low is not None and (value <= low if strict else value < low)):
+        bound = "" if low is None else f" {'>' if strict else '>='} {low:g}"
+        raise RobotConfigError(f"{where}.{key} = {value!r}: expected a finite {kind[2:]}{bound}")
+    return int(value) if integer else float(value)
+
+
+def _table(raw: dict, key: str) -> dict:
+    if key not in raw:
+        raise RobotConfigError(f"no [{key}] table")
+    if not isinstance(raw[key], dict):
+        raise RobotConfigError(f"{key} must be a table ([{key}]), got {raw[key]!r}")
+    return raw[key]
+
+
+def _known(table: dict, cls, where: str, extra=()) -> None:
+    names = {f.name for f in dataclasses.fields(cls)} | set(extra)
+    unknown = sorted(set(table) - names)
+    if unknown:
+        raise RobotConfigError(f"[{where}]: unknown keys {unknown} (known: {sorted(names)})")
+
+
+def _read_toml(path: Path) -> dict:
+    import tomllib
+
+    if not path.is_file():
+        raise RobotConfigError(f"{path}: robot config not found")
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise RobotConfigError(f"{path}: not a readable TOML robot config ({exc})") from exc
+
+
+def _model_path(raw: dict, path: Path) -> Path:
+    if "model" not in raw:
+        raise RobotConfigError("no model key (the MJCF file, relative to the config or to peeropt/assets)")
+    model = Path(str(raw["model"]))
+    if not model.is_absolute():
+        model = (path.parent / model) if (path.parent / model).exists() else ASSETS / model
+    if not model.is_file():
+        raise RobotConfigError(f"model {raw['model']!r} not found next to the config or in {ASSETS}")
+    return model
+
+
+def _stance(raw: dict) -> StanceConfig:
+    st = _table(raw, "stance")
+    _known(st, StanceConfig, "stance")
+    for key in ("feet", "footholds", "base_position"):
+        if key not in st:
+            raise RobotConfigError(f"[stance] has no {key}")
+    for key in ("feet", "footholds"):
+        if not isinstance(st[key], list):
+            raise RobotConfigError(f"stance.{key} must be a list, got {st[key]!r}")
+    feet = tuple(str(f) for f in st["feet"])
+    footholds = tuple(_tuple(p, 3, f"stance.footholds[{i}]") for i, p in enumerate(st["footholds"]))
+    if len(footholds) != len(feet):
+        raise RobotConfigError(f"stance: {len(feet)} feet but {len(footholds)} footholds (one foothold a foot)")
+    if len(feet) < 3:
+        raise RobotConfigError(f"stance.feet: a support polygon needs at least 3 feet, got {len(feet)}")
+    guess = st.get("joint_guess", {})
+    return StanceConfig(
+        base_position=_tuple(st["base_position"], 3, "stance.base_position"),
+        base_rpy_deg=_tuple(st.get("base_rpy_deg", (0, 0, 0)), 3, "stance.base_rpy_deg"),
+        feet=feet,
+        footholds=footholds,
+        joint_guess={k: _number(guess, k, "stance.joint_guess") for k in guess},
+    )
+
+
+def _camera(raw: dict) -> CameraMount:
+    cam = _table(raw, "camera")
+    _known(cam, CameraMount, "camera")
+    if "site" not in cam:
+        raise RobotConfigError("[camera] has no site (the model site of the camera frame)")
+    return CameraMount(
+        site=str(cam["site"]),
+        offset=_tuple(cam.get("offset", (0, 0, 0)), 3, "camera.offset"),
+        rpy_deg=_tuple(cam.get("rpy_deg", (0, 0, 0)), 3, "camera.rpy_deg"),
+    )
+
+
+def _limits(raw: dict) -> LimitsConfig:
+    lim = dict(raw.get("limits", {}))
+    _known(lim, LimitsConfig, "limits")
+    ranges = {}
+    for k, v in lim.pop("joint_ranges_deg", {}).items():
+        lo, hi = _tuple(v, 2, f"limits.joint_ranges_deg.{k}")
+        if not lo < hi:
+            raise RobotConfigError(f"limits.joint_ranges_deg.{k} = [{lo:g}, {hi:g}]: expected [lo, hi] with lo < hi "
+                                   "(degrees)")
+        ranges[k] = (lo, hi)
+    positive = ("foot_tolerance", "max_linear_speed", "max_linear_accel", "max_angular_speed", "max_angular_accel")
+    values = {k: _number(lim, k, "limits", low=0.0, strict=k in positive) if k in positive or k == "joint_margin"
+              else _number(lim, k, "limits") for k in lim}
+    return LimitsConfig(**values, joint_ranges_deg=ranges)
+
+
+def _reach(raw: dict) -> ReachConfig:
+    rc = dict(raw.get("reach", {}))
+    _known(rc, ReachConfig, "reach")
+    values = {}
+    for key in ("offset_range", "rpy_range_deg"):
+        if key in rc:
+            values[key] = _tuple(rc[key], 3, f"reach.{key}")
+            if min(values[key]) < 0:
+                raise RobotConfigError(f"reach.{key} = {list(values[key])}: expected non-negative numbers")
+    for key, low, strict in (("samples", 0, True), ("rays", 2, True), ("seed", 0, False)):
+        if key in rc:
+            values[key] = _number(rc, key, "reach", low=low, strict=strict, integer=True)
+    for key in ("max_radius", "pivot_distance"):
+        if key in rc:
+            values[key] = _number(rc, key, "reach", low=0.0)
+    return ReachConfig(**values)
 
 
 def load_robot_config(path) -> RobotConfig:
     """Read a robot config TOML (configs/robots/*.toml), or one peeropt carries by its name ("anymal_like"). The
-    model path is relative to the file, else to peeropt/assets/."""
-    import tomllib
+    model path is relative to the file, else to peeropt/assets/.
 
+    Raises RobotConfigError (naming the file, the key, the value and the expected range) for a missing or
+    malformed file, a missing table or key, unknown keys, feet and footholds of different counts, non-positive
+    speed or acceleration limits, inverted joint ranges and the like. The model itself (its sites, bodies and
+    joints) is checked by `check_robot_model`.
+    """
     from .._io.resources import resolve_config
 
     path = resolve_config("robots", path)
-    with open(path, "rb") as f:
-        raw = tomllib.load(f)
+    raw = _read_toml(path)
     try:
-        model = Path(raw["model"])
-        if not model.is_absolute():
-            model = (path.parent / model) if (path.parent / model).exists() else ASSETS / model
-        if not model.exists():
-            raise ValueError(f"{path}: model {raw['model']!r} not found next to the config or in {ASSETS}")
-        st = raw["stance"]
-        feet = tuple(st["feet"])
-        footholds = tuple(_tuple(p, 3, "foothold") for p in st["footholds"])
-        if len(footholds) != len(feet):
-            raise ValueError(f"{path}: {len(feet)} feet but {len(footholds)} footholds")
-        stance = StanceConfig(
-            base_position=_tuple(st["base_position"], 3, "base_position"),
-            base_rpy_deg=_tuple(st.get("base_rpy_deg", (0, 0, 0)), 3, "base_rpy_deg"),
-            feet=feet,
-            footholds=footholds,
-            joint_guess={k: float(v) for k, v in st.get("joint_guess", {}).items()},
-        )
-        cam = raw["camera"]
-        camera = CameraMount(
-            site=str(cam["site"]),
-            offset=_tuple(cam.get("offset", (0, 0, 0)), 3, "camera.offset"),
-            rpy_deg=_tuple(cam.get("rpy_deg", (0, 0, 0)), 3, "camera.rpy_deg"),
-        )
-        lim = dict(raw.get("limits", {}))
-        ranges = {
-            k: _tuple(v, 2, f"joint_ranges_deg.{k}") for k, v in lim.pop("joint_ranges_deg", {}).items()
-        }
-        limits = LimitsConfig(**{k: float(v) for k, v in lim.items()}, joint_ranges_deg=ranges)
-        rc = dict(raw.get("reach", {}))
-        for key in ("offset_range", "rpy_range_deg"):
-            if key in rc:
-                rc[key] = _tuple(rc[key], 3, f"reach.{key}")
-        reach = ReachConfig(**rc)
+        if "name" not in raw:
+            raise RobotConfigError("no name key (a short robot name)")
         return RobotConfig(
             name=str(raw["name"]),
-            model=model,
+            model=_model_path(raw, path),
             base_body=str(raw.get("base_body", "base")),
-            stance=stance,
-            camera=camera,
-            limits=limits,
-            reach=reach,
+            stance=_stance(raw),
+            camera=_camera(raw),
+            limits=_limits(raw),
+            reach=_reach(raw),
             source=path,
         )
-    except (KeyError, TypeError) as e:
-        raise ValueError(f"{path}: bad robot config ({type(e).__name__}: {e})") from e
+    except RobotConfigError as exc:
+        raise RobotConfigError(f"{path}: {exc}") from None
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise RobotConfigError(f"{path}: bad robot config ({type(exc).__name__}: {exc})") from exc
+
+
+def check_robot_model(config: RobotConfig):
+    """Load the MJCF model of `config` and check the names the config uses: the base body (with a free joint),
+    the foot and camera sites and the joints of joint_ranges_deg / joint_guess. Returns the MjModel.
+
+    Raises RobotConfigError naming the config and the model file (mujoco's own load error included for an
+    unreadable or truncated model).
+    """
+    import mujoco
+
+    where = f"{config.source or config.name}: model {config.model}"
+    try:
+        m = mujoco.MjModel.from_xml_path(str(config.model))
+    except Exception as exc:  # noqa: BLE001 - mujoco raises ValueError (and others) for any bad model file
+        raise RobotConfigError(f"{where}: mujoco cannot load it ({' '.join(str(exc).split())})") from exc
+
+    def names(kind, count):
+        return [mujoco.mj_id2name(m, kind, i) for i in range(count)]
+
+    bodies, sites = names(mujoco.mjtObj.mjOBJ_BODY, m.nbody), names(mujoco.mjtObj.mjOBJ_SITE, m.nsite)
+    joints = names(mujoco.mjtObj.mjOBJ_JOINT, m.njnt)
+    if config.base_body not in bodies:
+        raise RobotConfigError(f"{where}: base_body {config.base_body!r} is not a body of the model")
+    for key, name in [*((f"stance.feet[{i}]", f) for i, f in enumerate(config.stance.feet)),
+                      ("camera.site", config.camera.site)]:
+        if name not in sites:
+            raise RobotConfigError(f"{where}: {key} = {name!r} is not a site of the model (sites: "
+                                   f"{[s for s in sites if s]})")
+    for key, table in (("limits.joint_ranges_deg", config.limits.joint_ranges_deg),
+                       ("stance.joint_guess", config.stance.joint_guess)):
+        unknown = sorted(set(table) - set(joints))
+        if unknown:
+            raise RobotConfigError(f"{where}: {key} names joints not in the model: {unknown}")
+    return m
 
 
 # ----------------------------------------------------------------------------------------------- geometry
@@ -723,13 +863,28 @@ def min_durations(T_world_base: Pose, times, limits: LimitsConfig) -> dict:
 
 @functools.lru_cache(maxsize=8)
 def _load_cached(path: str) -> Robot:
-    return Robot(load_robot_config(path))
+    return _build_robot(load_robot_config(path))
+
+
+def _build_robot(config: RobotConfig) -> Robot:
+    """Robot(config) after `check_robot_model`; a ValueError of the model's own checks (an infeasible nominal
+    stance, say) is reraised as RobotConfigError naming the config."""
+    check_robot_model(config)
+    try:
+        return Robot(config)
+    except RobotConfigError:
+        raise
+    except ValueError as exc:
+        raise RobotConfigError(f"{config.source or config.name}: {exc}") from exc
 
 
 def load_robot(config) -> Robot:
-    """A Robot from a config path (cached per resolved path: compiled once per process) or a RobotConfig."""
+    """A Robot from a config path (cached per resolved path: compiled once per process) or a RobotConfig.
+
+    Raises RobotConfigError for a bad config (see `load_robot_config`) or model (see `check_robot_model`).
+    """
     from .._io.resources import resolve_config
 
     if isinstance(config, RobotConfig):
-        return Robot(config)
+        return _build_robot(config)
     return _load_cached(str(resolve_config("robots", config).resolve()))

@@ -351,7 +351,8 @@ class Scene:
 
 def load_scene(path: str | os.PathLike) -> Scene:
     """Read a scene from a TOML file (see configs/scenes/), or one of the scenes peeropt carries by its name
-    (`load_scene("fence_foliage")`)."""
+    (`load_scene("fence_foliage")`). The file must have a [target] table (a file without one, or an empty
+    file, is refused rather than given the default target)."""
     from .._io.resources import resolve_config
 
     path = resolve_config("scenes", path)
@@ -359,6 +360,11 @@ def load_scene(path: str | os.PathLike) -> Scene:
         doc = tomllib.loads(path.read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise SceneError(f"{path}: not a readable TOML scene ({exc})") from exc
+    if not isinstance(doc.get("target"), dict):
+        what = "is empty" if not doc else "has no [target] table"
+        raise SceneError(f"{path}: the scene {what}; a scene needs a [target] table (at least distance_m, in m)")
+    if "distance_m" not in doc["target"]:
+        raise SceneError(f"{path}: [target] has no distance_m (the target's depth in metres, > 0)")
     try:
         scene = scene_from_dict(doc)
     except SceneError as exc:
