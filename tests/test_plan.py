@@ -161,8 +161,7 @@ def test_cli_plan(tmp_path, monkeypatch):
     assert main(argv) == 2  # no overwrite without --force
     assert main(argv + ["--force", "--no-refine", "--mean-floor", "none"]) == 0
     assert json.loads(out.read_text())["stages"]["mean_floor"] is None
-    with pytest.raises(SystemExit):
-        main(argv + ["--force", "--mean-floor", "2"])
+    assert main(argv + ["--force", "--mean-floor", "2"]) == 2  # argparse's refusal
 
 
 def test_integral_of_a_scattered_motion_is_registered_to_the_reference():

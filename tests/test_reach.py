@@ -11,6 +11,7 @@ pytest.importorskip("mujoco")
 pytest.importorskip("mujoco.mjx")
 
 from peeropt._cli.reach import register  # noqa: E402
+from peeropt._errors import OutputExistsError  # noqa: E402
 from peeropt._robot.model import load_robot  # noqa: E402
 from peeropt._robot.reach import describe_reach, inside_boundary, reach_figure, write_json  # noqa: E402
 
@@ -86,6 +87,6 @@ def test_cli_registers_and_refuses_to_overwrite(tmp_path, capsys):
     out = tmp_path / "reach.json"
     out.write_text("{}")
     args = parser.parse_args(["reach", "--robot", str(ANYMAL), "--out", str(out)])
-    assert args.func(args) == 2
-    assert "--force" in capsys.readouterr().err
+    with pytest.raises(OutputExistsError, match="--force"):  # `peeropt reach` reports it with exit 2
+        args.func(args)
     assert out.read_text() == "{}"
