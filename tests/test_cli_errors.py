@@ -226,6 +226,35 @@ def test_existing_output_refused_before_work_on_every_command(command, tmp_path,
     assert time.perf_counter() - t0 < 5.0  # refused before loading or compiling anything
 
 
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into a read-only folder")
+def test_read_only_folder_refused_before_work(tmp_path, capsys):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        t0 = time.perf_counter()
+        assert main(["demo", "--quick", "--out", str(folder / "demo")]) == 2
+        err = capsys.readouterr().err
+        assert "cannot be written" in err and "Traceback" not in err
+        assert time.perf_counter() - t0 < 5.0 and list(folder.iterdir()) == []
+    finally:
+        folder.chmod(0o755)
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux /proc (a folder nobody can write)")
+def test_unwritable_folder_refused_before_work(capsys):
+    assert main(["demo", "--quick", "--out", "/proc/peeropt-demo"]) == 2
+    err = capsys.readouterr().err
+    assert "/proc/peeropt-demo: cannot be written" in err and "Traceback" not in err
+
+
+def test_plan_checks_the_robot_model_before_work(tmp_path, capsys):
+    bad = _robot(tmp_path, ROBOT_TOML.replace('site = "camera"', 'site = "no_camera"'))
+    assert main(["plan", SCENE, "--robot", bad, "--samples", "4", "--out", str(tmp_path / "p.json")]) == 2
+    err = capsys.readouterr().err
+    assert "camera.site = 'no_camera' is not a site" in err and not (tmp_path / "p.json").exists()
+
+
 def test_library_message_names_force(tmp_path):
     from peeropt._io.files import atomic_path
 

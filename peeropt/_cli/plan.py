@@ -121,16 +121,16 @@ def run_plan(args) -> int:
 
 def check_robot_option(robot: Path) -> None:
     """--robot, before any work: a reach JSON must exist; a robot config (a path or a name) must load (its file,
-    keys, values and model file are checked by `load_robot_config`)."""
+    keys and values: `load_robot_config`; its model and the names it uses: `check_robot_model`)."""
     from .._io.resources import resolve_config
 
     if robot.suffix.lower() == ".json":
         if not robot.is_file():
             raise OptionError(f"--robot {robot}: reach description not found")
         return
-    from .._robot.model import load_robot_config
+    from .._robot.model import check_robot_model, load_robot_config
 
-    load_robot_config(resolve_config("robots", robot))
+    check_robot_model(load_robot_config(resolve_config("robots", robot)))
 
 
 def _mean_floor(text: str):

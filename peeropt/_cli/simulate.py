@@ -101,10 +101,13 @@ def _scene_and_motion(args):
 
     scene = load_scene(args.scene)
     cam = scene.camera
-    if args.size is not None:
-        cam = dataclasses.replace(cam, width=args.size[0], height=args.size[1])
-    if args.fov is not None:
-        cam = dataclasses.replace(cam, fov_deg=args.fov)
+    try:
+        if args.size is not None:
+            cam = dataclasses.replace(cam, width=args.size[0], height=args.size[1])
+        if args.fov is not None:
+            cam = dataclasses.replace(cam, fov_deg=args.fov)
+    except PeeroptError as exc:
+        raise OptionError(f"--size {args.size} / --fov {args.fov}: {exc}") from None
     scene = scene.replace(camera=cam, **({} if args.seed is None else {"seed": args.seed}))
     motion = str(args.motion)
     if Path(motion).is_file() or Path(motion).suffix:
