@@ -18,8 +18,6 @@ import dataclasses
 import datetime
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import jax
@@ -289,18 +287,12 @@ def describe_reach(
 
 
 def _atomic_write(path: Path, write, force: bool):
-    path = Path(path)
-    if path.exists() and not force:
-        raise FileExistsError(f"{path} exists; pass force=True (--force) to overwrite it")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
+    """`write(tmp)` into a temporary beside `path` that then replaces it (see `atomic_path`: OutputExistsError, a
+    FileExistsError, for an existing `path` without `force`)."""
+    from .._io.files import atomic_path
+
+    with atomic_path(path, force=force) as tmp:
         write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_json(path, data: dict, *, force: bool = False) -> Path:
