@@ -111,6 +111,8 @@ CASES = [
      ["--near 5", "--far 2"]),
     ("stack-layers", ["focal-stack", "{rec}", "--near", "2", "--far", "5", "--layers", "0", "--out", "{out}"],
      ["--layers", "positive"]),
+    ("stack-memory", ["focal-stack", "{rec}", "--near", "2", "--far", "5", "--layers", "100000000000", "--out",
+                      "{out}"], ["--layers 100000000000", "GiB"]),
     ("stack-masks", ["focal-stack", "{masked}", "--near", "2", "--far", "5", "--layers", "2", "--out", "{out}"],
      ["remove every pixel"]),
     ("view-index-neg", ["view", "{rec}", "--index", "-1", "--out", "{out}.png"], ["--index", "non-negative"]),

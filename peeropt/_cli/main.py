@@ -20,6 +20,7 @@ import numpy as np
 from .._errors import OptionError, PeeroptError
 from .options import (
     IMAGE_OUTPUTS,
+    check_memory,
     check_outputs,
     distance,
     field_of_view,
@@ -243,6 +244,8 @@ def cmd_focal_stack(args) -> int:
     out_dir = Path(args.out)
     check_outputs({"--out": out_dir}, args.force)
     rec = load_from_args(args)
+    check_memory(f"--layers {args.layers} of {rec.width}x{rec.height} pixels x {rec.channels} bands",
+                 8.0 * args.layers * rec.width * rec.height * (rec.channels + 1))
     if args.spacing == "inverse":
         dists = 1.0 / np.linspace(1.0 / args.near, 1.0 / args.far, args.layers)
     else:
