@@ -91,6 +91,8 @@ CASES = [
      ["scene.toml", "distance_m"]),
     ("int-tilt-nan", ["integrate", "{rec}", "--distance", "4", "--tilt-x", "nan", "--out", "{out}.png"],
      ["--tilt-x", "finite"]),
+    ("int-tilt-95", ["integrate", "{rec}", "--distance", "4", "--tilt-y", "95", "--out", "{out}.png"],
+     ["--tilt-y", "(-90, 90)"]),
     ("int-weight-jpg", ["integrate", "{rec}", "--distance", "4", "--out", "{out}.png", "--weight-out", "{x}/w.jpg"],
      ["--weight-out", ".png"]),
     ("int-out-jpg", ["integrate", "{rec}", "--distance", "4", "--out", "{out}.jpg"], ["--out", ".png"]),

@@ -28,6 +28,7 @@ from .options import (
     nonneg_int,
     output_path,
     positive_int,
+    tilt_angle,
 )
 
 # Modules that add their own subcommands with `register(subparsers)`; imported lazily by name so that a heavy
@@ -77,16 +78,8 @@ def add_surface_args(p: argparse.ArgumentParser, required: bool = True) -> None:
     g.add_argument("--world-z", type=finite_float,
                    help="the world plane Z = this value (m), e.g. the ground in AOS data")
     g.add_argument("--surface", metavar="FILE", help="a TOML/JSON surface (see docs/conventions.md)")
-    p.add_argument("--tilt-x", type=tilt, default=0.0, help="with --distance: tilt about the view x axis (deg)")
-    p.add_argument("--tilt-y", type=tilt, default=0.0, help="with --distance: tilt about the view y axis (deg)")
-
-
-def tilt(text: str) -> float:
-    """--tilt-x / --tilt-y: a finite angle in (-90, 90) degrees."""
-    value = finite_float(text)
-    if not -90.0 < value < 90.0:
-        raise argparse.ArgumentTypeError(f"must be an angle in degrees in (-90, 90), got {text!r}")
-    return value
+    p.add_argument("--tilt-x", type=tilt_angle, default=0.0, help="with --distance: tilt about the view x axis (deg)")
+    p.add_argument("--tilt-y", type=tilt_angle, default=0.0, help="with --distance: tilt about the view y axis (deg)")
 
 
 def add_view_arg(p: argparse.ArgumentParser, help: str) -> None:

@@ -22,6 +22,7 @@ __all__ = [
     "nonneg_float",
     "distance",
     "field_of_view",
+    "tilt_angle",
     "fraction",
     "output_path",
     "check_outputs",
@@ -105,6 +106,14 @@ def field_of_view(text: str) -> float:
     value = _float(text)
     if not 0.0 < value < 180.0:
         raise argparse.ArgumentTypeError(f"must be a field of view in degrees in (0, 180), got {text!r}")
+    return value
+
+
+def tilt_angle(text: str) -> float:
+    """A plane tilt in degrees in (-90, 90)."""
+    value = _float(text)
+    if not -90.0 < value < 90.0:
+        raise argparse.ArgumentTypeError(f"must be an angle in degrees in (-90, 90), got {text!r}")
     return value
 
 
