@@ -363,13 +363,15 @@ class Terminated(KeyboardInterrupt):
 
 @contextlib.contextmanager
 def sigterm_as_interrupt():
-    """While inside, SIGTERM raises `Terminated` (a KeyboardInterrupt) in the main thread; the previous handler
-    is restored on leaving. Outside the main thread (where handlers cannot be set) it does nothing."""
+    """While inside, SIGTERM raises `Terminated` (a KeyboardInterrupt) in the main thread, once (later SIGTERMs are
+    ignored while the cleanups run); the previous handler is restored on leaving. Outside the main thread (where
+    handlers cannot be set) it does nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the cleanup short
         raise Terminated(f"signal {signum}")
 
     previous = signal.signal(signal.SIGTERM, handler)
