@@ -64,6 +64,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from .roi import Roi, check_roi
+
 __all__ = [
     "MEASURES",
     "focus_measure",
@@ -80,9 +82,6 @@ _BISECTION_STEPS = 40
 # Sorting wins below this many Haar blocks on CPU (and compiles faster); bisection above (65536 blocks at
 # 512 x 512: 3 ms instead of 15 ms).
 _SORT_BELOW = 16384
-
-Roi = tuple[int, int, int, int]
-
 
 # --------------------------------------------------------------------------------------------------------------
 # Kernels (correlation kernels, rows = y, columns = x)
@@ -270,23 +269,6 @@ def _operator(measure: str) -> _Operator:
 # Shared preprocessing
 
 
-def _check_roi(roi, height: int, width: int) -> Roi:
-    try:
-        x, y, w, h = (int(v) for v in roi)
-        if any(int(v) != v for v in roi):
-            raise TypeError
-    except (TypeError, ValueError):
-        raise ValueError(f"roi must be four integers (x, y, w, h) in pixels, got {roi!r}") from None
-    if w <= 0 or h <= 0:
-        raise ValueError(f"roi {roi!r} is empty: width and height must be positive")
-    if x < 0 or y < 0 or x + w > width or y + h > height:
-        raise ValueError(
-            f"roi (x={x}, y={y}, w={w}, h={h}) lies outside the image of {width} x {height} pixels (W x H): "
-            f"need 0 <= x, x + w <= {width}, 0 <= y, y + h <= {height}"
-        )
-    return x, y, w, h
-
-
 def _threshold(min_weight, min_coverage, num_views):
     if min_coverage is None:
         return min_weight
@@ -327,7 +309,7 @@ def _prepare(image, weight, roi, threshold) -> _Prepared:
     if weight.shape != grey.shape:
         raise ValueError(f"weight must be (H, W) = {grey.shape}, got shape {weight.shape}")
     if roi is not None:
-        x, y, w, h = _check_roi(roi, *grey.shape)
+        x, y, w, h = check_roi(roi, width=grey.shape[1], height=grey.shape[0])
         grey = grey[y : y + h, x : x + w]
         weight = weight[y : y + h, x : x + w]
     # weight > 0 as well, so that 1 / weight exists even when min_weight <= 0.
@@ -469,8 +451,8 @@ def focus_measure(
         min_coverage: optional fraction of `num_views`; the threshold is `max(min_weight, min_coverage *
             num_views)`.
         num_views: number of views of the recording, needed with `min_coverage`.
-        roi: optional `(x, y, w, h)` in pixels, x = column, y = row; static. ValueError when empty or not
-            inside the image.
+        roi: optional `(x, y, w, h)` in pixels, x = column, y = row; static. AutofocusError (a ValueError)
+            when empty or not inside the image (`peeropt._autofocus.roi.check_roi`).
         noise_correction: subtract the expected noise floor of the coverage model (default on); static.
         view_noise: per-view noise standard deviation as a fraction of the mean brightness; None estimates it
             from this image (`estimate_view_noise`).

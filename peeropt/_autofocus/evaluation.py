@@ -1,0 +1,115 @@
+"""The views surfaces are scored on: the downsampled evaluation view of the sweep and refinement, and the
+full-resolution crop of the polish (module docstring of `peeropt._autofocus.search`, steps 1 and 6)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._geometry.cameras import Camera, Intrinsics
+from .._io.recordings import Recording
+from .errors import AutofocusError
+from .measures import estimate_view_noise
+
+__all__ = ["Evaluation", "evaluation_setup", "polish_setup", "same_intrinsics", "raw_view_noise"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """What a kernel needs to score surfaces at one resolution.
+
+    Attributes:
+        images: (N, h, w, C) recorded images at this resolution; cameras: their (batched) cameras; alpha:
+            (N, h, w) masks or None; view: the (cropped) view camera.
+        view_noise: per-view noise of the coverage correction (fraction of the mean brightness), float32.
+        min_coverage: the relative coverage a pixel needs to be scored, float32.
+        measure: the focus measure's name.
+    """
+
+    images: jax.Array
+    cameras: Camera
+    alpha: jax.Array | None
+    view: Camera
+    view_noise: jax.Array
+    min_coverage: jax.Array
+    measure: str
+
+    @property
+    def arrays(self) -> tuple:
+        """(images, cameras, view, alpha): the kernels' first four arguments."""
+        return self.images, self.cameras, self.view, self.alpha
+
+
+def evaluation_setup(recording: Recording, view: Camera, roi, max_pixels: int, downsample):
+    """Downsampled images, cameras, alpha, the cropped, downsampled view and the factor s.
+
+    The view is cropped to the ROI (x, y, w, h) and downsampled by the integer `downsample` (None: the least
+    factor leaving at most `max_pixels` pixels), INTER_AREA, intrinsics rescaled with the pixel-centre
+    convention; the recorded images are downsampled by the same factor.
+    """
+    intr = view.intrinsics
+    if roi is not None:
+        x, y, w, h = roi
+        intr = Intrinsics(intr.fx, intr.fy, intr.cx - x, intr.cy - y, w, h)
+    if downsample is None:
+        downsample = max(1, math.ceil(math.sqrt(intr.width * intr.height / max_pixels)))
+    s = int(downsample)
+    if s < 1:
+        raise AutofocusError(f"downsample must be a positive integer, got {downsample}")
+    vw, vh = max(8, intr.width // s), max(8, intr.height // s)
+    view_s = Camera(intr.resized(vw, vh) if s > 1 else intr, view.T_world_camera)
+    iw, ih = max(8, recording.width // s), max(8, recording.height // s)
+    if s > 1:
+        imgs = np.stack([cv2.resize(np.asarray(im, np.float32), (iw, ih), interpolation=cv2.INTER_AREA)
+                         for im in recording.images])
+        imgs = imgs.reshape(len(recording), ih, iw, -1)
+        alpha = None if recording.masks is None else np.stack(
+            [cv2.resize(m, (iw, ih), interpolation=cv2.INTER_AREA) for m in recording.masks])
+        cams = recording.cameras()
+        cams = Camera(cams.intrinsics.resized(iw, ih), cams.T_world_camera)
+    else:
+        imgs = np.asarray(recording.images, np.float32)
+        alpha = recording.masks
+        cams = recording.cameras()
+    alpha = None if alpha is None else jnp.asarray(alpha, jnp.float32)
+    return jnp.asarray(imgs), cams, alpha, view_s, s
+
+
+def polish_setup(recording: Recording, view: Camera, roi, max_pixels: int):
+    """Full-resolution images (their own dtype: uint8 stays uint8), cameras, alpha and a view cropped to the
+    centre of the ROI (or the view) with at most `max_pixels` pixels; also the crop (x, y, w, h)."""
+    intr = view.intrinsics
+    x, y, w, h = (0, 0, intr.width, intr.height) if roi is None else roi
+    wc = min(w, max(8, int(math.sqrt(max_pixels * w / h))))
+    hc = min(h, max(8, max_pixels // wc))
+    x0, y0 = x + (w - wc) // 2, y + (h - hc) // 2
+    view_c = Camera(Intrinsics(intr.fx, intr.fy, intr.cx - x0, intr.cy - y0, wc, hc), view.T_world_camera)
+    imgs = np.asarray(recording.images)
+    if not (imgs.dtype == np.uint8 or imgs.dtype == np.float32):
+        imgs = imgs.astype(np.float32)
+    alpha = None if recording.masks is None else jnp.asarray(recording.masks, jnp.float32)
+    return jnp.asarray(imgs), recording.cameras(), alpha, view_c, (x0, y0, wc, hc)
+
+
+def same_intrinsics(a: Camera, b: Camera) -> bool:
+    """Whether two cameras have the same image size and (to 1e-6 px) the same intrinsics."""
+    ia, ib = a.intrinsics, b.intrinsics
+    return (ia.width, ia.height) == (ib.width, ib.height) and all(
+        abs(float(getattr(ia, k)) - float(getattr(ib, k))) < 1e-6 for k in ("fx", "fy", "cx", "cy"))
+
+
+def raw_view_noise(recording: Recording, view_index: int | None, images, alpha) -> float:
+    """Per-view noise of the coverage model, from one raw image (weight 1) of `images`: the view's own image
+    (the middle one when the view is not an image of the recording)."""
+    idx = len(recording) // 2 if view_index is None else view_index
+    img = images[idx]
+    w = jnp.ones(img.shape[:2], jnp.float32) if alpha is None else alpha[idx]
+    return float(_view_noise_jit(img, w))
+
+
+_view_noise_jit = jax.jit(estimate_view_noise)
