@@ -3,11 +3,13 @@
 The public API is what this module re-exports; everything in the underscore modules may change.
 """
 
+from ._autofocus.errors import AutofocusError as AutofocusError
 from ._autofocus.measures import MEASURES as MEASURES
 from ._autofocus.measures import estimate_view_noise as estimate_view_noise
 from ._autofocus.measures import focus_map as focus_map
 from ._autofocus.measures import focus_measure as focus_measure
 from ._autofocus.measures import valid_mask as valid_mask
+from ._autofocus.options import AutofocusOptions as AutofocusOptions
 from ._autofocus.search import AutofocusResult as AutofocusResult
 from ._autofocus.search import Peak as Peak
 from ._autofocus.search import autofocus as autofocus

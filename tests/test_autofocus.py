@@ -14,7 +14,15 @@ import numpy as np
 import pytest
 
 import peeropt as po
+from peeropt._autofocus import peaks as af_peaks
+from peeropt._autofocus import search as af_search
+from peeropt._autofocus.errors import AutofocusError
+from peeropt._autofocus.options import AutofocusOptions
+from peeropt._autofocus.polish import polish_peak, polish_window
+from peeropt._autofocus.result import AutofocusResult, Peak, build_peaks, result_to_dict
+from peeropt._autofocus.roi import check_roi
 from peeropt._autofocus.search import autofocus, find_peaks
+from peeropt._autofocus.sweep import detrend_sweep, extend_sweep, score_planes, sweep, sweep_range
 from peeropt._scenes.synthetic import bars_occluder, plane_recording, random_texture
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -235,3 +243,220 @@ def test_f0_world_plane_finds_the_forest_floor(f0_recording):
     plain_max_distance = r.sweep_distances[int(np.argmax(r.sweep_plain_scores))]
     assert plain_max_distance < r.distance - 8.0  # the canopy, metres nearer the cameras
     assert r.relative and "relative" in r.reason
+
+
+# ------------------------------------------------------------------------------------ options and stages
+# The stage tests reuse the 96 x 64, 9-view plane scene and the options of the tests above (near 1 m, far
+# 20 m, 3 peaks), so they hit the kernels those tests compiled.
+
+RANGE = {"near": 1.0, "far": 20.0}
+
+
+def _same(a, b):
+    """Two results' descriptions without the timings."""
+    da, db = a.to_dict(), b.to_dict()
+    da.pop("timings"), db.pop("timings")
+    return json.dumps(da, sort_keys=True) == json.dumps(db, sort_keys=True)
+
+
+@pytest.fixture(scope="module")
+def plane_result(plane_scene):
+    return autofocus(plane_scene[0], **RANGE)
+
+
+@pytest.fixture(scope="module")
+def plane_stages(plane_scene):
+    """The stages of `autofocus(rec, near=1, far=20)` run one by one."""
+    rec = plane_scene[0]
+    opts = AutofocusOptions(**RANGE)
+    view_index, view, roi = af_search.resolve_target(rec, None, None)
+    prep = af_search.prepare(rec, view, view_index, roi, "plane", opts)
+    delta = opts.detrend_px * prep.planes.du_px
+    swept = sweep(prep.ev, prep.planes, prep.aux0, kind="plane", delta=delta, batch=opts.batch)
+    fit, aux = af_search.refine(prep.ev, "plane", prep.planes, swept, prep.aux0, opts, prep.focal_px)
+    return {"rec": rec, "opts": opts, "view": view, "prep": prep, "delta": delta, "swept": swept, "fit": fit,
+            "aux": aux}
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"ratio": 1.5}, "ratio"),
+        ({"peaks": 0}, "peaks"),
+        ({"peaks": 2.5}, "peaks"),
+        ({"step_px": 0.0}, "step_px"),
+        ({"max_sweep": 1}, "max_sweep"),
+        ({"batch": True}, "batch"),
+        ({"min_coverage": -0.1}, "min_coverage"),
+        ({"downsample": 0}, "downsample"),
+        ({"max_tilt_deg": 90.0}, "max_tilt_deg"),
+        ({"radius": -1.0}, "radius"),
+        ({"tol": float("nan")}, "tol"),
+        ({"detrend_px": float("inf")}, "detrend_px"),
+        ({"polish": "yes"}, "polish"),
+        ({"measure": "nope"}, "measure"),
+        ({"rule": "middle"}, "rule"),
+        ({"near": "far"}, "near"),
+    ],
+)
+def test_options_reject_bad_values_naming_the_option(kwargs, name):
+    with pytest.raises(AutofocusError, match=name) as info:
+        AutofocusOptions(**kwargs)
+    assert isinstance(info.value, po.PeeroptError) and isinstance(info.value, ValueError)
+    assert repr(kwargs[name]) in str(info.value) or str(kwargs[name]) in str(info.value)
+
+
+def test_options_are_frozen_checked_on_replace_and_sweep_range_errors():
+    import dataclasses
+
+    opts = AutofocusOptions(peaks=2.0, relative=np.bool_(False))
+    assert opts.peaks == 2 and isinstance(opts.peaks, int) and opts.relative is False
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        opts.peaks = 4
+    with pytest.raises(AutofocusError, match="ratio"):
+        dataclasses.replace(opts, ratio=-1.0)
+    with pytest.raises(po.SurfaceError, match="near = -1.0"):
+        AutofocusOptions(near=-1.0)
+    with pytest.raises(po.SurfaceError, match="larger than near"):
+        AutofocusOptions(near=5.0, far=4.0)
+    with pytest.raises(AutofocusError, match="relative=True needs surface"):
+        AutofocusOptions(relative=True).check_for("cylinder")
+    assert AutofocusOptions().measure_for("plane") == "tenv"
+    assert AutofocusOptions().measure_for("cylinder") == "tenengrad"
+
+
+def test_options_and_keywords_give_identical_results(plane_scene, plane_result):
+    rec = plane_scene[0]
+    assert _same(plane_result, autofocus(rec, options=AutofocusOptions(**RANGE)))
+    # Keywords replace the options' values.
+    assert _same(plane_result, autofocus(rec, options=AutofocusOptions(near=2.0, rule="best"), near=1.0, far=20.0,
+                                         rule="farthest"))
+    with pytest.raises(TypeError, match="unknown option"):
+        autofocus(rec, nearr=1.0)
+    with pytest.raises(TypeError, match="AutofocusOptions"):
+        autofocus(rec, options={"near": 1.0})
+
+
+def test_check_roi_one_order_width_then_height():
+    # 96 x 64 (W x H): x spans the width, y the height.
+    assert check_roi((80, 48, 16, 16), 96, 64) == (80, 48, 16, 16)
+    assert check_roi([0.0, 0, 96, 64], width=96, height=64) == (0, 0, 96, 64)
+    with pytest.raises(AutofocusError, match="outside the image of 96 x 64"):
+        check_roi((48, 56, 16, 16), 96, 64)
+    with pytest.raises(AutofocusError, match="too small"):
+        check_roi((0, 0, 4, 16), 96, 64, min_size=8)
+    with pytest.raises(AutofocusError, match="empty"):
+        check_roi((0, 0, 0, 16), 96, 64)
+    with pytest.raises(AutofocusError, match="four integers"):
+        check_roi((0, 0, float("nan"), 16), 96, 64)
+
+
+def test_stage_sweep_range():
+    f, a = 100.0, 0.3
+    planes = sweep_range(1.0, 20.0, focal_px=f, aperture=a, view_width=96, step_px=1.0, max_sweep=96)
+    du = np.diff(planes.u)
+    assert np.allclose(du, du[0]) and du[0] < 0  # near to far, uniform in inverse distance
+    assert planes.near == pytest.approx(1.0) and planes.far == pytest.approx(20.0)
+    assert planes.step_u * f * a == pytest.approx(1.0, rel=0.05) and not planes.capped
+    capped = sweep_range(1.0, 20.0, focal_px=f, aperture=a, view_width=96, step_px=1.0, max_sweep=10)
+    assert len(capped.u) == 10 and capped.capped
+    default = sweep_range(None, None, focal_px=f, aperture=a, view_width=96, step_px=1.0, max_sweep=96)
+    assert default.far == pytest.approx(f * a) and default.near == pytest.approx(f * a / 48)
+    with pytest.raises(po.SurfaceError, match="larger than near"):
+        sweep_range(None, 0.1, focal_px=f, aperture=a, view_width=96, step_px=1.0, max_sweep=96)
+
+
+def test_stage_extend_and_detrend_sweep():
+    u = np.linspace(2.0, 0.05, 40)  # near to far
+    step = abs(u[1] - u[0])
+    u_all, n_near = extend_sweep(u, step, 2.5 * step)
+    assert n_near == 3 and np.allclose(np.diff(u_all), -step) and (u_all > 0).all()
+    assert np.array_equal(u_all[n_near:n_near + len(u)], u)
+    u0 = u[17]
+    target = np.exp(-0.5 * ((u_all - u0) / (3 * step)) ** 2)
+    scores = target + 3.0 * u_all  # a target plus a trend towards the camera
+    plain, detrended = detrend_sweep(u, u_all, scores, n_near, 2 * step)
+    assert np.array_equal(plain, scores[n_near:n_near + len(u)])
+    assert np.argmax(detrended) == 17
+    plain0, score0 = detrend_sweep(u, u_all, scores, n_near, 0.0)  # no offset: the plain score
+    assert score0 is plain0 and np.array_equal(plain0, plain)
+    _, rel = detrend_sweep(u, u_all, scores - 3.0, n_near, 2 * step, relative=True)
+    assert np.isneginf(rel[scores[n_near:n_near + len(u)] - 3.0 <= 0]).all()
+
+
+def test_stage_peaks_starts_brackets_and_choice():
+    scores = np.array([-np.inf, 0.5, 1.0, 0.2, 0.3, 0.25, 3.0, 0.5])  # -inf counts as the lowest, 0.2
+    starts = af_peaks.peak_starts(scores, 5)
+    assert [i for i, _ in starts] == [6, 2, 4, 6, 2]  # three peaks, repeated to fill five starts
+    lo, hi = af_peaks.peak_brackets(np.linspace(3.0, 1.0, 8), np.array([0, 6, 7]))
+    assert lo == pytest.approx([2 + 5 / 7, 1.0, 1.0]) and hi == pytest.approx([3.0, 1 + 4 / 7, 1 + 2 / 7])
+    d, s = np.array([2.0, 4.0, 6.0]), np.array([1.0, 0.5, 0.2])
+    assert af_peaks.choose_peak(d, s, "farthest", 0.3)[0] == 1
+    assert af_peaks.choose_peak(d, s, "farthest", 0.1)[0] == 2
+    assert af_peaks.choose_peak(d, s, "best", 0.1)[0] == 0
+    assert af_peaks.choose_peak(d, np.array([0.5, 1.0, 0.2]), "nearest", 0.3)[0] == 0
+
+
+def test_stage_prepare(plane_stages):
+    prep = plane_stages["prep"]
+    assert prep.downsample == 1 and prep.ev.view.intrinsics.width == 96 and prep.ev.view.intrinsics.height == 64
+    assert prep.ev.measure == "tenv" and prep.view_noise > 0
+    assert prep.aperture == pytest.approx(0.3, rel=1e-3)
+    assert prep.planes.near == pytest.approx(1.0) and prep.planes.far == pytest.approx(20.0)
+    assert set(prep.aux0) == {"ray", "g", "cz"}
+
+
+def test_stage_sweep(plane_stages, plane_scene, plane_result):
+    prep, swept = plane_stages["prep"], plane_stages["swept"]
+    assert swept.evaluations % 8 == 0 and swept.evaluations >= len(prep.planes.u)
+    assert np.array_equal(swept.scores, plane_result.sweep_scores)
+    assert np.array_equal(swept.plain, plane_result.sweep_plain_scores)
+    truth = plane_scene[1]
+    best = 1.0 / prep.planes.u[int(np.argmax(swept.scores))]
+    assert _dof_px(best, 4.0, truth["focal_px"], truth["aperture"]) <= 1.5  # within a sweep step and the DOF
+    # A batch is padded to its fixed shape: 5 planes cost one batch of 8.
+    part, n = score_planes(prep.ev, prep.planes.u[:5], prep.aux0, kind="plane", batch=8)
+    assert n == 8 and part.shape == (5,)
+
+
+def test_stage_refine_and_peaks(plane_stages, plane_scene, plane_result):
+    fit, aux, prep, swept = plane_stages["fit"], plane_stages["aux"], plane_stages["prep"], plane_stages["swept"]
+    assert fit.ys.shape == (3,) and fit.converged.dtype == bool and fit.detrended
+    peaks, sources = build_peaks("plane", prep.planes.u, swept.scores, fit, aux, plane_stages["view"])
+    assert [p.distance for p in peaks] == sorted(p.distance for p in peaks)
+    assert [p.to_dict() for p in peaks] == [p.to_dict() for p in plane_result.peaks]
+    best = peaks[int(np.argmax([p.score for p in peaks]))]
+    truth = plane_scene[1]
+    assert best.converged and _dof_px(best.distance, 4.0, truth["focal_px"], truth["aperture"]) <= DOF_PX
+    assert fit.evaluations == 3 * 3 * (1 + int(fit.steps.max()) + 1)  # 3 starts, 3 integrals per evaluation
+
+
+def test_stage_polish(plane_stages):
+    # The window: 2 full-resolution pixels (at least half a step), enough steps for 0.05 px.
+    half, n = polish_window(2.0, 0.01, 0.001)
+    assert half == pytest.approx(0.02) and 0.618**n * 2 * half <= 0.05 * 0.01 < 0.618 ** (n - 1) * 2 * half
+    assert polish_window(2.0, 0.01, 0.1)[0] == pytest.approx(0.05)
+    # At full resolution with the whole view inside the crop, there is nothing to polish.
+    st = plane_stages
+    fit = st["fit"]
+    args = (st["rec"], st["view"], None, None, st["prep"].ev.view, fit.ys[0], fit.brackets[0], st["aux"])
+    kw = dict(kind="plane", measure="tenv", detrended=True, focal_px=st["prep"].focal_px,
+              aperture=st["prep"].aperture, step_u=st["prep"].planes.step_u, distance_before=1.0)
+    assert polish_peak(*args, options=st["opts"], **kw) is None
+    assert polish_peak(*args, options=AutofocusOptions(polish=False), **kw) is None
+
+
+def test_result_round_trip(plane_result):
+    d = plane_result.to_dict()
+    assert result_to_dict(plane_result) == d
+    back = AutofocusResult.from_dict(json.loads(json.dumps(d)))
+    assert back.to_dict() == d
+    assert isinstance(back.surface, po.Plane) and back.distance == plane_result.distance
+    assert np.array_equal(back.sweep_scores, plane_result.sweep_scores)
+    assert np.array_equal(back.sweep_plain_scores, plane_result.sweep_plain_scores)
+    p = plane_result.peaks[0]
+    assert Peak.from_dict(json.loads(json.dumps(p.to_dict()))).to_dict() == p.to_dict()
+    # Non-finite values written as null (as the command line does) read back as -inf / NaN.
+    d_null = dict(d, distance=None, sweep=dict(d["sweep"], scores=[None] + d["sweep"]["scores"][1:]))
+    back = AutofocusResult.from_dict(d_null)
+    assert math.isnan(back.distance) and back.sweep_scores[0] == -np.inf

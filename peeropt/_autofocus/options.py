@@ -46,14 +46,15 @@ def _integer(name: str, value, low: int, optional: bool = False):
 
 
 def _number(name: str, value, low: float, high: float = math.inf, *, open_low: bool = False,
-            optional: bool = False):
+            open_high: bool = False, optional: bool = False):
     if value is None and optional:
         return None
     ok = isinstance(value, (int, np.integer, float, np.floating)) and not isinstance(value, (bool, np.bool_))
-    inside = ok and math.isfinite(value) and (value > low if open_low else value >= low) and value <= high
+    inside = (ok and math.isfinite(value) and (value > low if open_low else value >= low)
+              and (value < high if open_high else value <= high))
     if not inside:
-        lo = "(" if open_low else "["
-        span = f"a finite number >= {low:g}" if high == math.inf else f"in {lo}{low:g}, {high:g}]"
+        lo, hi = "(" if open_low else "[", ")" if open_high else "]"
+        span = f"a finite number >= {low:g}" if high == math.inf else f"in {lo}{low:g}, {high:g}{hi}"
         if open_low and high == math.inf:
             span = f"a finite number > {low:g}"
         raise AutofocusError(f"{name} must be {span}{' or None' if optional else ''}, got {value!r}")
@@ -120,7 +121,7 @@ class AutofocusOptions:
             "min_coverage": _number("min_coverage", self.min_coverage, 0.0, 1.0),
             "view_noise": _number("view_noise", self.view_noise, 0.0, optional=True),
             "batch": _integer("batch", self.batch, 1),
-            "max_tilt_deg": _number("max_tilt_deg", self.max_tilt_deg, 0.0, 90.0, open_low=True),
+            "max_tilt_deg": _number("max_tilt_deg", self.max_tilt_deg, 0.0, 90.0, open_low=True, open_high=True),
             "radius": _number("radius", self.radius, 0.0, open_low=True, optional=True),
             "max_steps": _integer("max_steps", self.max_steps, 1, optional=True),
             "tol": _number("tol", self.tol, 0.0),
