@@ -186,7 +186,7 @@ def test_accuracy_experiment_runs_on_tiny_config(tmp_path):
 def test_detrended_score_cancels_a_smooth_trend():
     # A target score even in u - u0 plus an occluder-like trend (linear + quadratic): the plain maximum moves,
     # the detrended one stays at u0.
-    from peeropt._autofocus.search import _detrend
+    from peeropt._autofocus.scoring import detrend as _detrend
 
     u = np.linspace(0.0, 2.0, 2001)
     u0, delta = 0.8, 0.1
@@ -212,7 +212,7 @@ def test_polish_at_full_resolution():
 def test_relative_detrended_score_is_scale_free():
     # S(u) / s(u): a gain on the score cancels, a plane sharper than its neighbours scores > 0, and a plain
     # score at or below 0 (a noise-corrected measure at its floor) scores -inf instead of dividing by it.
-    from peeropt._autofocus.search import _detrend
+    from peeropt._autofocus.scoring import detrend as _detrend
 
     s0, s_near, s_far = np.array([2.0, 1.0, 0.0]), np.array([1.0, 2.0, 0.5]), np.array([1.0, 1.0, 0.5])
     ok = np.ones(3, bool)

@@ -87,12 +87,10 @@ from .polish import polish_peak
 from .refine import refine_aux, refine_peaks, refit_cylinder
 from .result import AutofocusResult, Peak, build_peaks, result_to_dict
 from .roi import check_roi
-from .scoring import detrend as _detrend
 from .sweep import SweepRange, sweep, sweep_range
 
 __all__ = ["AutofocusResult", "AutofocusOptions", "AutofocusError", "Peak", "autofocus", "KINDS", "RULES",
            "sweep_geometry", "surface_depth", "find_peaks", "choose_peak", "result_to_dict"]
-_ = _detrend  # kept importable here: `peeropt._autofocus.search._detrend` is `scoring.detrend`
 
 
 def resolve_options(options: AutofocusOptions | None, overrides: dict) -> AutofocusOptions:
