@@ -90,7 +90,9 @@ from .roi import check_roi
 from .sweep import SweepRange, sweep, sweep_range
 
 __all__ = ["AutofocusResult", "AutofocusOptions", "AutofocusError", "Peak", "autofocus", "KINDS", "RULES",
-           "sweep_geometry", "surface_depth", "find_peaks", "choose_peak", "result_to_dict"]
+           "sweep_geometry", "surface_depth", "find_peaks", "choose_peak", "result_to_dict",
+           # the pipeline's stages
+           "resolve_options", "resolve_target", "view_aux", "Prepared", "prepare", "refine", "choose"]
 
 
 def resolve_options(options: AutofocusOptions | None, overrides: dict) -> AutofocusOptions:
