@@ -19,10 +19,14 @@ def _parse_roi(text: str):
 
 
 def _check_roi(roi, width: int, height: int) -> None:
-    x, y, w, h = roi
-    if w < 1 or h < 1 or x < 0 or y < 0 or x + w > width or y + h > height:
-        raise OptionError(f"--roi {x},{y},{w},{h}: must be a region of at least 1 x 1 pixels inside the "
-                          f"{width} x {height} view (0 <= X, X + W <= {width}, 0 <= Y, Y + H <= {height})")
+    """The ROI check of the library, reported against the option."""
+    from .._autofocus.errors import AutofocusError
+    from .._autofocus.roi import check_roi
+
+    try:
+        check_roi(roi, width, height, what="view")
+    except AutofocusError as exc:
+        raise OptionError(f"--roi {','.join(map(str, roi))}: {exc}") from None
 
 
 def _finite(x):
@@ -39,7 +43,7 @@ def _finite(x):
 def cmd_autofocus(args) -> int:
     import numpy as np
 
-    from .._autofocus.search import autofocus, result_to_dict
+    from .._autofocus.search import autofocus
     from .._integrate.api import integrate
     from .._io.files import atomic_path
     from .._io.masks import check_masks
@@ -62,15 +66,11 @@ def cmd_autofocus(args) -> int:
     if roi is not None:
         _check_roi(roi, rec.width, rec.height)
     view = view_from_args(rec, args)
-    try:
-        result = autofocus(rec, view, surface=args.surface, roi=roi, measure=args.measure, near=args.near,
-                           far=args.far, peaks=args.peaks, rule=args.rule, ratio=args.ratio,
-                           detrend_px=args.detrend_px, relative=args.relative, progress=True)
-    except ValueError as exc:
-        if isinstance(exc, PeeroptError):
-            raise
-        raise PeeroptError(str(exc)) from exc
-    doc = result_to_dict(result)
+    # Bad options raise AutofocusError / SurfaceError (PeeroptErrors): anything else is a bug.
+    result = autofocus(rec, view, surface=args.surface, roi=roi, measure=args.measure, near=args.near,
+                       far=args.far, peaks=args.peaks, rule=args.rule, ratio=args.ratio,
+                       detrend_px=args.detrend_px, relative=args.relative, progress=True)
+    doc = result.to_dict()
     doc["recording"] = str(args.recording)
     doc["view"] = view
     doc["roi"] = None if roi is None else list(roi)
