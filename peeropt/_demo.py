@@ -43,8 +43,8 @@ def run_demo(out: Path, *, force: bool = False, samples: int | None = None, size
     from ._integrate.api import integrate
     from ._io.masks import vdvi_alpha
     from ._io.recordings import save_recording
-    from ._planning.compare import compare_motions
-    from ._planning.plan import plan_figure
+    from ._planning.compare import REFERENCE_MOTIONS, compare_motions
+    from ._plots import plan_figure
     from ._scenes.model import load_scene
 
     out = Path(out)
@@ -97,7 +97,7 @@ def run_demo(out: Path, *, force: bool = False, samples: int | None = None, size
         rows = {k: {"aperture_m": r.aperture_m, "seen_fraction": r.seen_fraction,
                     "mean_visibility": r.mean_visibility, "ssim": r.ssim, "psnr_db": r.psnr_db}
                 for k, r in results.items()}
-        best_ref = max(("rotation", "horizontal", "diagonal"), key=lambda k: rows[k]["seen_fraction"])
+        best_ref = max(REFERENCE_MOTIONS, key=lambda k: rows[k]["seen_fraction"])
         summary = {
             "scene": scene.name, "robot": cfg["robot"], "samples": n, "size": list(size),
             "target_distance_m": truth_d,

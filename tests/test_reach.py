@@ -11,8 +11,9 @@ pytest.importorskip("mujoco")
 pytest.importorskip("mujoco.mjx")
 
 from peeropt._cli.reach import register  # noqa: E402
+from peeropt._plots import reach_figure  # noqa: E402
 from peeropt._robot.model import load_robot  # noqa: E402
-from peeropt._robot.reach import describe_reach, inside_boundary, reach_figure, write_json  # noqa: E402
+from peeropt._robot.reach import describe_reach, inside_boundary, write_json  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ANYMAL = ROOT / "configs/robots/anymal_like.toml"
@@ -43,14 +44,14 @@ def test_extents_match_the_reference_robot(description):
 
 
 def test_boundary_contains_the_reference_motions(robot, description):
-    from peeropt._robot.reach import _motion_offsets
+    from peeropt._robot.reach import motion_offsets
 
     b = np.asarray(description["motion_plane"]["boundary"])
     assert inside_boundary(b, [[0.0, 0.0]])[0]
     assert not inside_boundary(b, [[0.6, 0.0]])[0]
     for name in ("horizontal", "vertical", "diagonal"):
         a = 0.9 * description["reference_motions"][name]["max_aperture"]
-        off = _motion_offsets(name, a, 9, 0.4)
+        off = motion_offsets(name, a, 9, 0.4)
         assert np.all(inside_boundary(b * 1.001, off[:, :2])), name
         plan = robot.check_motion(__import__("peeropt._geometry.motions", fromlist=["x"]).motion_by_name(name, a, 9))
         assert plan.all_feasible, (name, plan.reasons)

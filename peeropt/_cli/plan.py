@@ -82,7 +82,8 @@ def enable_compile_cache() -> str | None:
 
 
 def run_plan(args) -> int:
-    from .._planning.plan import plan, plan_figure, write_plan
+    from .._planning.plan import plan, write_plan
+    from .._plots import plan_figure
 
     outs = [args.out] + ([args.figure] if args.figure else [])
     clash = [str(o) for o in outs if Path(o).exists()]

@@ -32,8 +32,9 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run_reach(args) -> int:
+    from .._plots import reach_figure
     from .._robot.model import load_robot
-    from .._robot.reach import describe_reach, reach_figure, write_json
+    from .._robot.reach import describe_reach, write_json
 
     outs = [args.out] + ([args.figure] if args.figure else [])
     clash = [str(o) for o in outs if Path(o).exists()]

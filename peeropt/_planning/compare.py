@@ -7,9 +7,9 @@ import time
 
 import numpy as np
 
-__all__ = ["MotionResult", "integral_quality", "compare_motions", "REFERENCE_MOTIONS"]
+from .._robot.reach import REFERENCE_MOTIONS
 
-REFERENCE_MOTIONS = ("rotation", "horizontal", "diagonal")
+__all__ = ["MotionResult", "integral_quality", "compare_motions", "REFERENCE_MOTIONS"]
 
 
 @dataclasses.dataclass(frozen=True)

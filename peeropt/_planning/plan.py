@@ -31,10 +31,9 @@ m behind the camera (`peeropt._geometry.motions.axial_rotation`) and S a shift i
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
-import os
 import time
-import weakref
 from pathlib import Path
 
 import jax
@@ -42,9 +41,18 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from .._errors import PeeroptError
 from .._geometry.cameras import Pose, pinhole_from_fov
 from .._geometry.motions import Motion
+from .._robot.model import rest_to_rest_time
+from .._robot.reach import (
+    REFERENCE_MOTIONS,
+    PlanarReach,
+    PlanError,
+    ReachModel,
+    poses_from_params,
+    reach_model,
+)
+from .._robot.reach import sd_at as _sd_at
 from .visibility import (
     OccupancyField,
     in_frustum,
@@ -57,6 +65,7 @@ from .visibility import (
 __all__ = [
     "Plan",
     "PlanError",
+    "PlanOptions",
     "PlanarReach",
     "ReachModel",
     "reach_model",
@@ -66,12 +75,26 @@ __all__ = [
     "order_path",
     "plan",
     "write_plan",
+    "load_plan",
     "estimate_occluder_distance",
     "REFERENCE_MOTIONS",
     "OBJECTIVES",
+    "VisibilityTask",
+    "References",
+    "Candidates",
+    "Selection",
+    "visibility_task",
+    "reference_stage",
+    "candidate_stage",
+    "selection_inputs",
+    "initial_pattern",
+    "exchange_pass",
+    "refinement",
+    "keep_best",
+    "path_timing",
+    "robot_check",
 ]
 
-REFERENCE_MOTIONS = ("rotation", "horizontal", "diagonal")
 OBJECTIVES = ("coverage", "contrast")
 COUNT_DECAY = 0.3  # coverage: a point's k-th view is worth 0.3^(k-1) of its first (k <= 3)
 VIS_TIEBREAK = 1e-3  # greedy coverage: weight of a candidate's visibility (breaks ties only)
@@ -81,7 +104,7 @@ VIS_TIEBREAK = 1e-3  # greedy coverage: weight of a candidate's visibility (brea
 # visibility over framing views, are the tie-break: the latter rewards turned views that frame only part of the
 # target (and leave the integral there with fewer samples); it is bounded below by the floor instead.
 MEAN_WEIGHT = 0.05
-# The coverage objective's floor on mean visibility (`plan(mean_floor=...)`): each unit of mean visibility below
+# The coverage objective's floor on mean visibility (`PlanOptions.mean_floor`): each unit of mean visibility below
 # the floor costs 10 of seen fraction, so the exchange trades coverage for visibility until the floor is met.
 MEAN_FLOOR_PENALTY = 10.0
 # The exchange aims this far above the floor, so that a plan meeting it has a measurably higher mean visibility
@@ -97,201 +120,113 @@ SEPARATION_FACTOR = 0.7
 CANDIDATE_BLOCK = 256  # candidate matrices are padded to a multiple of this: one compilation serves many reaches
 
 
-class PlanError(PeeroptError, ValueError):
-    """A plan cannot be made as asked (no reachable candidate, duration too short, bad arguments)."""
+# ------------------------------------------------------------------------------------------ options
 
 
-# ------------------------------------------------------------------------------------------ the pose family
+def _is_number(x) -> bool:
+    return isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool) and math.isfinite(x)
 
 
-@jax.jit
-def poses_from_params(q: Float[Array, "b 3"], pivot: float) -> Pose:
-    """`T_start_camera` (B,) of params q = (x, y, pan): turn by pan about the vertical axis through a pivot
-    `pivot` m behind the camera, then shift by (x, y) in the turned camera's image plane. Jit-able."""
-    q = jnp.asarray(q)
-    x, y, a = q[:, 0], q[:, 1], q[:, 2]
-    c, s = jnp.cos(a), jnp.sin(a)
-    z, o = jnp.zeros_like(c), jnp.ones_like(c)
-    R = jnp.stack([jnp.stack([c, z, s], -1), jnp.stack([z, o, z], -1), jnp.stack([-s, z, c], -1)], -2)
-    centre = jnp.stack([pivot * s + c * x, y, pivot * c - pivot - s * x], -1)
-    return Pose(R, centre)
+def _is_count(x, least: int) -> bool:
+    return isinstance(x, int | np.integer) and not isinstance(x, bool) and x >= least
 
 
-def _segment_time(distance, v_max, a_max):
-    """Rest-to-rest time over `distance` (array) under speed and acceleration limits (bang-bang)."""
-    d = np.asarray(distance, np.float64)
-    short = d <= v_max**2 / a_max
-    return np.where(short, 2.0 * np.sqrt(np.maximum(d, 0.0) / a_max), d / v_max + v_max / a_max)
-
-
-# ------------------------------------------------------------------------------------------ reach
+def _bad(name: str, value, allowed: str) -> PlanError:
+    return PlanError(f"PlanOptions.{name} must be {allowed}, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
-class PlanarReach:
-    """A reach given as a polygon of camera centres in the motion plane (no robot model needed).
+class PlanOptions:
+    """How `plan` plans (every field checked when made; a bad value raises PlanError naming it).
 
-    boundary: (K, 2) polygon of (camera x, camera y) metres about the nominal camera; max_pan: largest
-    |pan| (rad) of the pose family; pivot_distance: pivot of the rotation (m); limits: base speed limits.
+    Attributes:
+        samples: N poses to plan (an integer >= 1).
+        duration: seconds the path may take (> 0; default None: its minimum under the limits); shorter than the
+            minimum raises PlanError.
+        objective: "coverage" (with masking) or "contrast" (without; mean - spread_weight * std).
+        spread_weight: the contrast objective's weight of the visibility's standard deviation (>= 0).
+        grid: (width, height) of the target point grid (integers >= 1).
+        width: image width (px, integer >= 2) of the scene's camera at which the occluders are baked.
+        focal_distance: the target depth (m, > 0; default: the scene's target distance; required for recordings).
+        occluder_distance: recordings: depth (m, > 0) of the occluder layer (default: estimated from the masks).
+        refine: run the continuous refinement; refine_steps: its BFGS steps (integer >= 1).
+        blur: surrogate blur (m at 1 m, > 0).
+        crop: the target points cover this central fraction (0, 1] of the centre view (see `target_points`).
+        mean_floor: coverage objective: the mean visibility the plan must not fall below; each unit short of it
+            costs MEAN_FLOOR_PENALTY of seen fraction, so the exchange stage gives up some coverage to meet it
+            (it aims MEAN_FLOOR_MARGIN above). "start" (default): the starting pattern's (the reference motion
+            with the highest seen fraction, then mean visibility), so that the plan improves on it in both
+            where the reach allows; "references": the highest of the three reference motions'; a number in
+            [0, 1]; None: no floor (coverage first). Ignored by "contrast".
+        min_separation: metres between the planned camera centres (the combinatorial stages take a candidate
+            closer than this to a chosen view only where no other is left): "auto" (default) SEPARATION_FACTOR *
+            sqrt(area / samples) over the area of the reachable camera centres; a number >= 0; None or 0: none.
+            Coverage objective only (contrast plans choose their views by the spread they leave).
+        progress: a progress bar over the stages.
     """
 
-    boundary: np.ndarray
-    max_pan: float = math.radians(20.0)
-    pivot_distance: float = 0.4
-    max_linear_speed: float = 0.3
-    max_linear_accel: float = 1.0
-    max_angular_speed: float = 0.6
-    max_angular_accel: float = 2.0
+    samples: int = 30
+    duration: float | None = None
+    objective: str = "coverage"
+    spread_weight: float = 1.0
+    grid: tuple[int, int] = (64, 48)
+    width: int = 160
+    focal_distance: float | None = None
+    occluder_distance: float | None = None
+    refine: bool = True
+    refine_steps: int = 40
+    blur: float = 0.01
+    crop: float = 0.8
+    mean_floor: str | float | None = "start"
+    min_separation: str | float | None = "auto"
+    progress: bool = False
 
-    @staticmethod
-    def from_description(path_or_dict) -> PlanarReach:
-        """From a reach description (`peeropt reach --out reach.json`): its motion-plane boundary, pan limits
-        and rotation pivot (speed limits default to those of LimitsConfig)."""
-        import json
-
-        d = path_or_dict if isinstance(path_or_dict, dict) else json.loads(Path(path_or_dict).read_text())
-        try:
-            boundary = np.asarray(d["motion_plane"]["boundary"], np.float64)
-            pan = d.get("axes", {}).get("pan", [-math.radians(20), math.radians(20)])
-            pivot = d.get("reference_motions", {}).get("rotation", {}).get("pivot_distance", 0.4)
-        except (KeyError, TypeError, AttributeError) as exc:
-            raise PlanError(f"{path_or_dict}: not a reach description ({exc})") from exc
-        return PlanarReach(boundary, float(min(abs(pan[0]), abs(pan[1]))), float(pivot))
-
-    @staticmethod
-    def disc(radius: float, **kw) -> PlanarReach:
-        a = np.linspace(0, 2 * np.pi, 64, endpoint=False)
-        return PlanarReach(np.stack([radius * np.cos(a), radius * np.sin(a)], 1), **kw)
-
-
-class ReachModel:
-    """Feasibility of family params, the grid of feasible candidates, speed limits, and the robot (if any)."""
-
-    def __init__(self, source, *, grid: tuple[int, int, int] = (21, 17, 7), span=(0.25, 0.2, 0.5)):
-        self.source = source
-        self.robot = None if isinstance(source, PlanarReach) else source
-        if self.robot is not None:
-            cfg = self.robot.config
-            lim = cfg.limits
-            self.pivot = float(cfg.reach.pivot_distance)
-            self.limits = (lim.max_linear_speed, lim.max_linear_accel, lim.max_angular_speed, lim.max_angular_accel)
-            self.name = cfg.name
+    def __post_init__(self):
+        if _is_number(self.samples) and float(self.samples).is_integer() and self.samples >= 1:
+            object.__setattr__(self, "samples", int(self.samples))
         else:
-            self.pivot = float(source.pivot_distance)
-            self.limits = (source.max_linear_speed, source.max_linear_accel, source.max_angular_speed,
-                           source.max_angular_accel)
-            self.name = "polygon"
-            bx, by = np.abs(np.asarray(source.boundary)).max(0)
-            span = (1.05 * bx, 1.05 * by, min(span[2], 1.05 * source.max_pan))
-        Q, ok = self._grid(span, grid)
-        if self.robot is not None and ok.any():
-            # Fit the grid to the robot's reach: the feasible cells' extent plus one cell (where the true edge
-            # may lie), so that the same number of grid points samples the reach more densely.
-            step = np.array([2 * s / (n - 1) for s, n in zip(self.span, grid, strict=True)])
-            Q, ok = self._grid(np.abs(Q[ok.reshape(-1)]).max(0) + step, grid)
-        self.grid_feasible = ok
-        self.candidates = Q[ok.reshape(-1)]
-        if self.candidates.shape[0] == 0:
-            raise PlanError(f"reach of {self.name}: no feasible pose on the candidate grid")
-        from scipy.ndimage import distance_transform_edt
-
-        # Signed distance (grid cells) to the feasible set's edge: the reach constraint of the refinement.
-        self.signed_distance = (distance_transform_edt(ok) - distance_transform_edt(~ok)).astype(np.float32)
-        self._apertures: dict = {}
-
-    def _grid(self, span, grid):
-        """Set span and axes to a (x, y, pan) grid of half-widths `span`; returns its points (G, 3) and their
-        feasibility reshaped to `grid`."""
-        self.span = tuple(float(s) for s in span)
-        self.axes = [np.linspace(-s, s, n) for s, n in zip(self.span, grid, strict=True)]
-        Q = np.stack(np.meshgrid(*self.axes, indexing="ij"), -1).reshape(-1, 3)
-        return Q, self.feasible(Q).reshape(grid)
-
-    def feasible(self, q) -> np.ndarray:
-        """(B,) whether each param row (x, y, pan) is a reachable camera pose."""
-        q = np.asarray(q, np.float64).reshape(-1, 3)
-        if self.robot is None:
-            from .._robot.reach import inside_boundary
-
-            T = poses_from_params(jnp.asarray(q, jnp.float32), self.pivot)
-            xy = np.asarray(T.translation)[:, :2]
-            return inside_boundary(self.source.boundary, xy) & (np.abs(q[:, 2]) <= self.source.max_pan + 1e-9)
-        T_start_camera = poses_from_params(jnp.asarray(q, jnp.float32), self.pivot)
-        b = q.shape[0]
-        T0 = self.robot.T_world_camera_nominal
-        T_world_start = Pose(jnp.broadcast_to(T0.rotation, (b, 3, 3)), jnp.broadcast_to(T0.translation, (b, 3)))
-        T_world_base = self.robot.base_poses_for_camera(T_world_start.compose(T_start_camera))
-        return np.asarray(self.robot.solve_ik(T_world_base).feasible)
-
-    def sd_at(self, q):
-        """Signed distance (grid cells, + inside) of params q (B, 3), trilinear on the grid. Jit-able."""
-        return _sd_at(jnp.asarray(self.signed_distance), jnp.asarray(self.span, jnp.float32), q)
-
-    def reference_params(self, name: str, aperture: float, samples: int) -> np.ndarray:
-        """Family params (N, 3) of a reference motion at an aperture."""
-        s = np.linspace(-0.5, 0.5, samples) if samples > 1 else np.zeros(1)
-        if name == "horizontal":
-            return np.stack([aperture * s, 0 * s, 0 * s], 1)
-        if name == "diagonal":
-            r = aperture * s / math.sqrt(2.0)
-            return np.stack([r, r, 0 * s], 1)
-        if name == "rotation":
-            theta = 2.0 * math.asin(min(1.0, aperture / (2 * self.pivot))) * s
-            return np.stack([0 * s, 0 * s, theta], 1)
-        raise PlanError(f"unknown reference motion {name!r}; expected one of {', '.join(REFERENCE_MOTIONS)}")
-
-    def max_apertures(self, samples: int = 9) -> dict[str, float]:
-        """Largest aperture (m) of each reference motion with every sample reachable (two-pass grid search,
-        all motions in one batch per pass)."""
-        if samples in self._apertures:
-            return self._apertures[samples]
-        upper = {"horizontal": 2 * self.span[0], "diagonal": 2 * math.hypot(self.span[0], self.span[1]),
-                 "rotation": 2 * self.pivot * math.sin(min(self.span[2], math.pi / 2 - 1e-3) / 2) * 2}
-        upper["rotation"] = min(upper["rotation"], 2 * self.pivot)
-        lo = {k: 0.0 for k in REFERENCE_MOTIONS}
-        step = {k: upper[k] / 24 for k in REFERENCE_MOTIONS}
-        for _ in range(2):
-            rows = []
-            for k in REFERENCE_MOTIONS:
-                for i in range(1, 25):
-                    rows.append(self.reference_params(k, lo[k] + step[k] * i, samples))
-            ok = self.feasible(np.concatenate(rows)).reshape(len(REFERENCE_MOTIONS), 24, samples).all(-1)
-            for j, k in enumerate(REFERENCE_MOTIONS):
-                first_bad = 24 if ok[j].all() else int(np.argmin(ok[j]))
-                lo[k] = lo[k] + step[k] * first_bad
-                step[k] = step[k] / 24
-        self._apertures[samples] = {k: float(v) for k, v in lo.items()}
-        return self._apertures[samples]
+            raise _bad("samples", self.samples, "an integer >= 1")
+        if self.objective not in OBJECTIVES:
+            raise _bad("objective", self.objective, f"one of {', '.join(OBJECTIVES)}")
+        grid = tuple(self.grid) if isinstance(self.grid, tuple | list) else None
+        if grid is None or len(grid) != 2 or not all(_is_count(g, 1) for g in grid):
+            raise _bad("grid", self.grid, "two integers >= 1 (width, height)")
+        object.__setattr__(self, "grid", tuple(int(g) for g in grid))
+        for name, least in (("width", 2), ("refine_steps", 1)):
+            if not _is_count(getattr(self, name), least):
+                raise _bad(name, getattr(self, name), f"an integer >= {least}")
+        for name in ("duration", "focal_distance", "occluder_distance"):
+            v = getattr(self, name)
+            if v is not None and not (_is_number(v) and v > 0):
+                raise _bad(name, v, "None or a number > 0")
+        if not (_is_number(self.spread_weight) and self.spread_weight >= 0):
+            raise _bad("spread_weight", self.spread_weight, "a number >= 0")
+        if not (_is_number(self.blur) and self.blur > 0):
+            raise _bad("blur", self.blur, "a number > 0 (m at 1 m)")
+        if not (_is_number(self.crop) and 0 < self.crop <= 1):
+            raise _bad("crop", self.crop, "a number in (0, 1]")
+        if not isinstance(self.refine, bool | np.bool_) or not isinstance(self.progress, bool | np.bool_):
+            name = "refine" if not isinstance(self.refine, bool | np.bool_) else "progress"
+            raise _bad(name, getattr(self, name), "True or False")
+        mf = self.mean_floor
+        if not (mf is None or mf in ("references", "start") or (_is_number(mf) and 0.0 <= mf <= 1.0)):
+            raise _bad("mean_floor", mf, "'references', 'start', None or a number in [0, 1]")
+        ms = self.min_separation
+        if not (ms is None or ms == "auto" or (_is_number(ms) and ms >= 0.0)):
+            raise _bad("min_separation", ms, "'auto', None or a number >= 0 (m)")
 
 
-def _sd_at(sd: Float[Array, "a b c"], span: Float[Array, 3], q: Float[Array, "n 3"]):
-    coords = [(q[:, i] + span[i]) / (2 * span[i]) * (sd.shape[i] - 1) for i in range(3)]
-    return jax.scipy.ndimage.map_coordinates(sd, coords, order=1, mode="nearest")
-
-
-_REACH_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-_POLY_CACHE: dict = {}
-
-
-def reach_model(robot) -> ReachModel:
-    """The ReachModel of a Robot, a robot config path (.toml), a reach description (.json, fixed-orientation
-    polygon), a PlanarReach or a ReachModel (cached per robot)."""
-    if isinstance(robot, ReachModel):
-        return robot
-    if isinstance(robot, PlanarReach):
-        key = (robot.boundary.tobytes(), robot.max_pan, robot.pivot_distance)
-        if key not in _POLY_CACHE:
-            _POLY_CACHE[key] = ReachModel(robot)
-        return _POLY_CACHE[key]
-    if isinstance(robot, str | os.PathLike):
-        if Path(robot).suffix.lower() == ".json":
-            return reach_model(PlanarReach.from_description(robot))
-        from .._robot.model import load_robot
-
-        robot = load_robot(robot)
-    if robot not in _REACH_CACHE:
-        _REACH_CACHE[robot] = ReachModel(robot)
-    return _REACH_CACHE[robot]
+def _options(options: PlanOptions | None, kwargs: dict) -> PlanOptions:
+    """`options` (default PlanOptions()) with the keywords replaced; an unknown keyword raises TypeError."""
+    fields = [f.name for f in dataclasses.fields(PlanOptions)]
+    unknown = sorted(set(kwargs) - set(fields))
+    if unknown:
+        raise TypeError(f"plan() got unknown option(s) {', '.join(unknown)}; PlanOptions has {', '.join(fields)}")
+    if options is None:
+        return PlanOptions(**kwargs)
+    if not isinstance(options, PlanOptions):
+        raise TypeError(f"options must be a PlanOptions, got {type(options).__name__}")
+    return dataclasses.replace(options, **kwargs) if kwargs else options
 
 
 # ------------------------------------------------------------------------------------------ objectives
@@ -448,17 +383,20 @@ def _pad_candidates(V, F, block: int = CANDIDATE_BLOCK):
     return pad(V), pad(F), jnp.arange(cc) < c
 
 
+
 # ------------------------------------------------------------------------------------------ ordering
 
 
 def _pair_times(q, pivot, limits):
+    """(N, N) rest-to-rest times (s) between the poses of params q (N, 3): the slower of the camera centre's
+    move and the pan's turn under the limits (v, a, w, alpha)."""
     T = poses_from_params(jnp.asarray(q, jnp.float32), pivot)
     c = np.asarray(T.translation, np.float64)
     a = np.asarray(q, np.float64)[:, 2]
     d = np.linalg.norm(c[:, None] - c[None], axis=-1)
     ang = np.abs(a[:, None] - a[None])
     v, acc, w, alpha = limits
-    return np.maximum(_segment_time(d, v, acc), _segment_time(ang, w, alpha))
+    return np.maximum(rest_to_rest_time(d, v, acc), rest_to_rest_time(ang, w, alpha))
 
 
 def order_path(q, pivot: float, limits, *, start: int | None = None) -> np.ndarray:
@@ -493,7 +431,24 @@ def order_path(q, pivot: float, limits, *, start: int | None = None) -> np.ndarr
     return order
 
 
+
 # ------------------------------------------------------------------------------------------ the plan
+
+
+def _pose_rows(T: Pose) -> list[dict]:
+    R = np.asarray(T.rotation, np.float64)
+    t = np.asarray(T.translation, np.float64)
+    return [{"translation_m": _rounded(t[i]), "rotation": _rounded(R[i], 7)} for i in range(t.shape[0])]
+
+
+def _pose_of_rows(rows: list[dict]) -> Pose:
+    R = np.asarray([r["rotation"] for r in rows], np.float32).reshape(-1, 3, 3)
+    t = np.asarray([r["translation_m"] for r in rows], np.float32).reshape(-1, 3)
+    return Pose(jnp.asarray(R), jnp.asarray(t))
+
+
+def _rounded(a, digits: int = 6) -> list:
+    return np.round(np.asarray(a, np.float64), digits).tolist()
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -541,11 +496,8 @@ class Plan:
         return self.motion.samples
 
     def to_dict(self) -> dict:
-        """JSON-ready: also a motion file for `peeropt simulate --motion` (keys `poses`, `frame_rate`)."""
-        R = np.asarray(self.motion.T_start_camera.rotation, np.float64)
-        t = np.asarray(self.motion.T_start_camera.translation, np.float64)
-        times = np.asarray(self.motion.times, np.float64)
-        rnd = lambda a, d=6: np.round(np.asarray(a, np.float64), d).tolist()
+        """JSON-ready: also a motion file for `peeropt simulate --motion` (keys `poses`, `frame_rate`); `from_dict`
+        reads it back (poses to 1e-7, times to 0.1 ms, params to 1 um)."""
         out = {
             "source": self.source,
             "robot": self.robot_name,
@@ -565,16 +517,92 @@ class Plan:
             "timings_s": self.timings,
             "frame": "T_start_camera: camera i -> centre (nominal) camera frame, OpenCV axes, metres",
             "frame_rate": (self.samples - 1) / self.duration if self.duration > 0 and self.samples > 1 else 30.0,
-            "times_s": rnd(times, 4),
-            "params": {"columns": ["x_m", "y_m", "pan_rad"], "values": rnd(self.params)},
-            "offsets_xy_m": rnd(np.asarray(self.motion.offsets)),
-            "poses": [{"translation_m": rnd(t[i]), "rotation": rnd(R[i], 7)} for i in range(self.samples)],
+            "times_s": _rounded(np.asarray(self.motion.times, np.float64), 4),
+            "params": {"columns": ["x_m", "y_m", "pan_rad"], "values": _rounded(self.params)},
+            "offsets_xy_m": _rounded(np.asarray(self.motion.offsets)),
+            "poses": _pose_rows(self.motion.T_start_camera),
             "feasible": [bool(f) for f in self.feasible],
         }
         if self.joints is not None:
             out["joint_names"] = list(self.joint_names)
-            out["joints_rad"] = rnd(self.joints, 5)
+            out["joints_rad"] = _rounded(self.joints, 5)
+        if self.T_world_camera is not None:
+            out["T_world_camera"] = _pose_rows(self.T_world_camera)
         return out
+
+    @staticmethod
+    def from_dict(d: dict, *, source: str = "plan") -> Plan:
+        """The Plan of a `to_dict` document (a plan JSON); a missing or malformed key raises PlanError naming it."""
+        try:
+            motion = Motion("plan", jnp.asarray(d["times_s"], jnp.float32), _pose_of_rows(d["poses"]),
+                            jnp.asarray(np.asarray(d["offsets_xy_m"], np.float32).reshape(-1, 2)))
+            joints = d.get("joints_rad")
+            twc = d.get("T_world_camera")
+            robot_min = d.get("robot_min_duration_s")
+            return Plan(
+                motion=motion,
+                params=np.asarray(d["params"]["values"], np.float64).reshape(-1, 3),
+                objective=str(d["objective"]),
+                predicted=dict(d["predicted"]),
+                references={k: dict(v) for k, v in d["references"].items()},
+                start=dict(d["start"]),
+                stages=dict(d["stages"]),
+                duration=float(d["duration_s"]),
+                min_duration=float(d["min_duration_s"]),
+                joints=None if joints is None else np.asarray(joints, np.float64),
+                joint_names=tuple(d.get("joint_names", ())),
+                feasible=np.asarray(d["feasible"], bool),
+                robot_min_duration=None if robot_min is None else float(robot_min),
+                T_world_camera=None if twc is None else _pose_of_rows(twc),
+                prior_views=int(d.get("prior_views", 0)),
+                timings=dict(d.get("timings_s", {})),
+                source=str(d.get("source", "")),
+                robot_name=str(d.get("robot", "")),
+            )
+        except KeyError as exc:
+            raise PlanError(f"{source}: not a plan document (no key {exc})") from exc
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise PlanError(f"{source}: malformed plan document ({exc})") from exc
+
+
+# ------------------------------------------------------------------------------------------ the visibility task
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class VisibilityTask:
+    """What the stages score poses against: target points, the camera, exact visibility and its surrogate.
+
+    Attributes:
+        points: the target points (`target_points`): `points_world` (P, 3) in the centre (start) frame, `weight`.
+        intrinsics: the planning camera's intrinsics.
+        visibility: params (N, 3) -> (seen and framed (N, P) bool, framed (N, P) bool), exact.
+        field: the smooth occupancy field of the refinement (None: no refinement possible).
+        prior, prior_framed: (P,) views of a first scan seeing / framing each point (zeros for a scene).
+        prior_views: views of that scan (0 for a scene).
+        source: "scene:<name>" or "recording:<source> occluder <z> m".
+    """
+
+    points: object
+    intrinsics: object
+    visibility: object
+    field: OccupancyField | None
+    prior: Float[Array, " p"]
+    prior_framed: Float[Array, " p"]
+    prior_views: int
+    source: str
+
+    @property
+    def weight(self) -> Float[Array, " p"]:
+        return self.points.weight
+
+    def measures(self, V, F, options: PlanOptions, floor: float = -math.inf) -> dict:
+        """The exact objective and its parts (`_score`) of a (N, P) visibility and framing matrix, as floats."""
+        return _host(_score(V, F, self.weight, self.prior, self.prior_framed, options.objective,
+                            options.spread_weight, floor, self.prior_views))
+
+    def score(self, q, options: PlanOptions, floor: float = -math.inf) -> dict:
+        """`measures` of the poses of params q (N, 3)."""
+        return self.measures(*self.visibility(q), options, floor)
 
 
 def _scene_task(scene, reach: ReachModel, *, grid, width, focal_distance, crop):
@@ -620,6 +648,7 @@ def _field_visibility_fn(field_hard: OccupancyField, tp, intr, reach):
         return v & F, F
 
     return V_of
+
 
 
 def _refine_loss(z, args):
@@ -677,26 +706,212 @@ def _refine(q0, field: OccupancyField, tp, intr, reach: ReachModel, prior, prior
 _SOLVER = None
 
 
-def plan(
-    scene_or_recording,
-    robot,
-    *,
-    samples: int = 30,
-    duration: float | None = None,
-    objective: str = "coverage",
-    spread_weight: float = 1.0,
-    grid: tuple[int, int] = (64, 48),
-    width: int = 160,
-    focal_distance: float | None = None,
-    occluder_distance: float | None = None,
-    refine: bool = True,
-    refine_steps: int = 40,
-    blur: float = 0.01,
-    crop: float = 0.8,
-    mean_floor: str | float | None = "start",
-    min_separation: str | float | None = "auto",
-    progress: bool = False,
-) -> Plan:
+
+# ------------------------------------------------------------------------------------------ the stages
+
+
+def visibility_task(target, reach: ReachModel, options: PlanOptions) -> VisibilityTask:
+    """Stage: the task of a procedural Scene (or scene TOML path; exact occluder geometry) or of a Recording
+    with occlusion masks (adaptive mode: an occluder layer estimated from the masks, the scan's views counted)."""
+    from .._io.recordings import Recording
+
+    if isinstance(target, Recording):
+        if options.focal_distance is None:
+            raise PlanError("planning from a recording needs focal_distance (the target depth, m)")
+        return _recording_task(target, reach, grid=options.grid, focal_distance=float(options.focal_distance),
+                               occluder_distance=options.occluder_distance, blur=options.blur, crop=options.crop)
+    scene, model, _, intr, tp, zf = _scene_task(target, reach, grid=options.grid, width=options.width,
+                                                focal_distance=options.focal_distance, crop=options.crop)
+    field = occupancy_field(model, _field_extent(intr, zf), texel=0.004, blur=options.blur) if options.refine else None
+    prior = jnp.zeros(tp.weight.shape[0], jnp.float32)
+    return VisibilityTask(tp, intr, _visibility_fn(model, tp, intr, reach), field, prior, jnp.zeros_like(prior), 0,
+                          f"scene:{scene.name}")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class References:
+    """The reference motions at their largest apertures: params name -> (N, 3), their stacked visibility
+    V, F (3N, P) in REFERENCE_MOTIONS order, measures name -> {aperture_m, ...}, the starting pattern's name
+    and the coverage objective's floor on mean visibility (-inf: none)."""
+
+    params: dict
+    V: Array
+    F: Array
+    measures: dict
+    start: str
+    floor: float
+
+
+def reference_stage(task: VisibilityTask, reach: ReachModel, options: PlanOptions) -> References:
+    """Stage: score the reference motions (one visibility batch for the three), pick the starting pattern (the
+    best in coverage then mean visibility, or in the contrast objective) and set the mean-visibility floor."""
+    n = options.samples
+    apertures = reach.max_apertures()
+    params = {name: reach.reference_params(name, apertures[name], n) for name in REFERENCE_MOTIONS}
+    V, F = task.visibility(np.concatenate([params[k] for k in REFERENCE_MOTIONS]))
+    measures = {name: {"aperture_m": apertures[name], **task.measures(V[i * n:(i + 1) * n], F[i * n:(i + 1) * n],
+                                                                      options)}
+                for i, name in enumerate(REFERENCE_MOTIONS)}
+    if options.objective == "coverage":
+        start = max(REFERENCE_MOTIONS, key=lambda k: (measures[k]["seen_fraction"], measures[k]["mean_visibility"]))
+    else:
+        start = max(REFERENCE_MOTIONS, key=lambda k: measures[k]["objective_value"])
+    floor, mf = -math.inf, options.mean_floor
+    if options.objective == "coverage" and mf is not None:
+        floor = (max(r["mean_visibility"] for r in measures.values()) if mf == "references" else
+                 measures[start]["mean_visibility"] if mf == "start" else float(mf))
+    return References(params, V, F, measures, start, floor)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Candidates:
+    """The candidate poses: params (C, 3) (the reach grid's feasible cells, then the reference motions' poses)
+    and their exact visibility V and framing F (C, P)."""
+
+    params: np.ndarray
+    V: Array
+    F: Array
+
+
+def candidate_stage(task: VisibilityTask, reach: ReachModel, refs: References) -> Candidates:
+    """Stage: the reach grid's candidates and the reference motions' poses (so the start is one choice)."""
+    V, F = task.visibility(reach.candidates)
+    return Candidates(np.concatenate([reach.candidates, *(refs.params[k] for k in REFERENCE_MOTIONS)]),
+                      jnp.concatenate([V, refs.V]), jnp.concatenate([F, refs.F]))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Selection:
+    """The combinatorial stages' inputs: V, F padded to CANDIDATE_BLOCK rows, `valid` (C',) real rows, `near`
+    (C', C') candidate pairs closer than `separation` m (None where no separation is kept)."""
+
+    V: Array
+    F: Array
+    valid: Array
+    near: Array | None
+    separation: float
+
+
+def selection_inputs(cands: Candidates, reach: ReachModel, options: PlanOptions) -> Selection:
+    """Stage: pad the candidates and find their pairs closer than the minimum separation (coverage only)."""
+    Vp, Fp, valid = _pad_candidates(cands.V, cands.F)
+    q = cands.params
+    separation = _min_separation(q, reach.pivot, options.samples,
+                                 options.min_separation if options.objective == "coverage" else None)
+    near = None
+    if separation > 0:
+        centres = np.asarray(poses_from_params(jnp.asarray(q, jnp.float32), reach.pivot).translation, np.float64)
+        near = np.zeros((Vp.shape[0],) * 2, bool)
+        near[: len(q), : len(q)] = np.linalg.norm(centres[:, None] - centres[None], axis=-1) < separation
+        near = jnp.asarray(near)
+    return Selection(Vp, Fp, valid, near, separation)
+
+
+def initial_pattern(task: VisibilityTask, sel: Selection, options: PlanOptions, n: int) -> Array:
+    """Stage: the greedy next-best-view choice of n candidate indices (`greedy_selection`)."""
+    return greedy_selection(sel.V, task.weight, task.prior, n, options.objective, options.spread_weight,
+                            task.prior_views, sel.F, task.prior_framed, sel.valid, sel.near)
+
+
+def _aim(floor: float) -> float:
+    """The floor the exchange and the refinement aim at: MEAN_FLOOR_MARGIN above it (-1: no floor)."""
+    return floor + MEAN_FLOOR_MARGIN if math.isfinite(floor) else -1.0
+
+
+def exchange_pass(task: VisibilityTask, sel: Selection, idx, floor: float) -> Array:
+    """Stage (coverage): the exchange local search from indices idx (`exchange_improve`), aiming at `_aim(floor)`."""
+    return exchange_improve(sel.V, sel.F, task.weight, task.prior, task.prior_framed, idx, sel.valid,
+                            jnp.float32(_aim(floor)), sel.near)
+
+
+def _chosen(params: np.ndarray, idx, samples: int) -> np.ndarray:
+    """Params (samples, 3) of the chosen candidates; fewer candidates than samples repeat the first ones."""
+    q = params[np.asarray(idx)]
+    return np.concatenate([q, q[: samples - q.shape[0]]]) if q.shape[0] < samples else q
+
+
+def refinement(q0: np.ndarray, task: VisibilityTask, reach: ReachModel, options: PlanOptions,
+               floor: float) -> np.ndarray | None:
+    """Stage: BFGS refinement of params q0 (N, 3) on the smooth surrogate, then projection: a refined pose outside
+    the feasible grid's interior, or infeasible, keeps its value in q0. None where refinement is off."""
+    if not options.refine or task.field is None:
+        return None
+    q = _refine(q0, task.field, task.points, task.intrinsics, reach, task.prior, task.prior_framed,
+                options.objective, options.spread_weight, options.refine_steps, _aim(floor))
+    inside = np.asarray(reach.sd_at(jnp.asarray(q, jnp.float32))) >= 0.0
+    q = np.where(inside[:, None], q, q0)
+    moved = np.flatnonzero(np.any(np.abs(q - q0) > 1e-9, axis=1))
+    if moved.size:
+        ok = reach.feasible(q[moved])
+        q[moved[~ok]] = q0[moved[~ok]]
+    return q
+
+
+def keep_best(options: list[tuple[str, np.ndarray, dict]]) -> tuple[str, np.ndarray, dict]:
+    """Stage: the (name, params, measures) of highest objective value; the first wins a tie."""
+    return max(options, key=lambda o: o[2]["objective_value"])
+
+
+def path_timing(q: np.ndarray, reach: ReachModel, duration: float | None):
+    """Stage: visiting order (`order_path`) and sample times of a stop-at-each-pose path through params q (N, 3).
+
+    Returns (params in visiting order (N, 3), times (N,) s from 0, min_duration s, duration s); `duration`
+    None: the minimum under the limits; shorter than the minimum raises PlanError."""
+    q = q[order_path(q, reach.pivot, reach.limits)]
+    seg = np.array([_pair_times(q[i : i + 2], reach.pivot, reach.limits)[0, 1] for i in range(q.shape[0] - 1)])
+    min_duration = float(seg.sum())
+    if duration is None:
+        duration = min_duration
+    elif duration < min_duration * (1 - 1e-9):
+        raise PlanError(f"the plan's {q.shape[0]} poses need at least {min_duration:.2f} s under the speed and "
+                        f"acceleration limits; duration {duration:.2f} s is too short")
+    times = np.concatenate([[0.0], np.cumsum(seg)]) * (duration / min_duration if min_duration > 0 else 1.0)
+    return q, times, min_duration, float(duration)
+
+
+def _motion_of(q: np.ndarray, times: np.ndarray, pivot: float) -> Motion:
+    T_start_camera = poses_from_params(jnp.asarray(q, jnp.float32), pivot)
+    return Motion("plan", jnp.asarray(times, jnp.float32), T_start_camera,
+                  jnp.asarray(np.asarray(T_start_camera.translation)[:, :2], jnp.float32))
+
+
+def robot_check(motion: Motion, q: np.ndarray, reach: ReachModel) -> dict:
+    """Stage: per-pose feasibility and, for a robot reach, its joint trajectory (`Robot.check_motion`): the Plan
+    fields joints, joint_names, feasible, robot_min_duration, T_world_camera."""
+    if reach.robot is None:
+        return dict(joints=None, joint_names=(), feasible=np.asarray(reach.feasible(q), bool),
+                    robot_min_duration=None, T_world_camera=None)
+    mp = reach.robot.check_motion(motion)
+    return dict(joints=mp.joints, joint_names=tuple(reach.robot.joint_names), feasible=np.asarray(mp.feasible, bool),
+                robot_min_duration=float(mp.min_duration), T_world_camera=mp.ik.T_world_camera)
+
+
+class _StageClock:
+    """Seconds per stage, and an optional progress bar over the stages."""
+
+    def __init__(self, stages, progress: bool):
+        self.timings: dict[str, float] = {}
+        self._last = time.perf_counter()
+        self._bar = None
+        if progress:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=len(stages), desc="plan", unit="stage")
+
+    def done(self, name: str) -> None:
+        now = time.perf_counter()
+        self.timings[name] = round(now - self._last, 3)
+        self._last = now
+        if self._bar is not None:
+            self._bar.set_postfix_str(name)
+            self._bar.update(1)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+def plan(scene_or_recording, robot, *, options: PlanOptions | None = None, **kwargs) -> Plan:
     """Choose `samples` reachable camera poses and order them into a path, maximising `objective`.
 
     Args:
@@ -704,190 +919,57 @@ def plan(
             with occlusion masks (a first scan, real or simulated): adaptive mode, which estimates an occluder
             layer at `occluder_distance` from the masks and adds `samples` views where the scan left the
             target unseen (the scan's own views count as already taken).
-        robot: a Robot, a robot config path, a PlanarReach or a ReachModel.
-        samples: N poses to plan.
-        duration: seconds the path may take (default: its minimum under the limits); too short raises PlanError.
-        objective: "coverage" (with masking) or "contrast" (without; mean - spread_weight * std).
-        grid: (width, height) of the target point grid; width: image width (px) of the scene's camera at
-            which the occluders are baked for planning.
-        focal_distance: the target depth (default: the scene's target distance; required for recordings).
-        occluder_distance: recordings: depth of the occluder layer (default: estimated from the masks).
-        refine: run the continuous refinement; refine_steps: its BFGS steps; blur: surrogate blur (m at 1 m).
-        crop: the target points cover this central fraction of the centre view (see `target_points`).
-        mean_floor: coverage objective: the mean visibility the plan must not fall below; each unit short of it
-            costs MEAN_FLOOR_PENALTY of seen fraction, so the exchange stage gives up some coverage to meet it
-            (it aims MEAN_FLOOR_MARGIN above). "start" (default): the starting pattern's (the reference motion
-            with the highest seen fraction, then mean visibility), so that the plan improves on it in both
-            where the reach allows; "references": the highest of the three reference motions'; a number in
-            [0, 1]; None: no floor (coverage first). Ignored by "contrast".
-        min_separation: metres between the planned camera centres (the combinatorial stages take a candidate
-            closer than this to a chosen view only where no other is left): "auto" (default) SEPARATION_FACTOR *
-            sqrt(area / samples) over the area of the reachable camera centres; a number >= 0; None or 0: none.
-            Coverage objective only (contrast plans choose their views by the spread they leave).
-        progress: a progress bar over the stages.
+        robot: a Robot, a robot config path, a reach description (.json), a PlanarReach or a ReachModel.
+        options: a PlanOptions (default: PlanOptions()).
+        **kwargs: PlanOptions fields (samples, duration, objective, ...), replacing those of `options`.
 
     Returns:
         Plan; its `predicted` measures are never worse than its `start` pattern's on the objective.
     """
-    from .._io.recordings import Recording
-
-    if objective not in OBJECTIVES:
-        raise PlanError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
-    if int(samples) != samples or samples < 1:
-        raise PlanError(f"samples must be a positive integer, got {samples}")
-    samples = int(samples)
-    if not (mean_floor is None or mean_floor in ("references", "start") or (isinstance(mean_floor, int | float)
-                                                            and not isinstance(mean_floor, bool)
-                                                            and 0.0 <= mean_floor <= 1.0)):
-        raise PlanError(f"mean_floor must be 'references', 'start', None or a number in [0, 1], got {mean_floor!r}")
-    if not (min_separation is None or min_separation == "auto" or (isinstance(min_separation, int | float)
-                                                                    and not isinstance(min_separation, bool)
-                                                                    and min_separation >= 0.0)):
-        raise PlanError(f"min_separation must be 'auto', None or a number >= 0 (m), got {min_separation!r}")
-    stages = ["reach", "references", "visibility", "greedy", "refine", "path"]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(stages), desc="plan", unit="stage")
-    timings: dict[str, float] = {}
-    clock = [time.perf_counter()]
-
-    def done(name):
-        now = time.perf_counter()
-        timings[name] = round(now - clock[0], 3)
-        clock[0] = now
-        if bar is not None:
-            bar.set_postfix_str(name)
-            bar.update(1)
-
+    opt = _options(options, kwargs)
+    clock = _StageClock(["reach", "references", "visibility", "greedy", "refine", "path"], opt.progress)
     reach = reach_model(robot)
-    done("reach")
-    cand = reach.candidates
-    prior_views = 0
-    if isinstance(scene_or_recording, Recording):
-        rec = scene_or_recording
-        if focal_distance is None:
-            raise PlanError("planning from a recording needs focal_distance (the target depth, m)")
-        setup = _recording_task(rec, reach, grid=grid, focal_distance=float(focal_distance),
-                                occluder_distance=occluder_distance, blur=blur, crop=crop)
-        tp, intr, V_of, field, prior, prior_framed, prior_views, source = setup
-        zf = float(focal_distance)
-    else:
-        scene, model, cal, intr, tp, zf = _scene_task(scene_or_recording, reach, grid=grid, width=width,
-                                                      focal_distance=focal_distance, crop=crop)
-        V_of = _visibility_fn(model, tp, intr, reach)
-        field = occupancy_field(model, _field_extent(intr, zf), texel=0.004, blur=blur) if refine else None
-        prior = jnp.zeros(tp.weight.shape[0], jnp.float32)
-        prior_framed = jnp.zeros_like(prior)
-        source = f"scene:{scene.name}"
-    w = tp.weight
-
-    def score(q, floor=-math.inf):
-        return _host(_score(*V_of(q), w, prior, prior_framed, objective, spread_weight, floor, prior_views))
-
-    apertures = reach.max_apertures()
-    ref_params = {name: reach.reference_params(name, apertures[name], samples) for name in REFERENCE_MOTIONS}
-    Vr, Fr = V_of(np.concatenate([ref_params[k] for k in REFERENCE_MOTIONS]))  # one batch for the three
-    references = {}
-    for i, name in enumerate(REFERENCE_MOTIONS):
-        part = slice(i * samples, (i + 1) * samples)
-        references[name] = {"aperture_m": apertures[name], **_host(_score(
-            Vr[part], Fr[part], w, prior, prior_framed, objective, spread_weight, prior_views=prior_views))}
-    if objective == "coverage":  # the best reference in the two measures, coverage first
-        start_name = max(REFERENCE_MOTIONS, key=lambda k: (references[k]["seen_fraction"],
-                                                           references[k]["mean_visibility"]))
-    else:
-        start_name = max(REFERENCE_MOTIONS, key=lambda k: references[k]["objective_value"])
-    floor = -math.inf
-    if objective == "coverage" and mean_floor is not None:
-        floor = (max(r["mean_visibility"] for r in references.values()) if mean_floor == "references" else
-                 references[start_name]["mean_visibility"] if mean_floor == "start" else float(mean_floor))
-    done("references")
-
-    # The candidates: the reach grid and the reference motions' poses (so the start pattern is one choice).
-    cand = np.concatenate([cand, *(ref_params[k] for k in REFERENCE_MOTIONS)])
-    V, F = V_of(cand[: reach.candidates.shape[0]])
-    V, F = jnp.concatenate([V, Vr]), jnp.concatenate([F, Fr])
-    done("visibility")
-
-    n_pick = min(samples, cand.shape[0])
-    Vp, Fp, valid = _pad_candidates(V, F)
-    separation = _min_separation(cand, reach.pivot, samples, min_separation if objective == "coverage" else None)
-    near = None
-    if separation > 0:
-        centres = np.asarray(poses_from_params(jnp.asarray(cand, jnp.float32), reach.pivot).translation, np.float64)
-        near = np.zeros((Vp.shape[0],) * 2, bool)
-        near[: len(cand), : len(cand)] = np.linalg.norm(centres[:, None] - centres[None], axis=-1) < separation
-        near = jnp.asarray(near)
-    idx = greedy_selection(Vp, w, prior, n_pick, objective, spread_weight, prior_views, Fp, prior_framed, valid,
-                           near)
-    if objective == "coverage":
-        idx = exchange_improve(Vp, Fp, w, prior, prior_framed, idx, valid,
-                               jnp.float32(floor + MEAN_FLOOR_MARGIN if math.isfinite(floor) else -1.0), near)
-    idx = np.asarray(idx)
-    q_greedy = cand[idx]
-    if n_pick < samples:  # fewer candidates than samples: repeat the best ones
-        q_greedy = np.concatenate([q_greedy, q_greedy[: samples - n_pick]])
-    greedy_score = score(q_greedy, floor)
-    done("greedy")
-
-    q_refined, refined_score = None, None
-    if refine and field is not None:
-        q_refined = _refine(q_greedy, field, tp, intr, reach, prior, prior_framed, objective, spread_weight,
-                            refine_steps, floor + MEAN_FLOOR_MARGIN if math.isfinite(floor) else -1.0)
-        # Projection: a refined pose outside the feasible grid's interior, or infeasible, keeps its greedy value.
-        inside = np.asarray(reach.sd_at(jnp.asarray(q_refined, jnp.float32))) >= 0.0
-        q_refined = np.where(inside[:, None], q_refined, q_greedy)
-        moved = np.flatnonzero(np.any(np.abs(q_refined - q_greedy) > 1e-9, axis=1))
-        if moved.size:
-            ok = reach.feasible(q_refined[moved])
-            q_refined[moved[~ok]] = q_greedy[moved[~ok]]
-        refined_score = score(q_refined, floor)
-    done("refine")
-
+    clock.done("reach")
+    task = visibility_task(scene_or_recording, reach, opt)
+    refs = reference_stage(task, reach, opt)
+    clock.done("references")
+    cands = candidate_stage(task, reach, refs)
+    clock.done("visibility")
+    sel = selection_inputs(cands, reach, opt)
+    idx = initial_pattern(task, sel, opt, min(opt.samples, cands.params.shape[0]))
+    if opt.objective == "coverage":
+        idx = exchange_pass(task, sel, idx, refs.floor)
+    q_greedy = _chosen(cands.params, idx, opt.samples)
+    greedy = task.score(q_greedy, opt, refs.floor)
+    clock.done("greedy")
+    q_refined = refinement(q_greedy, task, reach, opt, refs.floor)
+    refined = None if q_refined is None else task.score(q_refined, opt, refs.floor)
+    clock.done("refine")
     # The start is scored with the floor too (it costs the start nothing when the floor is its own).
-    options = [("start", ref_params[start_name], score(ref_params[start_name], floor)),
-               ("greedy", q_greedy, greedy_score)]
-    if q_refined is not None:
-        options.append(("refined", q_refined, refined_score))
-    kept, q_best, best = max(options, key=lambda o: o[2]["objective_value"])
-
-    order = order_path(q_best, reach.pivot, reach.limits)
-    q_best = q_best[order]
-    seg = np.array([_pair_times(q_best[i : i + 2], reach.pivot, reach.limits)[0, 1] for i in range(samples - 1)])
-    min_duration = float(seg.sum())
-    if duration is None:
-        duration = min_duration
-    elif duration < min_duration * (1 - 1e-9):
-        raise PlanError(f"the plan's {samples} poses need at least {min_duration:.2f} s under the speed and "
-                        f"acceleration limits; duration {duration:.2f} s is too short")
-    times = np.concatenate([[0.0], np.cumsum(seg)]) * (duration / min_duration if min_duration > 0 else 1.0)
-    T_start_camera = poses_from_params(jnp.asarray(q_best, jnp.float32), reach.pivot)
-    motion = Motion("plan", jnp.asarray(times, jnp.float32), T_start_camera,
-                    jnp.asarray(np.asarray(T_start_camera.translation)[:, :2], jnp.float32))
-    joints, names, feasible, robot_min, T_world_camera = None, (), reach.feasible(q_best), None, None
-    if reach.robot is not None:
-        mp = reach.robot.check_motion(motion)
-        joints, names, feasible = mp.joints, tuple(reach.robot.joint_names), mp.feasible
-        robot_min, T_world_camera = float(mp.min_duration), mp.ik.T_world_camera
-    done("path")
-    if bar is not None:
-        bar.close()
-    stages_out = {"greedy": greedy_score["objective_value"], "kept": kept,
-                  "refined": None if refined_score is None else refined_score["objective_value"],
-                  "start": references[start_name]["objective_value"], "candidates": int(cand.shape[0]),
-                  "mean_floor": floor if math.isfinite(floor) else None, "min_separation_m": separation}
-    return Plan(motion, q_best, objective, best, references, {"name": start_name, **references[start_name]},
-                stages_out, float(duration), min_duration, joints, names, np.asarray(feasible, bool), robot_min,
-                T_world_camera, prior_views, timings, source, reach.name)
+    choices = [("start", refs.params[refs.start], task.score(refs.params[refs.start], opt, refs.floor)),
+               ("greedy", q_greedy, greedy)] + ([("refined", q_refined, refined)] if q_refined is not None else [])
+    kept, q_best, best = keep_best(choices)
+    q_best, times, min_duration, duration = path_timing(q_best, reach, opt.duration)
+    motion = _motion_of(q_best, times, reach.pivot)
+    robot_fields = robot_check(motion, q_best, reach)
+    clock.done("path")
+    clock.close()
+    start = refs.measures[refs.start]
+    stages = {"greedy": greedy["objective_value"], "kept": kept,
+              "refined": None if refined is None else refined["objective_value"],
+              "start": start["objective_value"], "candidates": int(cands.params.shape[0]),
+              "mean_floor": refs.floor if math.isfinite(refs.floor) else None, "min_separation_m": sel.separation}
+    return Plan(motion=motion, params=q_best, objective=opt.objective, predicted=best, references=refs.measures,
+                start={"name": refs.start, **start}, stages=stages, duration=duration, min_duration=min_duration,
+                **robot_fields, prior_views=task.prior_views, timings=clock.timings, source=task.source,
+                robot_name=reach.name)
 
 
 # ------------------------------------------------------------------------------------------ adaptive mode
 
 
 def _recording_task(rec, reach: ReachModel, *, grid, focal_distance: float, occluder_distance, blur: float,
-                    crop: float):
+                    crop: float) -> VisibilityTask:
     """Adaptive planning from a first scan: occluder layer from its masks, prior counts per target point."""
     from .._geometry.cameras import Camera
     from .._geometry.surfaces import Plane
@@ -923,7 +1005,8 @@ def _recording_task(rec, reach: ReachModel, *, grid, focal_distance: float, occl
     prior = jnp.asarray((np.asarray(out.image[..., 0]) * np.asarray(out.weight)).reshape(-1), jnp.float32)
     prior_framed = jnp.asarray(np.asarray(out.weight).reshape(-1), jnp.float32)  # scan views framing each point
     V_of = _field_visibility_fn(hard, tp, intr, reach)
-    return tp, intr, V_of, soft, prior, prior_framed, len(rec), f"recording:{rec.source or ''} occluder {zo:.3f} m"
+    return VisibilityTask(tp, intr, V_of, soft, prior, prior_framed, len(rec),
+                          f"recording:{rec.source or ''} occluder {zo:.3f} m")
 
 
 def estimate_occluder_distance(rec, focal_distance: float, *, depths: int = 16) -> float:
@@ -937,9 +1020,7 @@ def estimate_occluder_distance(rec, focal_distance: float, *, depths: int = 16) 
 
 
 def write_plan(p: Plan, path, *, force: bool = False) -> Path:
-    """Write a plan's JSON atomically (refuses to overwrite without `force`)."""
-    import json
-
+    """Write a plan's JSON (`Plan.to_dict`) atomically (refuses to overwrite without `force`)."""
     from .._io.files import atomic_path
 
     path = Path(path)
@@ -948,45 +1029,11 @@ def write_plan(p: Plan, path, *, force: bool = False) -> Path:
     return path
 
 
-def plan_figure(p: Plan, path, *, force: bool = False) -> Path:
-    """Draw a plan: the path in the motion plane (camera x, y) over the reference motions, and the measures."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .._io.files import atomic_path
-
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4.2))
-    xy = np.asarray(p.motion.T_start_camera.translation)[:, :2] * 100
-    ax.plot(xy[:, 0], xy[:, 1], "-o", ms=3, color="C3", label=f"plan ({p.samples} poses)")
-    ax.plot(xy[:1, 0], xy[:1, 1], "s", color="k", ms=6, label="start")
-    for i, name in enumerate(p.references):
-        a = p.references[name]["aperture_m"] * 100
-        if name == "horizontal":
-            ax.plot([-a / 2, a / 2], [0, 0], "--", color=f"C{i}", label=f"{name} ({a:.1f} cm)")
-        elif name == "diagonal":
-            d = a / 2 / math.sqrt(2)
-            ax.plot([-d, d], [-d, d], "--", color=f"C{i}", label=f"{name} ({a:.1f} cm)")
-        else:
-            ax.plot([-a / 2, a / 2], [0, 0], ":", color=f"C{i}", lw=3, alpha=0.5, label=f"{name} chord ({a:.1f} cm)")
-    ax.set_xlabel("camera x (cm)")
-    ax.set_ylabel("camera y (cm, down)")
-    ax.invert_yaxis()
-    ax.set_aspect("equal")
-    ax.legend(fontsize=7)
-    ax.set_title(f"{p.source}: {p.objective} plan, {p.duration:.1f} s")
-    names = ["plan", *p.references]
-    seen = [p.predicted["seen_fraction"]] + [p.references[k]["seen_fraction"] for k in p.references]
-    mean = [p.predicted["mean_visibility"]] + [p.references[k]["mean_visibility"] for k in p.references]
-    x = np.arange(len(names))
-    bx.bar(x - 0.2, [1 - s for s in seen], 0.4, label="unseen fraction")
-    bx.bar(x + 0.2, mean, 0.4, label="mean visibility")
-    bx.set_xticks(x, names)
-    bx.legend(fontsize=8)
-    bx.set_title("exact visibility of the target points")
+def load_plan(path) -> Plan:
+    """Read a plan JSON written by `write_plan` (`Plan.from_dict`)."""
     path = Path(path)
-    with atomic_path(path, force=force) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
-    plt.close(fig)
-    return path
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise PlanError(f"{path}: unreadable plan ({exc})") from exc
+    return Plan.from_dict(doc, source=str(path))

@@ -40,6 +40,7 @@ __all__ = [
     "load_robot",
     "IKResult",
     "MotionPlan",
+    "rest_to_rest_time",
     "REASON_FOOT",
     "REASON_JOINT",
     "REASON_BALANCE",
@@ -687,13 +688,14 @@ def base_speeds(T_world_base: Pose, times) -> dict:
     return out
 
 
-def _bang_bang(distance: float, v_max: float, a_max: float) -> float:
-    """Shortest rest-to-rest time over `distance` with speed <= v_max and acceleration <= a_max."""
-    if distance <= 0:
-        return 0.0
-    if distance <= v_max**2 / a_max:
-        return 2.0 * math.sqrt(distance / a_max)
-    return distance / v_max + v_max / a_max
+def rest_to_rest_time(distance, v_max: float, a_max: float):
+    """Shortest rest-to-rest time (s) over `distance` (m or rad; a number or an array, elementwise) with speed
+    <= v_max and acceleration <= a_max (bang-bang, with a cruise phase where the distance allows one);
+    0 for distances <= 0. Returns a float for a number, else an array of float64."""
+    d = np.asarray(distance, np.float64)
+    short = d <= v_max**2 / a_max
+    t = np.where(short, 2.0 * np.sqrt(np.maximum(d, 0.0) / a_max), d / v_max + v_max / a_max)
+    return float(t) if t.ndim == 0 else t
 
 
 def min_durations(T_world_base: Pose, times, limits: LimitsConfig) -> dict:
@@ -715,8 +717,8 @@ def min_durations(T_world_base: Pose, times, limits: LimitsConfig) -> dict:
     length = float(np.linalg.norm(np.diff(p, axis=0), axis=-1).sum()) if t.size > 1 else 0.0
     turn = float(_rotation_angles(T_world_base).sum()) if t.size > 1 else 0.0
     rest = max(
-        _bang_bang(length, limits.max_linear_speed, limits.max_linear_accel),
-        _bang_bang(turn, limits.max_angular_speed, limits.max_angular_accel),
+        rest_to_rest_time(length, limits.max_linear_speed, limits.max_linear_accel),
+        rest_to_rest_time(turn, limits.max_angular_speed, limits.max_angular_accel),
     )
     return dict(min_duration=duration * scale, min_duration_rest_to_rest=rest)
 

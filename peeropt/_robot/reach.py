@@ -19,15 +19,18 @@ import datetime
 import json
 import math
 import os
-import tempfile
+import weakref
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float
 
+from .._errors import PeeroptError
 from .._geometry.cameras import Pose, rotation_xyz
 from .._geometry.motions import motion_by_name
+from .._io.files import atomic_path
 
 __all__ = [
     "AXES",
@@ -37,15 +40,31 @@ __all__ = [
     "ray_limits",
     "plane_boundary",
     "max_aperture",
+    "motion_offsets",
     "describe_reach",
     "write_json",
-    "reach_figure",
     "inside_boundary",
+    "largest_feasible",
+    "PlanError",
+    "REFERENCE_MOTIONS",
+    "poses_from_params",
+    "reference_params",
+    "PlanarReach",
+    "ReachModel",
+    "reach_model",
 ]
 
 AXES = ("x", "y", "z", "tilt", "pan", "roll")
 RAY_STEPS = 32  # radii per ray and pass; two passes resolve max_radius / 32^2 (0.5 mm for 0.5 m)
 APERTURE_SAMPLES = 9  # samples of a reference motion when searching its largest aperture
+# The reference motions a plan is compared with (and starts from), in the planner's order.
+REFERENCE_MOTIONS = ("rotation", "horizontal", "diagonal")
+FAMILY_STEPS = 24  # steps per pass of the pose family's aperture search (two passes: span / 24^2)
+
+
+class PlanError(PeeroptError, ValueError):
+    """A plan cannot be made as asked (no reachable candidate, a bad reach description, duration too short, bad
+    options)."""
 
 
 def camera_offset_poses(offsets) -> Pose:
@@ -68,12 +87,18 @@ def _camera_offsets_of(T_nominal_camera: Pose) -> np.ndarray:
 
 def _feasible_offsets(robot, offsets, progress=False):
     """IK of the base poses that put the camera at the given offsets from its nominal pose."""
-    T_nominal_camera = camera_offset_poses(offsets)
-    b = T_nominal_camera.batch_shape[0]
-    T0 = robot.T_world_camera_nominal
-    T_world_nominal = Pose(jnp.broadcast_to(T0.rotation, (b, 3, 3)), jnp.broadcast_to(T0.translation, (b, 3)))
+    return _ik_of_camera_poses(robot, camera_offset_poses(offsets), progress)
+
+
+def _ik_of_camera_poses(robot, T_nominal_camera: Pose, progress=False):
+    """IK of the base poses that put the camera at `T_nominal_camera` (B,) from its nominal standing pose."""
+    T_world_nominal = _broadcast(robot.T_world_camera_nominal, T_nominal_camera.batch_shape[0])
     T_world_base = robot.base_poses_for_camera(T_world_nominal.compose(T_nominal_camera))
     return robot.solve_ik(T_world_base, progress=progress)
+
+
+def _broadcast(T: Pose, b: int) -> Pose:
+    return Pose(jnp.broadcast_to(T.rotation, (b, 3, 3)), jnp.broadcast_to(T.translation, (b, 3)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,11 +126,7 @@ def sample_reach(
     half = np.concatenate([rc.offset_range, np.radians(rc.rpy_range_deg)])
     base_offsets = rng.uniform(-half, half, size=(n, 6))
     ik = robot.solve_ik(robot.base_poses(base_offsets), progress=progress)
-    T_nominal_camera = robot.T_world_camera_nominal.inverse()
-    T_nominal_camera = Pose(
-        jnp.broadcast_to(T_nominal_camera.rotation, (n, 3, 3)),
-        jnp.broadcast_to(T_nominal_camera.translation, (n, 3)),
-    ).compose(ik.T_world_camera)
+    T_nominal_camera = _broadcast(robot.T_world_camera_nominal.inverse(), n).compose(ik.T_world_camera)
     return ReachSamples(
         base_offsets, _camera_offsets_of(T_nominal_camera), np.asarray(ik.feasible), np.asarray(ik.reasons)
     )
@@ -119,19 +140,33 @@ def ray_limits(robot, directions, max_radius: float, *, progress=False) -> np.nd
     feasible. Two passes: a coarse grid, then a fine grid inside the first failing step.
     """
     d = np.asarray(directions, np.float64)
-    k = d.shape[0]
-    lo = np.zeros(k)
-    step = max_radius / RAY_STEPS
-    for _ in range(2):
-        r = lo[:, None] + step * np.arange(1, RAY_STEPS + 1)[None, :]  # (K, S)
-        ok = np.asarray(
-            _feasible_offsets(robot, (r[..., None] * d[:, None, :]).reshape(-1, 6), progress).feasible
-        )
-        ok = ok.reshape(k, RAY_STEPS)
-        first_bad = np.where(ok.all(1), RAY_STEPS, np.argmin(ok, axis=1))
-        lo = lo + step * first_bad
-        step = step / RAY_STEPS
-    return np.minimum(lo, max_radius)
+    lo = largest_feasible(
+        lambda k, r: r * d[k][None],
+        lambda rows: np.asarray(_feasible_offsets(robot, rows, progress).feasible),
+        {k: max_radius for k in range(d.shape[0])},
+    )
+    return np.minimum(np.array([lo[k] for k in range(d.shape[0])]), max_radius)
+
+
+def largest_feasible(rows_of, feasible, upper: dict, *, steps: int = RAY_STEPS, passes: int = 2) -> dict:
+    """Largest parameter r of each key k (a ray, a reference motion) whose rows are all feasible on a grid.
+
+    `rows_of(k, r)`: the (S, D) rows (poses) that parameter r of key k needs; `feasible(rows (M, D))`: (M,) bool,
+    called once per pass with every key's grid in one batch; `upper`: key -> the search's upper bound. Each pass
+    tries `steps` values from the last good one up to the next pass's step; the result (key -> r) resolves
+    upper / steps^passes and may exceed `upper` by up to one fine step (callers clamp where that matters).
+    """
+    keys = list(upper)
+    lo = {k: 0.0 for k in keys}
+    step = {k: upper[k] / steps for k in keys}
+    for _ in range(passes):
+        blocks = [rows_of(k, lo[k] + step[k] * i) for k in keys for i in range(1, steps + 1)]
+        ok = np.asarray(feasible(np.concatenate(blocks))).reshape(len(keys), steps, -1).all(-1)
+        for j, k in enumerate(keys):
+            first_bad = steps if ok[j].all() else int(np.argmin(ok[j]))
+            lo[k] = lo[k] + step[k] * first_bad
+            step[k] = step[k] / steps
+    return {k: float(v) for k, v in lo.items()}
 
 
 def plane_boundary(robot, axes=(0, 1), *, rays: int | None = None, max_radius: float | None = None):
@@ -164,7 +199,8 @@ def inside_boundary(boundary, points) -> np.ndarray:
     return (np.sum(crosses & (x < xi), axis=1) % 2) == 1
 
 
-def _motion_offsets(name: str, aperture: float, samples: int, pivot_distance: float) -> np.ndarray:
+def motion_offsets(name: str, aperture: float, samples: int, pivot_distance: float) -> np.ndarray:
+    """Camera offsets (N, 6) (x, y, z, tilt, pan, roll) of a named reference motion (`motion_by_name`)."""
     kw = {"pivot_distance": pivot_distance} if name == "rotation" else {}
     m = motion_by_name(name, aperture, samples, **kw)
     return _camera_offsets_of(m.T_start_camera)
@@ -176,15 +212,12 @@ def max_aperture(robot, name: str, *, samples: int = APERTURE_SAMPLES, upper: fl
     rc = robot.config.reach
     pivot = rc.pivot_distance
     upper = (2 * rc.max_radius if name != "rotation" else 2 * pivot) if upper is None else upper
-    lo, step = 0.0, upper / RAY_STEPS
-    for _ in range(2):
-        apertures = lo + step * np.arange(1, RAY_STEPS + 1)
-        offs = np.concatenate([_motion_offsets(name, a, samples, pivot) for a in apertures])
-        ok = np.asarray(_feasible_offsets(robot, offs).feasible).reshape(RAY_STEPS, samples).all(1)
-        first_bad = RAY_STEPS if ok.all() else int(np.argmin(ok))
-        lo = lo + step * first_bad
-        step = step / RAY_STEPS
-    return float(min(lo, upper))
+    lo = largest_feasible(
+        lambda k, a: motion_offsets(k, a, samples, pivot),
+        lambda rows: np.asarray(_feasible_offsets(robot, rows).feasible),
+        {name: upper},
+    )
+    return float(min(lo[name], upper))
 
 
 def _round(x, digits=5):
@@ -288,116 +321,205 @@ def describe_reach(
     }
 
 
-def _atomic_write(path: Path, write, force: bool):
-    path = Path(path)
-    if path.exists() and not force:
-        raise FileExistsError(f"{path} exists; pass force=True (--force) to overwrite it")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_json(path, data: dict, *, force: bool = False) -> Path:
-    """Write `data` as JSON atomically (temp file + rename); refuse to overwrite unless `force`."""
-
-    def write(tmp):
-        with open(tmp, "w") as f:
-            json.dump(data, f, indent=1)
-            f.write("\n")
-
-    _atomic_write(path, write, force)
+    """Write `data` as JSON atomically (temp file + rename); refuse to overwrite unless `force`
+    (`OutputExistsError`, a FileExistsError)."""
+    with atomic_path(path, force=force) as tmp:
+        tmp.write_text(json.dumps(data, indent=1) + "\n")
     return Path(path)
 
 
-def reach_figure(robot, description: dict, path, *, force: bool = False, plan_offsets=None,
-                 plan_label: str = "optimised plan") -> Path:
-    """Two panels: the motion plane (boundary, feasible random samples, the horizontal, vertical and diagonal
-    shifts) and the top view (boundary in camera x-z with the axial-rotation arc), in centimetres.
+# ------------------------------------------------------------------------------------------ the pose family
 
-    `plan_offsets` (N, 3): camera centres of a plan relative to the nominal camera (camera frame, metres), drawn in
-    both panels in visiting order."""
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+@jax.jit
+def poses_from_params(q: Float[Array, "b 3"], pivot: float) -> Pose:
+    """`T_start_camera` (B,) of params q = (x, y, pan): turn by pan about the vertical axis through a pivot
+    `pivot` m behind the camera, then shift by (x, y) in the turned camera's image plane. Jit-able."""
+    q = jnp.asarray(q)
+    x, y, a = q[:, 0], q[:, 1], q[:, 2]
+    c, s = jnp.cos(a), jnp.sin(a)
+    z, o = jnp.zeros_like(c), jnp.ones_like(c)
+    R = jnp.stack([jnp.stack([c, z, s], -1), jnp.stack([z, o, z], -1), jnp.stack([-s, z, c], -1)], -2)
+    centre = jnp.stack([pivot * s + c * x, y, pivot * c - pivot - s * x], -1)
+    return Pose(R, centre)
 
-    mp, top = description["motion_plane"], description["top_view"]
-    refs = description["reference_motions"]
-    pivot = robot.config.reach.pivot_distance
-    feas = np.asarray(description["samples"]["feasible_camera_offsets"]).reshape(-1, 6)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 5))
 
-    def closed(b):
-        b = 100 * np.asarray(b)
-        return np.concatenate([b, b[:1]])
+def reference_params(name: str, aperture: float, samples: int, pivot: float) -> np.ndarray:
+    """Family params (N, 3) of a reference motion (REFERENCE_MOTIONS) at an aperture (m)."""
+    s = np.linspace(-0.5, 0.5, samples) if samples > 1 else np.zeros(1)
+    if name == "horizontal":
+        return np.stack([aperture * s, 0 * s, 0 * s], 1)
+    if name == "diagonal":
+        r = aperture * s / math.sqrt(2.0)
+        return np.stack([r, r, 0 * s], 1)
+    if name == "rotation":
+        theta = 2.0 * math.asin(min(1.0, aperture / (2 * pivot))) * s
+        return np.stack([0 * s, 0 * s, theta], 1)
+    raise PlanError(f"unknown reference motion {name!r}; expected one of {', '.join(REFERENCE_MOTIONS)}")
 
-    if len(feas):
-        ax1.scatter(
-            100 * feas[:, 0], -100 * feas[:, 1], s=2, c="0.75", label="feasible 6-D samples (projected)"
-        )
-    b = closed(mp["boundary"])
-    ax1.plot(b[:, 0], -b[:, 1], "k-", lw=1.5, label="boundary (orientation, depth fixed)")
-    colours = {"horizontal": "C0", "vertical": "C1", "diagonal": "C2", "rotation": "C3"}
-    for name in ("horizontal", "vertical", "diagonal"):
-        a = 0.9 * refs[name]["max_aperture"]
-        off = _motion_offsets(name, a, 15, pivot)
-        ax1.plot(
-            100 * off[:, 0],
-            -100 * off[:, 1],
-            "o-",
-            ms=3,
-            color=colours[name],
-            label=f"{name} shift, {100 * a:.1f} cm",
-        )
-    plan_xyz = None if plan_offsets is None else 100 * np.asarray(plan_offsets, np.float64).reshape(-1, 3)
-    if plan_xyz is not None:
-        ax1.plot(plan_xyz[:, 0], -plan_xyz[:, 1], "s-", ms=3, lw=0.8, color="C4",
-                 label=f"{plan_label} ({len(plan_xyz)} poses)")
-    ax1.set_xlabel("camera x (right) [cm]")
-    ax1.set_ylabel("camera -y (up) [cm]")
-    ax1.set_title(
-        f"{robot.config.name}: motion plane  ({100 * mp['extent_x']:.1f} x {100 * mp['extent_y']:.1f} cm)"
-    )
-    ax1.set_aspect("equal")
-    ax1.legend(fontsize=7, loc="lower left")
-    ax1.grid(alpha=0.3)
 
-    t = closed(top["boundary"])
-    ax2.plot(t[:, 0], t[:, 1], "k-", lw=1.5, label="boundary (orientation, height fixed; the arc also turns)")
-    a = 0.9 * refs["rotation"]["max_aperture"]
-    m = motion_by_name("rotation", a, 15, pivot_distance=pivot)
-    c = 100 * np.asarray(m.T_start_camera.translation)
-    fwd = np.asarray(m.T_start_camera.rotation)[:, :, 2]
-    ax2.plot(
-        c[:, 0],
-        c[:, 2],
-        "o-",
-        ms=3,
-        color=colours["rotation"],
-        label=f"axial rotation, chord {100 * a:.1f} cm",
-    )
-    ax2.quiver(c[:, 0], c[:, 2], fwd[:, 0], fwd[:, 2], color=colours["rotation"], scale=12, width=0.004)
-    if plan_xyz is not None:
-        ax2.plot(plan_xyz[:, 0], plan_xyz[:, 2], "s-", ms=3, lw=0.8, color="C4", label=plan_label)
-    ax2.set_xlabel("camera x (right) [cm]")
-    ax2.set_ylabel("camera z (forward) [cm]")
-    ax2.set_title("top view: reach and the rotation arc (arrows: view direction)")
-    ax2.set_aspect("equal")
-    ax2.legend(fontsize=7, loc="lower left")
-    ax2.grid(alpha=0.3)
-    fig.tight_layout()
+# ------------------------------------------------------------------------------------------ planar reach
 
-    def write(tmp):
-        fig.savefig(tmp, dpi=120, format=Path(path).suffix.lstrip(".") or "png")
 
-    try:
-        _atomic_write(path, write, force)
-    finally:
-        plt.close(fig)
-    return Path(path)
+_SPEED_LIMITS = ("max_linear_speed", "max_linear_accel", "max_angular_speed", "max_angular_accel")
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanarReach:
+    """A reach given as a polygon of camera centres in the motion plane (no robot model needed).
+
+    boundary: (K, 2) polygon of (camera x, camera y) metres about the nominal camera; max_pan: largest
+    |pan| (rad) of the pose family; pivot_distance: pivot of the rotation (m); limits: base speed limits.
+    """
+
+    boundary: np.ndarray
+    max_pan: float = math.radians(20.0)
+    pivot_distance: float = 0.4
+    max_linear_speed: float = 0.3
+    max_linear_accel: float = 1.0
+    max_angular_speed: float = 0.6
+    max_angular_accel: float = 2.0
+
+    def to_dict(self) -> dict:
+        """A reach description (the keys of `describe_reach` that a PlanarReach holds); JSON-ready."""
+        return {
+            "motion_plane": {"axes": ["x", "y"], "boundary": np.asarray(self.boundary, np.float64).tolist()},
+            "axes": {"pan": [-float(self.max_pan), float(self.max_pan)]},
+            "reference_motions": {"rotation": {"pivot_distance": float(self.pivot_distance)}},
+            "limits": {k: float(getattr(self, k)) for k in _SPEED_LIMITS},
+        }
+
+    @staticmethod
+    def from_dict(d: dict, *, source: str = "reach description") -> PlanarReach:
+        """From a reach description (`peeropt reach --out reach.json`, or `to_dict`): its motion-plane boundary,
+        pan limits, rotation pivot and base speed limits (each limit missing: LimitsConfig's default)."""
+        try:
+            boundary = np.asarray(d["motion_plane"]["boundary"], np.float64)
+            pan = d.get("axes", {}).get("pan", [-math.radians(20), math.radians(20)])
+            pivot = d.get("reference_motions", {}).get("rotation", {}).get("pivot_distance", 0.4)
+            limits = {k: float(v) for k, v in d.get("limits", {}).items() if k in _SPEED_LIMITS}
+        except (KeyError, TypeError, AttributeError, ValueError) as exc:
+            raise PlanError(f"{source}: not a reach description ({exc})") from exc
+        if boundary.ndim != 2 or boundary.shape[1] != 2 or boundary.shape[0] < 3:
+            raise PlanError(f"{source}: motion_plane.boundary must be (K >= 3, 2), got shape {boundary.shape}")
+        return PlanarReach(boundary, float(min(abs(pan[0]), abs(pan[1]))), float(pivot), **limits)
+
+    @staticmethod
+    def from_description(path_or_dict) -> PlanarReach:
+        """`from_dict` of a reach description given as a dict or a JSON file path."""
+        if isinstance(path_or_dict, dict):
+            return PlanarReach.from_dict(path_or_dict)
+        return PlanarReach.from_dict(json.loads(Path(path_or_dict).read_text()), source=str(path_or_dict))
+
+    @staticmethod
+    def disc(radius: float, **kw) -> PlanarReach:
+        a = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+        return PlanarReach(np.stack([radius * np.cos(a), radius * np.sin(a)], 1), **kw)
+
+
+# ------------------------------------------------------------------------------------------ the planner's reach
+
+
+def _grid_points(span, grid) -> tuple[tuple, list, np.ndarray]:
+    """(span, axes, points (G, 3)) of a (x, y, pan) grid of half-widths `span` and `grid` points per axis."""
+    span = tuple(float(s) for s in span)
+    axes = [np.linspace(-s, s, n) for s, n in zip(span, grid, strict=True)]
+    return span, axes, np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+
+class ReachModel:
+    """Feasibility of family params, the grid of feasible candidates, speed limits, and the robot (if any)."""
+
+    def __init__(self, source, *, grid: tuple[int, int, int] = (21, 17, 7), span=(0.25, 0.2, 0.5)):
+        self.source = source
+        self.robot = None if isinstance(source, PlanarReach) else source
+        if self.robot is not None:
+            cfg = self.robot.config
+            self.pivot = float(cfg.reach.pivot_distance)
+            self.limits = tuple(getattr(cfg.limits, k) for k in _SPEED_LIMITS)
+            self.name = cfg.name
+        else:
+            self.pivot = float(source.pivot_distance)
+            self.limits = tuple(getattr(source, k) for k in _SPEED_LIMITS)
+            self.name = "polygon"
+            bx, by = np.abs(np.asarray(source.boundary)).max(0)
+            span = (1.05 * bx, 1.05 * by, min(span[2], 1.05 * source.max_pan))
+        self.span, self.axes, Q = _grid_points(span, grid)
+        ok = self.feasible(Q).reshape(grid)
+        if self.robot is not None and ok.any():
+            # Fit the grid to the robot's reach: the feasible cells' extent plus one cell (where the true edge
+            # may lie), so that the same number of grid points samples the reach more densely.
+            step = np.array([2 * s / (n - 1) for s, n in zip(self.span, grid, strict=True)])
+            self.span, self.axes, Q = _grid_points(np.abs(Q[ok.reshape(-1)]).max(0) + step, grid)
+            ok = self.feasible(Q).reshape(grid)
+        self.grid_feasible = ok
+        self.candidates = Q[ok.reshape(-1)]
+        if self.candidates.shape[0] == 0:
+            raise PlanError(f"reach of {self.name}: no feasible pose on the candidate grid")
+        from scipy.ndimage import distance_transform_edt
+
+        # Signed distance (grid cells) to the feasible set's edge: the reach constraint of the refinement.
+        self.signed_distance = (distance_transform_edt(ok) - distance_transform_edt(~ok)).astype(np.float32)
+        self._apertures: dict = {}
+
+    def feasible(self, q) -> np.ndarray:
+        """(B,) whether each param row (x, y, pan) is a reachable camera pose."""
+        q = np.asarray(q, np.float64).reshape(-1, 3)
+        T_start_camera = poses_from_params(jnp.asarray(q, jnp.float32), self.pivot)
+        if self.robot is None:
+            xy = np.asarray(T_start_camera.translation)[:, :2]
+            return inside_boundary(self.source.boundary, xy) & (np.abs(q[:, 2]) <= self.source.max_pan + 1e-9)
+        return np.asarray(_ik_of_camera_poses(self.robot, T_start_camera).feasible)
+
+    def sd_at(self, q):
+        """Signed distance (grid cells, + inside) of params q (B, 3), trilinear on the grid. Jit-able."""
+        return sd_at(jnp.asarray(self.signed_distance), jnp.asarray(self.span, jnp.float32), q)
+
+    def reference_params(self, name: str, aperture: float, samples: int) -> np.ndarray:
+        """Family params (N, 3) of a reference motion at an aperture."""
+        return reference_params(name, aperture, samples, self.pivot)
+
+    def max_apertures(self, samples: int = 9) -> dict[str, float]:
+        """Largest aperture (m) of each reference motion with every sample reachable (`largest_feasible`: two
+        passes of FAMILY_STEPS, all motions in one batch per pass)."""
+        if samples not in self._apertures:
+            upper = {"horizontal": 2 * self.span[0], "diagonal": 2 * math.hypot(self.span[0], self.span[1]),
+                     "rotation": min(4 * self.pivot * math.sin(min(self.span[2], math.pi / 2 - 1e-3) / 2),
+                                     2 * self.pivot)}
+            self._apertures[samples] = largest_feasible(
+                lambda k, a: self.reference_params(k, a, samples), self.feasible,
+                {k: upper[k] for k in REFERENCE_MOTIONS}, steps=FAMILY_STEPS)
+        return self._apertures[samples]
+
+
+def sd_at(sd: Float[Array, "a b c"], span: Float[Array, 3], q: Float[Array, "n 3"]):
+    """Trilinear value of a grid `sd` over (x, y, pan) half-widths `span` at params q (N, 3). Jit-able."""
+    coords = [(q[:, i] + span[i]) / (2 * span[i]) * (sd.shape[i] - 1) for i in range(3)]
+    return jax.scipy.ndimage.map_coordinates(sd, coords, order=1, mode="nearest")
+
+
+_REACH_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_POLY_CACHE: dict = {}
+
+
+def reach_model(robot) -> ReachModel:
+    """The ReachModel of a Robot, a robot config path (.toml), a reach description (.json, fixed-orientation
+    polygon), a PlanarReach or a ReachModel (cached per robot)."""
+    if isinstance(robot, ReachModel):
+        return robot
+    if isinstance(robot, PlanarReach):
+        key = (robot.boundary.tobytes(), robot.max_pan, robot.pivot_distance,
+               *(getattr(robot, k) for k in _SPEED_LIMITS))
+        if key not in _POLY_CACHE:
+            _POLY_CACHE[key] = ReachModel(robot)
+        return _POLY_CACHE[key]
+    if isinstance(robot, str | os.PathLike):
+        if Path(robot).suffix.lower() == ".json":
+            return reach_model(PlanarReach.from_description(robot))
+        from .model import load_robot
+
+        robot = load_robot(robot)
+    if robot not in _REACH_CACHE:
+        _REACH_CACHE[robot] = ReachModel(robot)
+    return _REACH_CACHE[robot]
