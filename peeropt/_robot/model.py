@@ -351,112 +351,25 @@ class Robot:
     def __init__(self, config: RobotConfig):
         import mujoco
 
-        mjx = _mjx()
-        self.config = config
         m = mujoco.MjModel.from_xml_path(str(config.model))
+        self.config = config
         self.mj_model = m
-
-        def ident(kind, name):
-            i = mujoco.mj_name2id(m, kind, name)
-            if i < 0:
-                raise ValueError(f"{config.model}: no {kind.name[6:].lower()} named {name!r}")
-            return i
-
-        base = ident(mujoco.mjtObj.mjOBJ_BODY, config.base_body)
-        free = [
-            j
-            for j in range(m.njnt)
-            if m.jnt_bodyid[j] == base and int(m.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE)
-        ]
-        if not free:
-            raise ValueError(f"{config.model}: body {config.base_body!r} has no free joint")
-        self._base_qpos = int(m.jnt_qposadr[free[0]])
-        self.foot_ids = np.array([ident(mujoco.mjtObj.mjOBJ_SITE, s) for s in config.stance.feet])
-        self.camera_id = ident(mujoco.mjtObj.mjOBJ_SITE, config.camera.site)
-
-        # Which feet each body moves: IK variables are the 1-dof joints that move at least one foot.
-        def ancestors(b):
-            out = []
-            while b > 0:
-                out.append(b)
-                b = int(m.body_parentid[b])
-            return out
-
-        foot_chain = [set(ancestors(int(m.site_bodyid[s]))) for s in self.foot_ids]
-        hinge_like = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
-        joints = [j for j in range(m.njnt) if int(m.jnt_type[j]) in hinge_like]
-        moves = {j: [f for f, ch in enumerate(foot_chain) if int(m.jnt_bodyid[j]) in ch] for j in joints}
-        self.joint_ids = np.array([j for j in joints if moves[j]])
-        self.joint_names = tuple(
-            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(j)) for j in self.joint_ids
-        )
+        ids = _model_indices(m, config)
+        self._base_qpos, self.foot_ids, self.camera_id = ids.base_qpos, ids.foot_ids, ids.camera_id
+        joints = _joint_tables(m, config, ids.foot_ids)
+        self.joint_ids, self.joint_names, self._joint_qpos = joints.ids, joints.names, joints.qpos
+        self._colours, self._colour_of, self._jac_mask = joints.colours, joints.colour_of, joints.jac_mask
+        self.joint_lower, self.joint_upper, self._q_guess = joints.lower, joints.upper, joints.guess
         self.foot_names = tuple(config.stance.feet)
-        self._joint_qpos = m.jnt_qposadr[self.joint_ids].astype(np.int64)
-        # Greedy colouring: joints that move disjoint sets of feet share one Jacobian column evaluation.
-        colours: list[list[int]] = []
-        for k, j in enumerate(self.joint_ids):
-            for c in colours:
-                if not any(set(moves[j]) & set(moves[self.joint_ids[i]]) for i in c):
-                    c.append(k)
-                    break
-            else:
-                colours.append([k])
-        nj, nf = len(self.joint_ids), len(self.foot_ids)
-        self._colours = np.zeros((len(colours), nj), np.float32)
-        self._colour_of = np.zeros(nj, np.int64)
-        for ci, c in enumerate(colours):
-            self._colours[ci, c] = 1.0
-            self._colour_of[c] = ci
-        mask = np.zeros((nf, nj), bool)
-        for k, j in enumerate(self.joint_ids):
-            mask[moves[j], k] = True
-        self._jac_mask = np.repeat(mask, 3, axis=0)  # (3F, J)
-
-        lo, hi = m.jnt_range[self.joint_ids].T.astype(np.float64)
-        limited = (
-            m.jnt_limited[self.joint_ids].astype(bool) if hasattr(m, "jnt_limited") else np.ones(nj, bool)
-        )
-        lo, hi = np.where(limited, lo, -np.inf), np.where(limited, hi, np.inf)
-        for name, (a, b) in config.limits.joint_ranges_deg.items():
-            if name not in self.joint_names:
-                raise ValueError(f"limits.joint_ranges_deg: {name!r} is not one of {self.joint_names}")
-            k = self.joint_names.index(name)
-            lo[k], hi[k] = math.radians(a), math.radians(b)
-        self.joint_lower = lo + config.limits.joint_margin
-        self.joint_upper = hi - config.limits.joint_margin
-
         self.footholds = np.asarray(config.stance.footholds, np.float64)
         self.support_polygon = _convex_hull(self.footholds[:, :2])
         self.total_mass = float(m.body_mass.sum())
-
-        guess = np.array(
-            [
-                config.stance.joint_guess.get(n, 0.5 * (a + b) if np.isfinite(a + b) else 0.0)
-                for n, a, b in zip(self.joint_names, lo, hi)
-            ]
-        )
-        unknown = set(config.stance.joint_guess) - set(self.joint_names)
-        if unknown:
-            raise ValueError(f"stance.joint_guess names unknown joints {sorted(unknown)}")
-        self._q_guess = jnp.asarray(guess, jnp.float32)
-        mount = Pose(
-            jnp.asarray(rotation_xyz(*np.radians(config.camera.rpy_deg)), jnp.float32),
-            jnp.asarray(config.camera.offset, jnp.float32),
-        )
-        self._T_site_camera = mount
-
-        self._mx = mjx.put_model(m)
-        self._d0 = mjx.make_data(self._mx)
-        self._qpos0 = jnp.asarray(m.qpos0, jnp.float32)
+        self._T_site_camera = _camera_mount(config.camera)
+        self._mx, self._d0, self._qpos0 = _mjx_model(m)
         self._solve = jax.jit(jax.vmap(self._solve_one, in_axes=(None, None, 0, 0)))
         self._fk = jax.jit(jax.vmap(self._fk_one, in_axes=(None, None, 0, 0)))
-
-        rpy = np.radians(config.stance.base_rpy_deg)
-        self.T_world_base_nominal = Pose(
-            jnp.asarray(rotation_xyz(*rpy), jnp.float32),
-            jnp.asarray(config.stance.base_position, jnp.float32),
-        )
-        stand = self.solve_ik(jax.tree_util.tree_map(lambda a: a[None], self.T_world_base_nominal))
+        self.T_world_base_nominal = _nominal_base(config.stance)
+        stand = self._solve_batch(_broadcast_pose(self.T_world_base_nominal, 1), self._q_guess)
         if not bool(stand.feasible[0]):
             raise ValueError(
                 f"{config.source or config.name}: the nominal stance is infeasible: "
@@ -541,11 +454,13 @@ class Robot:
         Damped Gauss-Newton (Levenberg-Marquardt) on the foot position residuals of `mjx.kinematics`,
         `IK_STEPS` iterations from the stance guess, vmapped and jit-compiled once for `CHUNK` poses.
         """
+        return self._solve_batch(T_world_base, self.q_standing, progress=progress)
+
+    def _solve_batch(self, T_world_base: Pose, q_start, *, progress: bool = False) -> IKResult:
+        """`solve_ik` from the joint angles `q_start` (J,) for every pose."""
         b = T_world_base.batch_shape[0]
         # Host arrays in, so every call hits the one compiled executable (committed device arrays would not).
-        q0 = np.broadcast_to(
-            np.asarray(getattr(self, "q_standing", self._q_guess), np.float32), (CHUNK, self.n_joints)
-        )
+        q0 = np.broadcast_to(np.asarray(q_start, np.float32), (CHUNK, self.n_joints))
         R_all = np.asarray(T_world_base.rotation, np.float32)
         t_all = np.asarray(T_world_base.translation, np.float32)
         outs = []
@@ -645,6 +560,154 @@ def _pad(a: np.ndarray, n: int) -> np.ndarray:
     return (
         np.concatenate([a, np.broadcast_to(a[-1:], (n - a.shape[0],) + a.shape[1:])]) if a.shape[0] < n else a
     )
+
+
+# ------------------------------------------------------------------------------------------ robot parts
+
+
+@dataclasses.dataclass(frozen=True)
+class _ModelIndices:
+    base_qpos: int  # qpos address of the base's free joint
+    foot_ids: np.ndarray  # (F,) site ids of the feet
+    camera_id: int  # site id of the camera
+
+
+def _model_indices(m, config: RobotConfig) -> _ModelIndices:
+    """The base joint's qpos address and the foot and camera site ids of a MuJoCo model, by the config's names."""
+    import mujoco
+
+    def ident(kind, name):
+        i = mujoco.mj_name2id(m, kind, name)
+        if i < 0:
+            raise ValueError(f"{config.model}: no {kind.name[6:].lower()} named {name!r}")
+        return i
+
+    base = ident(mujoco.mjtObj.mjOBJ_BODY, config.base_body)
+    free = [
+        j
+        for j in range(m.njnt)
+        if m.jnt_bodyid[j] == base and int(m.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE)
+    ]
+    if not free:
+        raise ValueError(f"{config.model}: body {config.base_body!r} has no free joint")
+    return _ModelIndices(
+        base_qpos=int(m.jnt_qposadr[free[0]]),
+        foot_ids=np.array([ident(mujoco.mjtObj.mjOBJ_SITE, s) for s in config.stance.feet]),
+        camera_id=ident(mujoco.mjtObj.mjOBJ_SITE, config.camera.site),
+    )
+
+
+def _feet_moved(m, foot_ids) -> dict[int, list[int]]:
+    """1-dof (hinge or slide) joint id -> indices of the feet it moves (empty: it moves none)."""
+    import mujoco
+
+    def ancestors(b):
+        out = []
+        while b > 0:
+            out.append(b)
+            b = int(m.body_parentid[b])
+        return out
+
+    foot_chain = [set(ancestors(int(m.site_bodyid[s]))) for s in foot_ids]
+    hinge_like = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    joints = [j for j in range(m.njnt) if int(m.jnt_type[j]) in hinge_like]
+    return {j: [f for f, ch in enumerate(foot_chain) if int(m.jnt_bodyid[j]) in ch] for j in joints}
+
+
+def _jacobian_colouring(joint_ids, moves: dict, n_feet: int):
+    """Greedy colouring: joints that move disjoint sets of feet share one Jacobian column evaluation.
+
+    Returns colours (K, J) one-hot rows, colour_of (J,) and the Jacobian's sparsity mask (3F, J)."""
+    groups: list[list[int]] = []
+    for k, j in enumerate(joint_ids):
+        for c in groups:
+            if not any(set(moves[j]) & set(moves[joint_ids[i]]) for i in c):
+                c.append(k)
+                break
+        else:
+            groups.append([k])
+    nj = len(joint_ids)
+    colours = np.zeros((len(groups), nj), np.float32)
+    colour_of = np.zeros(nj, np.int64)
+    for ci, c in enumerate(groups):
+        colours[ci, c] = 1.0
+        colour_of[c] = ci
+    mask = np.zeros((n_feet, nj), bool)
+    for k, j in enumerate(joint_ids):
+        mask[moves[j], k] = True
+    return colours, colour_of, np.repeat(mask, 3, axis=0)
+
+
+def _joint_ranges(m, joint_ids, names: tuple, limits: LimitsConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) rad of each joint: the model's range (unlimited: +-inf), or the config's override."""
+    lo, hi = m.jnt_range[joint_ids].T.astype(np.float64)
+    limited = m.jnt_limited[joint_ids].astype(bool) if hasattr(m, "jnt_limited") else np.ones(len(joint_ids), bool)
+    lo, hi = np.where(limited, lo, -np.inf), np.where(limited, hi, np.inf)
+    for name, (a, b) in limits.joint_ranges_deg.items():
+        if name not in names:
+            raise ValueError(f"limits.joint_ranges_deg: {name!r} is not one of {names}")
+        k = names.index(name)
+        lo[k], hi[k] = math.radians(a), math.radians(b)
+    return lo, hi
+
+
+def _joint_guess(stance: StanceConfig, names: tuple, lo: np.ndarray, hi: np.ndarray) -> jax.Array:
+    """IK's starting joints (J,): the stance's guess, else mid-range (0 for an unlimited joint)."""
+    unknown = set(stance.joint_guess) - set(names)
+    if unknown:
+        raise ValueError(f"stance.joint_guess names unknown joints {sorted(unknown)}")
+    guess = [stance.joint_guess.get(n, 0.5 * (a + b) if np.isfinite(a + b) else 0.0) for n, a, b in zip(names, lo, hi)]
+    return jnp.asarray(np.array(guess), jnp.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class _JointTables:
+    ids: np.ndarray  # (J,) IK joints: the 1-dof joints that move at least one foot
+    names: tuple
+    qpos: np.ndarray  # (J,) their qpos addresses
+    colours: np.ndarray  # (K, J) Jacobian colouring (`_jacobian_colouring`)
+    colour_of: np.ndarray  # (J,)
+    jac_mask: np.ndarray  # (3F, J)
+    lower: np.ndarray  # (J,) rad, with the config's margin
+    upper: np.ndarray
+    guess: jax.Array  # (J,) IK starting point
+
+
+def _joint_tables(m, config: RobotConfig, foot_ids) -> _JointTables:
+    """The IK joints of a model and their tables (ids, names, qpos, colouring, limits, starting guess)."""
+    import mujoco
+
+    moves = _feet_moved(m, foot_ids)
+    ids = np.array([j for j in moves if moves[j]])
+    names = tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(j)) for j in ids)
+    colours, colour_of, jac_mask = _jacobian_colouring(ids, moves, len(foot_ids))
+    lo, hi = _joint_ranges(m, ids, names, config.limits)
+    margin = config.limits.joint_margin
+    return _JointTables(ids, names, m.jnt_qposadr[ids].astype(np.int64), colours, colour_of, jac_mask,
+                        lo + margin, hi - margin, _joint_guess(config.stance, names, lo, hi))
+
+
+def _camera_mount(camera: CameraMount) -> Pose:
+    """`T_site_camera`: the mount's extra rotation and offset in the camera site's frame."""
+    return Pose(
+        jnp.asarray(rotation_xyz(*np.radians(camera.rpy_deg)), jnp.float32),
+        jnp.asarray(camera.offset, jnp.float32),
+    )
+
+
+def _nominal_base(stance: StanceConfig) -> Pose:
+    """`T_world_base` of the nominal stance (world z up)."""
+    return Pose(
+        jnp.asarray(rotation_xyz(*np.radians(stance.base_rpy_deg)), jnp.float32),
+        jnp.asarray(stance.base_position, jnp.float32),
+    )
+
+
+def _mjx_model(m):
+    """(MJX model, its blank data, qpos0 (nq,)) of a MuJoCo model: what the compiled kinematics run on."""
+    mjx = _mjx()
+    mx = mjx.put_model(m)
+    return mx, mjx.make_data(mx), jnp.asarray(m.qpos0, jnp.float32)
 
 
 # ------------------------------------------------------------------------------------------------ speeds
