@@ -59,6 +59,8 @@ from ._io.recordings import save_recording as save_recording
 from ._planning.plan import Plan as Plan
 from ._planning.plan import PlanarReach as PlanarReach
 from ._planning.plan import PlanError as PlanError
+from ._planning.plan import PlanOptions as PlanOptions
+from ._planning.plan import load_plan as load_plan
 from ._planning.plan import plan as plan
 from ._planning.plan import write_plan as write_plan
 from ._planning.visibility import VisibilityStats as VisibilityStats

@@ -218,3 +218,23 @@ def test_another_robot_is_just_a_config():
     assert z_axis[2] == pytest.approx(-np.sin(np.radians(10)), abs=1e-5)
     plan = small.check_motion(horizontal_shift(0.05, 5))
     assert plan.all_feasible and not small.check_motion(horizontal_shift(0.8, 5)).all_feasible
+
+
+def test_robot_parts_are_built_alone(robot):
+    from peeropt._robot import model as rm
+
+    # Joints moving disjoint sets of feet share a colour; every joint gets one, the mask marks the feet it moves.
+    moves = {10: [0], 11: [0], 12: [1], 13: [0, 1]}
+    colours, colour_of, mask = rm._jacobian_colouring(np.array([10, 11, 12, 13]), moves, 2)
+    assert colours.sum(0).tolist() == [1, 1, 1, 1] and colour_of[0] == colour_of[2] != colour_of[1]
+    assert mask.shape == (6, 4) and mask[:3].tolist() == [[True, True, False, True]] * 3
+    stance = robot.config.stance
+    with pytest.raises(ValueError, match="unknown joints"):
+        rm._joint_guess(rm.StanceConfig(stance.base_position, stance.base_rpy_deg, stance.feet, stance.footholds,
+                                        {"no_such_joint": 0.0}), robot.joint_names, robot.joint_lower,
+                        robot.joint_upper)
+    ids = rm._model_indices(robot.mj_model, robot.config)
+    assert ids.camera_id == robot.camera_id and ids.foot_ids.tolist() == robot.foot_ids.tolist()
+    tables = rm._joint_tables(robot.mj_model, robot.config, ids.foot_ids)
+    assert tables.names == robot.joint_names and len(tables.ids) == robot.n_joints
+    np.testing.assert_array_equal(tables.lower, robot.joint_lower)
