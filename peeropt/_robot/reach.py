@@ -224,28 +224,10 @@ def _round(x, digits=5):
     return np.round(np.asarray(x, np.float64), digits).tolist()
 
 
-def describe_reach(
-    robot, *, samples: int | None = None, seed: int | None = None, rays: int | None = None, progress=False
-) -> dict:
-    """The reach description as a JSON-ready dict (see the module docstring; lengths m, angles rad)."""
-    from .model import REASON_BALANCE, REASON_FOOT, REASON_JOINT
-
+def _axis_limits(robot) -> dict:
+    """Axis -> [lo, hi] of the depth (m) and the tilt, pan and roll (rad) offsets, each searched alone along
+    +- its axis from the nominal pose (depth up to max_radius, angles up to 45 deg)."""
     rc = robot.config.reach
-    steps = ["motion plane", "top view", "axes", "apertures", "samples"]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(steps), desc="reach", unit="step")
-
-    def tick():
-        if bar is not None:
-            bar.update(1)
-
-    plane = plane_boundary(robot, (0, 1), rays=rays)
-    tick()
-    top = plane_boundary(robot, (0, 2), rays=rays)
-    tick()
     dirs = np.zeros((8, 6))
     for i, ax in enumerate((2, 3, 4, 5)):
         dirs[2 * i, ax], dirs[2 * i + 1, ax] = 1.0, -1.0
@@ -254,11 +236,12 @@ def describe_reach(
         [ray_limits(robot, dirs[:2], rc.max_radius), ray_limits(robot, dirs[2:], math.radians(45))]
     )
     lim = np.minimum(lim, rmax)
-    axes = {
-        name: [-float(lim[2 * i + 1]), float(lim[2 * i])]
-        for i, name in enumerate(("z", "tilt", "pan", "roll"))
-    }
-    tick()
+    return {name: [-float(lim[2 * i + 1]), float(lim[2 * i])] for i, name in enumerate(("z", "tilt", "pan", "roll"))}
+
+
+def _reference_entries(robot) -> dict:
+    """Name -> {max_aperture, [pivot_distance], min_duration_at_90pct} of the four reference motions."""
+    rc = robot.config.reach
     apertures = {}
     for name in ("horizontal", "vertical", "diagonal", "rotation"):
         a = max_aperture(robot, name)
@@ -270,16 +253,64 @@ def describe_reach(
             plan = robot.check_motion(motion_by_name(name, 0.9 * a, 31, **kw))
             entry["min_duration_at_90pct"] = plan.min_duration_rest_to_rest
         apertures[name] = entry
-    tick()
-    s = sample_reach(robot, samples, seed=seed, progress=progress)
-    tick()
-    if bar is not None:
-        bar.close()
+    return apertures
+
+
+def _boundary_entry(boundary: np.ndarray, axes: tuple[str, str]) -> dict:
+    """A boundary (K, 2) with its extents (and, for the motion plane, its ranges)."""
+    a, b = axes
+    out = {"axes": list(axes), "boundary": _round(boundary),
+           f"extent_{a}": float(np.ptp(boundary[:, 0])), f"extent_{b}": float(np.ptp(boundary[:, 1]))}
+    if axes == ("x", "y"):
+        out["x_range"] = [float(boundary[:, 0].min()), float(boundary[:, 0].max())]
+        out["y_range"] = [float(boundary[:, 1].min()), float(boundary[:, 1].max())]
+    return out
+
+
+def _samples_entry(s: ReachSamples, cfg) -> dict:
+    """Counts, reasons and the feasible camera offsets of the random 6-D base poses."""
+    from .model import REASON_BALANCE, REASON_FOOT, REASON_JOINT
+
     feas = s.camera_offsets[s.feasible]
     counts = {
         k: int(np.sum((s.reasons & flag) != 0))
         for k, flag in (("foot", REASON_FOOT), ("joint", REASON_JOINT), ("balance", REASON_BALANCE))
     }
+    return {
+        "count": int(s.feasible.size),
+        "feasible": int(s.feasible.sum()),
+        "infeasible_by_reason": counts,
+        "base_offset_half_range": list(cfg.reach.offset_range) + list(np.radians(cfg.reach.rpy_range_deg)),
+        "feasible_camera_offsets_range": {
+            ax: ([float(feas[:, i].min()), float(feas[:, i].max())] if len(feas) else None)
+            for i, ax in enumerate(AXES)
+        },
+        "feasible_camera_offsets": _round(feas, 4),
+    }
+
+
+def describe_reach(
+    robot, *, samples: int | None = None, seed: int | None = None, rays: int | None = None, progress=False
+) -> dict:
+    """The reach description as a JSON-ready dict (see the module docstring; lengths m, angles rad)."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=5, desc="reach", unit="step")  # motion plane, top view, axes, apertures, samples
+
+    def tick(value):
+        if bar is not None:
+            bar.update(1)
+        return value
+
+    plane = tick(plane_boundary(robot, (0, 1), rays=rays))
+    top = tick(plane_boundary(robot, (0, 2), rays=rays))
+    axes = tick(_axis_limits(robot))
+    references = tick(_reference_entries(robot))
+    s = tick(sample_reach(robot, samples, seed=seed, progress=progress))
+    if bar is not None:
+        bar.close()
     cfg = robot.config
     return {
         "robot": cfg.name,
@@ -289,34 +320,11 @@ def describe_reach(
         "z forward); rotation Rz(roll) Ry(pan) Rx(tilt); metres and radians; robot world z up",
         "T_world_camera_nominal": _round(robot.T_world_camera_nominal.as_matrix()),
         "T_world_base_nominal": _round(robot.T_world_base_nominal.as_matrix()),
-        "motion_plane": {
-            "axes": ["x", "y"],
-            "boundary": _round(plane),
-            "extent_x": float(plane[:, 0].max() - plane[:, 0].min()),
-            "extent_y": float(plane[:, 1].max() - plane[:, 1].min()),
-            "x_range": [float(plane[:, 0].min()), float(plane[:, 0].max())],
-            "y_range": [float(plane[:, 1].min()), float(plane[:, 1].max())],
-        },
-        "top_view": {
-            "axes": ["x", "z"],
-            "boundary": _round(top),
-            "extent_x": float(top[:, 0].max() - top[:, 0].min()),
-            "extent_z": float(top[:, 1].max() - top[:, 1].min()),
-        },
+        "motion_plane": _boundary_entry(plane, ("x", "y")),
+        "top_view": _boundary_entry(top, ("x", "z")),
         "axis_limits": axes,
-        "reference_motions": apertures,
-        "samples": {
-            "count": int(s.feasible.size),
-            "feasible": int(s.feasible.sum()),
-            "infeasible_by_reason": counts,
-            "base_offset_half_range": list(cfg.reach.offset_range)
-            + list(np.radians(cfg.reach.rpy_range_deg)),
-            "feasible_camera_offsets_range": {
-                ax: ([float(feas[:, i].min()), float(feas[:, i].max())] if len(feas) else None)
-                for i, ax in enumerate(AXES)
-            },
-            "feasible_camera_offsets": _round(feas, 4),
-        },
+        "reference_motions": references,
+        "samples": _samples_entry(s, cfg),
         "limits": dataclasses.asdict(cfg.limits),
     }
 
