@@ -89,7 +89,8 @@ def enable_compile_cache() -> str | None:
 
 
 def run_plan(args) -> int:
-    from .._planning.plan import plan, plan_figure, write_plan
+    from .._planning.plan import plan, write_plan
+    from .._plots import plan_figure
     from .options import check_memory, check_outputs
 
     check_outputs({"--out": args.out, "--figure": args.figure}, args.force)

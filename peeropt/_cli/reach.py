@@ -34,8 +34,9 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run_reach(args) -> int:
+    from .._plots import reach_figure
     from .._robot.model import load_robot, load_robot_config
-    from .._robot.reach import describe_reach, reach_figure, write_json
+    from .._robot.reach import describe_reach, write_json
     from .options import check_memory, check_outputs
 
     check_outputs({"--out": args.out, "--figure": args.figure}, args.force)
