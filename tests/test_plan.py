@@ -338,6 +338,10 @@ def test_planar_reach_round_trips_and_reads_reach_descriptions(tmp_path):
     for bad in ({}, {"motion_plane": {"boundary": [[0, 0], [1, 0]]}}):
         with pytest.raises(_plan.PlanError, match="reach description|boundary"):
             _plan.PlanarReach.from_dict(bad)
+    # A description as `peeropt reach` writes it: the pan range under axis_limits (the narrower side counts).
+    described = {"motion_plane": {"axes": ["x", "y"], "boundary": REACH.boundary.tolist()},
+                 "axis_limits": {"z": [-0.1, 0.1], "tilt": [-0.3, 0.3], "pan": [-0.14, 0.17], "roll": [-0.2, 0.2]}}
+    assert _plan.PlanarReach.from_dict(described).max_pan == pytest.approx(0.14)
 
 
 def test_plan_figure_is_drawn_atomically(plan_coverage, tmp_path):

@@ -393,7 +393,7 @@ class PlanarReach:
         """A reach description (the keys of `describe_reach` that a PlanarReach holds); JSON-ready."""
         return {
             "motion_plane": {"axes": ["x", "y"], "boundary": np.asarray(self.boundary, np.float64).tolist()},
-            "axes": {"pan": [-float(self.max_pan), float(self.max_pan)]},
+            "axis_limits": {"pan": [-float(self.max_pan), float(self.max_pan)]},
             "reference_motions": {"rotation": {"pivot_distance": float(self.pivot_distance)}},
             "limits": {k: float(getattr(self, k)) for k in _SPEED_LIMITS},
         }
@@ -404,7 +404,9 @@ class PlanarReach:
         pan limits, rotation pivot and base speed limits (each limit missing: LimitsConfig's default)."""
         try:
             boundary = np.asarray(d["motion_plane"]["boundary"], np.float64)
-            pan = d.get("axes", {}).get("pan", [-math.radians(20), math.radians(20)])
+            # `describe_reach` writes the pan range under axis_limits (radians); "axes" is an older spelling.
+            axis_limits = d.get("axis_limits", d.get("axes", {}))
+            pan = axis_limits.get("pan", [-math.radians(20), math.radians(20)])
             pivot = d.get("reference_motions", {}).get("rotation", {}).get("pivot_distance", 0.4)
             limits = {k: float(v) for k, v in d.get("limits", {}).items() if k in _SPEED_LIMITS}
         except (KeyError, TypeError, AttributeError, ValueError) as exc:
