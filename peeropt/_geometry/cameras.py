@@ -14,6 +14,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+# Geometry runs at full float32 precision on every backend: accelerators default to reduced-precision (TF32)
+# float32 products, which moves a projection 1000 pixels out by about a pixel.
+HIGHEST = jax.lax.Precision.HIGHEST
+
+
+def matmul(a, b):
+    """`a @ b` at full float32 precision (see HIGHEST)."""
+    return jnp.matmul(a, b, precision=HIGHEST)
+
 __all__ = [
     "Pose",
     "Intrinsics",
@@ -60,17 +69,17 @@ class Pose(eqx.Module):
     def inverse(self) -> Pose:
         """The inverse transform: `T_camera_world = T_world_camera.inverse()`."""
         rt = jnp.swapaxes(self.rotation, -1, -2)
-        return Pose(rt, -jnp.einsum("...ij,...j->...i", rt, self.translation))
+        return Pose(rt, -jnp.einsum("...ij,...j->...i", rt, self.translation, precision=HIGHEST))
 
     def compose(self, other: Pose) -> Pose:
         """`T_a_c = T_a_b.compose(T_b_c)`."""
-        r = jnp.einsum("...ij,...jk->...ik", self.rotation, other.rotation)
-        t = jnp.einsum("...ij,...j->...i", self.rotation, other.translation) + self.translation
+        r = jnp.einsum("...ij,...jk->...ik", self.rotation, other.rotation, precision=HIGHEST)
+        t = jnp.einsum("...ij,...j->...i", self.rotation, other.translation, precision=HIGHEST) + self.translation
         return Pose(r, t)
 
     def apply(self, points: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
         """Transform points (..., 3) from the source to the destination frame (pose unbatched)."""
-        return points @ self.rotation.T + self.translation
+        return matmul(points, self.rotation.T) + self.translation
 
     def __getitem__(self, index) -> Pose:
         return Pose(self.rotation[index], self.translation[index])
@@ -180,7 +189,7 @@ def rotation_xyz(rx, ry, rz) -> Float[Array, "3 3"]:
     Rx = jnp.stack([jnp.stack([o, z, z]), jnp.stack([z, cx, -sx]), jnp.stack([z, sx, cx])])
     Ry = jnp.stack([jnp.stack([cy, z, sy]), jnp.stack([z, o, z]), jnp.stack([-sy, z, cy])])
     Rz = jnp.stack([jnp.stack([cz, -sz, z]), jnp.stack([sz, cz, z]), jnp.stack([z, z, o])])
-    return Rz @ Ry @ Rx
+    return matmul(matmul(Rz, Ry), Rx)
 
 
 def look_at(eye, target, up=(0.0, -1.0, 0.0)) -> Pose:

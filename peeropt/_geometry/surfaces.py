@@ -17,7 +17,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .._errors import SurfaceError
-from .cameras import rotation_xyz
+from .cameras import matmul, rotation_xyz
 
 __all__ = ["Surface", "Plane", "Sphere", "Cylinder", "HalfSphere", "surface_from_dict", "surface_to_dict"]
 
@@ -92,7 +92,7 @@ class Plane(Surface):
     def at_distance(distance, tilt_x=0.0, tilt_y=0.0) -> Plane:
         """The view-frame plane through (0, 0, distance) with the view axis tilted by `tilt_x` about x, then
         `tilt_y` about y (radians), as its normal."""
-        n = rotation_xyz(tilt_x, tilt_y, 0.0) @ jnp.array([0.0, 0.0, 1.0], jnp.result_type(float))
+        n = matmul(rotation_xyz(tilt_x, tilt_y, 0.0), jnp.array([0.0, 0.0, 1.0], jnp.result_type(float)))
         n = n.astype(jnp.result_type(distance, jnp.float32))
         return Plane(n, jnp.asarray(distance, n.dtype) * n[2], frame="view")
 
@@ -197,8 +197,8 @@ class HalfSphere(Surface):
         inv_s = 1.0 / jnp.stack([self.sx, self.sy, self.sz])
         c = jnp.stack([self.tx, self.ty, self.z + self.sz])
         # Into the unit sphere's frame: p = S^-1 R^T (X - c).
-        o = ((origin - c) @ R) * inv_s
-        d = (direction @ R) * inv_s
+        o = matmul(origin - c, R) * inv_s
+        d = matmul(direction, R) * inv_s
         t1, t2, real = _solve_quadratic(_dot(d, d), 2.0 * _dot(d, o), _dot(o, o) - 1.0)
         on_half1 = (o[..., 2] + t1 * d[..., 2]) <= 0.0
         on_half2 = (o[..., 2] + t2 * d[..., 2]) <= 0.0

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from .._geometry.cameras import Camera, Intrinsics, Pose
+from .._geometry.cameras import Camera, Intrinsics, Pose, matmul
 
 __all__ = [
     "TargetPoints",
@@ -126,7 +126,7 @@ def in_frustum(intrinsics: Intrinsics, T_world_camera: Pose, points_world: Float
     """(N, P) whether each camera (poses (N,), shared intrinsics) images each point inside its pixel hull."""
 
     def one(R, t):
-        uv, front = intrinsics.project((points_world - t) @ R)
+        uv, front = intrinsics.project(matmul(points_world - t, R))
         return (front & (uv[:, 0] >= 0) & (uv[:, 0] <= intrinsics.width - 1) & (uv[:, 1] >= 0)
                 & (uv[:, 1] <= intrinsics.height - 1))
 

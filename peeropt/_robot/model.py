@@ -506,8 +506,10 @@ class Robot:
         self.total_mass = float(m.body_mass.sum())
         self._T_site_camera = _camera_mount(config.camera)
         self._mx, self._d0, self._qpos0 = _mjx_model(m)
-        self._solve = jax.jit(jax.vmap(self._solve_one, in_axes=(None, None, 0, 0)))
-        self._fk = jax.jit(jax.vmap(self._fk_one, in_axes=(None, None, 0, 0)))
+        # Full float32 products inside MJX's kinematics too (accelerators default to TF32 for float32 matmuls).
+        highest = jax.default_matmul_precision("highest")
+        self._solve = jax.jit(highest(jax.vmap(self._solve_one, in_axes=(None, None, 0, 0))))
+        self._fk = jax.jit(highest(jax.vmap(self._fk_one, in_axes=(None, None, 0, 0))))
         self.T_world_base_nominal = _nominal_base(config.stance)
         stand = self._solve_batch(_broadcast_pose(self.T_world_base_nominal, 1), self._q_guess)
         if not bool(stand.feasible[0]):
