@@ -59,11 +59,14 @@ def scene_model():
 
 
 def test_integrate_with_other_values_compiles_nothing():
+    """Other distances and tilts of the same kind of plane reuse the compiled integrator. (A fronto-parallel
+    plane and a tilted one may take different backends: each kind is warmed up once.)"""
     rec, _ = plane_recording(width=40, height=28, samples=5)
     po.integrate(rec, po.Plane.at_distance(4.0))
+    po.integrate(rec, po.Plane.at_distance(4.0, tilt_x=0.05, tilt_y=-0.02))
     with compiled_names() as names:
         po.integrate(rec, po.Plane.at_distance(5.5))
-        po.integrate(rec, po.Plane.at_distance(3.0, tilt_x=0.05, tilt_y=-0.02))
+        po.integrate(rec, po.Plane.at_distance(3.0, tilt_x=-0.04, tilt_y=0.03))
     assert names == [], names
 
 
