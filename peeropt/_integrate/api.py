@@ -496,7 +496,7 @@ def _integrate_cpu(src, packed_channels: int, width: int, height: int, cameras: 
     """The "cpu" method: `_cpu.plane_sums` (numba, every core) on the host copies of concrete arrays; `shift`
     (every image a pure translation of the view, see `choose_method`) takes its gather-free kernel, and a
     curved surface `_cpu.point_sums` on its per-pixel points."""
-    from . import _cpu  # imports numba: only when this path runs
+    from . import cpu as _cpu  # imports numba: only when this path runs
 
     src_host = np.asarray(src)
     a = None if alpha is None else np.asarray(alpha, np.float32).reshape(src_host.shape[0], -1)
