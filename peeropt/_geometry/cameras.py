@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -213,6 +212,3 @@ def check_rotation(rotation: np.ndarray, tol: float = 1e-4) -> str | None:
         return f"rotation has determinant {det:.6g}, expected +1 (a reflection or a scaled matrix)"
     return None
 
-
-def _as_f32(x) -> jax.Array:
-    return jnp.asarray(x, jnp.float32)

@@ -454,14 +454,11 @@ def spectrum(material: Material, sensor: Sensor) -> np.ndarray:
 
 
 def vdvi(image: np.ndarray) -> np.ndarray:
-    """Visible-band difference vegetation index (2G - R - B) / (2G + R + B) of an (..., 3+) RGB image, in [-1, 1].
+    """`peeropt._io.masks.vdvi` of an (..., 3+) RGB image as a numpy array: (2G - R - B) / (2G + R + B) in
+    [-1, 1], 0 where there is no signal (2G + R + B = 0)."""
+    from .._io.masks import vdvi as vdvi_of
 
-    Pixels with no signal (2G + R + B = 0) get 0.
-    """
-    img = np.asarray(image, np.float64)
-    r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    num, den = 2 * g - r - b, 2 * g + r + b
-    return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+    return np.asarray(vdvi_of(image))
 
 
 # ----------------------------------------------------------------------------- hashing and value noise

@@ -16,7 +16,7 @@ import numpy as np
 
 from .._io.recordings import Recording
 
-__all__ = ["smooth_texture", "random_texture", "pattern_texture", "bars_occluder", "render_plane", "plane_recording"]
+__all__ = ["smooth_texture", "random_texture", "bars_occluder", "render_plane", "plane_recording"]
 
 
 def smooth_texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -37,16 +37,6 @@ def random_texture(seed: int = 0, cell: float = 0.02) -> Callable[[np.ndarray, n
         return table[j, i]
 
     return tex
-
-
-def pattern_texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """A recognisable target: a checkerboard of 0.4 m squares, a bright disc and a dark ring, fine stripes."""
-    checker = ((np.floor(x / 0.4) + np.floor(y / 0.4)) % 2) * 0.35 + 0.3
-    r = np.hypot(x - 0.5, y + 0.2)
-    out = np.where(r < 0.45, 0.95, checker)
-    out = np.where(np.abs(np.hypot(x + 0.8, y - 0.4) - 0.35) < 0.06, 0.05, out)
-    stripes = (np.abs(y - 0.75) < 0.15) & (np.abs(x) < 1.0)
-    return np.where(stripes, 0.5 + 0.4 * np.sign(np.sin(2 * math.pi * x / 0.12)), out)
 
 
 def bars_occluder(width: float = 0.03, spacing: float = 0.1, angle_deg: float = 90.0):
