@@ -1,6 +1,6 @@
 """The CPU integrator for concrete planar integrals: a numba kernel over host arrays, on every core.
 
-The arithmetic is that of `_kernels.accumulate` with plane maps, in float32 and in the same order (multiply-adds
+The arithmetic is that of `xla.accumulate` with plane maps, in float32 and in the same order (multiply-adds
 fused as XLA's CPU code fuses them), so both find the same coverage and the sums differ only by the rounding of
 the blends: for view pixel (u, v) and image i, `(x, y, z, front) = M_i (u, v, 1)` row by row as
 `(m2 + m0 u) + m1 v`; the view's ray must meet the plane in front of it (`hit`) and `front > 0`; the image
@@ -16,14 +16,16 @@ word per cache line: the taps alone walk the image along slanted lines, which th
 follow, and each miss would then stall the tap loads. Each row of a tile is done in three passes over small
 buffers, so that the compiler vectorises the two that have no gathers: (1) coordinates, tap index, fractions
 and coverage; (2) the four taps fetched (scalar loads, one per tap of a packed pixel); (3) the blend added into
-the accumulators. Pure translations (`_kernels.is_shift`) take `_shift_sums`, with the arithmetic of
-`_kernels.accumulate_shift` and no per-pixel coordinates: each image's taps are contiguous runs of pixels.
+the accumulators. Pure translations (`xla.is_shift`) take `_shift_kernel`, with the arithmetic of
+`xla.accumulate_shift` and no per-pixel coordinates: each image's taps are contiguous runs of pixels.
 
 numba is imported with this module, which `_integrate` imports only when the CPU path first runs; `cache=True`
 keeps the compiled kernels on disk, so later processes load them instead of compiling.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -72,19 +74,216 @@ def _touch(img, m, ca, cb, ra, rb, width, height, out):
     out[0] += t
 
 
-@_jit
-def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, band, tile, acc, points, pmaps, pts,
-                min_depth):
-    n = pmaps.shape[0] if points else maps.shape[0]
-    channels = acc.shape[0] - 1
-    hv, wv = hit.shape
-    one = np.float32(1.0)
+class Source(NamedTuple):
+    """The images as the kernels read them (host arrays; the unused kind is a small dummy of the same rank, so
+    that each kind of source compiles once).
+
+    Attributes:
+        words: (N, H * W) int32 packed pixels (`xla.pack_pixels`), or a (1, 1) dummy.
+        values: (N, H * W, C) pixel values of any real type, or a (1, 1, 1) dummy.
+        alpha: (N, H * W) float32 alpha in [0, 1], or a (1, 1) dummy.
+        packed: whether `words` holds the pixels (else `values`).
+        masked: whether `alpha` weights the taps.
+        width, height: W, H of the images, in pixels (>= 2).
+    """
+
+    words: np.ndarray
+    values: np.ndarray
+    alpha: np.ndarray
+    packed: bool
+    masked: bool
+    width: int
+    height: int
+
+
+# Each kernel allocates its scratch of one row of a tile per band, as separate (tile,) arrays (numba mishandles
+# tuples of arrays made inside a prange body, and views of one 2-d buffer cost reference counts every row):
+# `idx` top-left tap indices (uint32); `fu`, `fv` fractions, `ms` coverage, `g` value taps, `b` alpha taps
+# (float32); `q` packed taps (int32). The inlined helpers take them as arguments.
+
+
+# Helpers inlined into the kernels at numba's IR level, so they compile with the kernels' flags.
+_inline = numba.njit(inline="always", error_model="numpy", fastmath={"contract"})
+
+
+@_inline
+def _tap(u, v, inside, col, width, height, idx, fus, fvs, ms):
+    """Pass (1)'s end for one view pixel: the image point (u, v) clamped into the hull of pixel centres when
+    `inside`, its top-left tap index, fractions and coverage written at `col`."""
     zero = np.float32(0.0)
+    u = u if inside else zero
+    v = v if inside else zero
+    u0 = min(max(np.floor(u), zero), np.float32(width - 2))
+    v0 = min(max(np.floor(v), zero), np.float32(height - 2))
+    fus[col] = u - u0
+    fvs[col] = v - v0
+    idx[col] = np.uint32(np.int32(v0) * np.int32(width) + np.int32(u0))
+    ms[col] = np.float32(1.0) if inside else zero
+
+
+@_inline
+def _plane_coords(mt, r, c0, nc, hrow, width, height, idx, fus, fvs, ms):
+    """Pass (1) of the plane kernel for view pixels (c0 .. c0 + nc - 1, r): `mt` the 12 entries of one image's
+    (4, 3) plane map row by row; without branches (vectorised)."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22, m30, m31, m32 = mt
+    one, zero = np.float32(1.0), np.float32(0.0)
     umax, vmax = np.float32(width - 1), np.float32(height - 1)
-    u0max, v0max = np.float32(width - 2), np.float32(height - 2)
-    w32 = np.int32(width)
-    wu = np.uint64(width)
+    vf = np.float32(r)
+    for col in range(nc):
+        uf = np.float32(c0 + col)
+        ok = hrow[col] & (((m32 + m30 * uf) + m31 * vf) > zero)
+        rz = one / (((m22 + m20 * uf) + m21 * vf) if ok else one)
+        u = ((m02 + m00 * uf) + m01 * vf) * rz
+        v = ((m12 + m10 * uf) + m11 * vf) * rz
+        inside = ok & (u >= zero) & (u <= umax) & (v >= zero) & (v <= vmax)
+        _tap(u, v, inside, col, width, height, idx, fus, fvs, ms)
+
+
+@_inline
+def _point_coords(at, xs, ys, zs, hrow, nc, width, height, min_depth, idx, fus, fvs, ms):
+    """Pass (1) of the point kernel: the view-frame points (xs, ys, zs) projected as `xla.point_maps` does,
+    `at` the 12 entries of one image's (3, 4) point map row by row."""
+    a00, a01, a02, a03, a10, a11, a12, a13, a20, a21, a22, a23 = at
+    one, zero = np.float32(1.0), np.float32(0.0)
+    umax, vmax = np.float32(width - 1), np.float32(height - 1)
+    for col in range(nc):
+        px, py, pz = xs[col], ys[col], zs[col]
+        z = ((a23 + a20 * px) + a21 * py) + a22 * pz
+        ok = hrow[col] & (z > min_depth)
+        rz = one / (z if ok else one)
+        u = (((a03 + a00 * px) + a01 * py) + a02 * pz) * rz
+        v = (((a13 + a10 * px) + a11 * py) + a12 * pz) * rz
+        inside = ok & (u >= zero) & (u <= umax) & (v >= zero) & (v <= vmax)
+        _tap(u, v, inside, col, width, height, idx, fus, fvs, ms)
+
+
+@_inline
+def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g01, g10, g11, b00, b01, b10, b11,
+               acc):
+    """Passes (2) and (3) for view pixels (c0 .. c0 + nc - 1, r) of image i, after pass (1) filled `idx`, `fus`,
+    `fvs` and `ms`: the
+    weight (1 per covered view, or the blended alpha) and the taps, blended horizontally first, added into
+    `acc` (C + 1, Hv, Wv)."""
+    channels = acc.shape[0] - 1
+    wu = np.uint64(src.width)
     one_u = np.uint64(1)
+    aw = acc[channels, r, c0:c0 + nc]
+    if src.masked:
+        a_i = src.alpha[i]
+        for col in range(nc):
+            k = np.uint64(idx[col])
+            b00[col] = a_i[k]
+            b01[col] = a_i[k + one_u]
+            b10[col] = a_i[k + wu]
+            b11[col] = a_i[k + wu + one_u]
+        for col in range(nc):
+            fu = fus[col]
+            top = b00[col] + fu * (b01[col] - b00[col])
+            bottom = b10[col] + fu * (b11[col] - b10[col])
+            aw[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+    else:
+        for col in range(nc):
+            aw[col] += ms[col]
+    if src.packed:
+        # (2) one load per tap fetches every channel of a packed pixel.
+        img = src.words[i]
+        for col in range(nc):
+            k = np.uint64(idx[col])
+            q00[col] = img[k]
+            q01[col] = img[k + one_u]
+            q10[col] = img[k + wu]
+            q11[col] = img[k + wu + one_u]
+        if channels == 3 and not src.masked:
+            # (3) RGB: unpack, blend and accumulate the three channels in one pass (vectorised).
+            a0 = acc[0, r, c0:c0 + nc]
+            a1 = acc[1, r, c0:c0 + nc]
+            a2 = acc[2, r, c0:c0 + nc]
+            for col in range(nc):
+                fu = fus[col]
+                fv = fvs[col]
+                m = ms[col]
+                x00, x01, x10, x11 = q00[col], q01[col], q10[col], q11[col]
+                p00 = np.float32(x00 & 255)
+                p01 = np.float32(x01 & 255)
+                p10 = np.float32(x10 & 255)
+                p11 = np.float32(x11 & 255)
+                top = p00 + fu * (p01 - p00)
+                bottom = p10 + fu * (p11 - p10)
+                a0[col] += (top + fv * (bottom - top)) * m
+                p00 = np.float32((x00 >> 8) & 255)
+                p01 = np.float32((x01 >> 8) & 255)
+                p10 = np.float32((x10 >> 8) & 255)
+                p11 = np.float32((x11 >> 8) & 255)
+                top = p00 + fu * (p01 - p00)
+                bottom = p10 + fu * (p11 - p10)
+                a1[col] += (top + fv * (bottom - top)) * m
+                p00 = np.float32((x00 >> 16) & 255)
+                p01 = np.float32((x01 >> 16) & 255)
+                p10 = np.float32((x10 >> 16) & 255)
+                p11 = np.float32((x11 >> 16) & 255)
+                top = p00 + fu * (p01 - p00)
+                bottom = p10 + fu * (p11 - p10)
+                a2[col] += (top + fv * (bottom - top)) * m
+            return
+        # (3) any channel count: per channel, unpack, blend and accumulate (vectorised).
+        for c in range(channels):
+            sh = np.int32(8 * c)
+            a = acc[c, r, c0:c0 + nc]
+            if src.masked:
+                for col in range(nc):
+                    fu = fus[col]
+                    p00 = np.float32((q00[col] >> sh) & 255) * b00[col]
+                    p01 = np.float32((q01[col] >> sh) & 255) * b01[col]
+                    p10 = np.float32((q10[col] >> sh) & 255) * b10[col]
+                    p11 = np.float32((q11[col] >> sh) & 255) * b11[col]
+                    top = p00 + fu * (p01 - p00)
+                    bottom = p10 + fu * (p11 - p10)
+                    a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+            else:
+                for col in range(nc):
+                    fu = fus[col]
+                    p00 = np.float32((q00[col] >> sh) & 255)
+                    p01 = np.float32((q01[col] >> sh) & 255)
+                    p10 = np.float32((q10[col] >> sh) & 255)
+                    p11 = np.float32((q11[col] >> sh) & 255)
+                    top = p00 + fu * (p01 - p00)
+                    bottom = p10 + fu * (p11 - p10)
+                    a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+        return
+    for c in range(channels):
+        # (2) the taps of one channel; (3) blend and accumulate.
+        img_c = src.values[i, :, c]
+        for col in range(nc):
+            k = np.uint64(idx[col])
+            g00[col] = np.float32(img_c[k])
+            g01[col] = np.float32(img_c[k + one_u])
+            g10[col] = np.float32(img_c[k + wu])
+            g11[col] = np.float32(img_c[k + wu + one_u])
+        a = acc[c, r, c0:c0 + nc]
+        if src.masked:
+            for col in range(nc):
+                fu = fus[col]
+                p00, p01 = g00[col] * b00[col], g01[col] * b01[col]
+                p10, p11 = g10[col] * b10[col], g11[col] * b11[col]
+                top = p00 + fu * (p01 - p00)
+                bottom = p10 + fu * (p11 - p10)
+                a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+        else:
+            for col in range(nc):
+                fu = fus[col]
+                top = g00[col] + fu * (g01[col] - g00[col])
+                bottom = g10[col] + fu * (g11[col] - g10[col])
+                a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+
+
+@_jit
+def _plane_kernel(src, maps, hit, band, tile, acc):
+    """Sums into `acc` (C + 1, Hv, Wv) of the images of `src` sampled through (N, 4, 3) float32 plane maps where
+    `hit` (Hv, Wv) holds. A numba kernel (the module docstring gives its work order): the XLA plane path runs
+    does the same gathers with neither this cache-aware order nor vectorised passes, so this stays compiled
+    code over host arrays."""
+    n = maps.shape[0]
+    hv, wv = hit.shape
     bands = (hv + band - 1) // band
     for b in prange(bands):
         r0 = b * band
@@ -107,172 +306,66 @@ def _plane_sums(words, values, packed, width, height, maps, hit, alpha, masked, 
         b11 = np.empty(tile, np.float32)
         touched = np.zeros(1, np.int32)
         for i in range(n):
-            j = 0 if points else i
-            m00, m01, m02 = maps[j, 0, 0], maps[j, 0, 1], maps[j, 0, 2]
-            m10, m11, m12 = maps[j, 1, 0], maps[j, 1, 1], maps[j, 1, 2]
-            m20, m21, m22 = maps[j, 2, 0], maps[j, 2, 1], maps[j, 2, 2]
-            m30, m31, m32 = maps[j, 3, 0], maps[j, 3, 1], maps[j, 3, 2]
-            j = i if points else 0
-            a00, a01, a02, a03 = pmaps[j, 0, 0], pmaps[j, 0, 1], pmaps[j, 0, 2], pmaps[j, 0, 3]
-            a10, a11, a12, a13 = pmaps[j, 1, 0], pmaps[j, 1, 1], pmaps[j, 1, 2], pmaps[j, 1, 3]
-            a20, a21, a22, a23 = pmaps[j, 2, 0], pmaps[j, 2, 1], pmaps[j, 2, 2], pmaps[j, 2, 3]
+            m = maps[i]
+            mt = (m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2], m[3, 0], m[3, 1],
+                  m[3, 2])
             for c0 in range(0, wv, tile):
                 nc = min(wv, c0 + tile) - c0
-                if packed and TOUCH and not points:
-                    _touch(words[i], maps[i], c0, c0 + nc - 1, r0, r1 - 1, width, height, touched)
+                if src.packed and TOUCH:
+                    _touch(src.words[i], m, c0, c0 + nc - 1, r0, r1 - 1, src.width, src.height, touched)
                 for r in range(r0, r1):
-                    vf = np.float32(r)
-                    hrow = hit[r, c0:c0 + nc]
-                    if points:
-                        # (1) for any surface: the view-frame points X projected as `_kernels.point_maps` does.
-                        xs, ys, zs = pts[0, r, c0:c0 + nc], pts[1, r, c0:c0 + nc], pts[2, r, c0:c0 + nc]
-                        for col in range(nc):
-                            px, py, pz = xs[col], ys[col], zs[col]
-                            z = ((a23 + a20 * px) + a21 * py) + a22 * pz
-                            ok = hrow[col] & (z > min_depth)
-                            rz = one / (z if ok else one)
-                            u = (((a03 + a00 * px) + a01 * py) + a02 * pz) * rz
-                            v = (((a13 + a10 * px) + a11 * py) + a12 * pz) * rz
-                            inside = ok & (u >= zero) & (u <= umax) & (v >= zero) & (v <= vmax)
-                            u = u if inside else zero
-                            v = v if inside else zero
-                            u0 = min(max(np.floor(u), zero), u0max)
-                            v0 = min(max(np.floor(v), zero), v0max)
-                            fus[col] = u - u0
-                            fvs[col] = v - v0
-                            idx[col] = np.uint32(np.int32(v0) * w32 + np.int32(u0))
-                            ms[col] = one if inside else zero
-                    # (1) coordinates, without branches (vectorised).
-                    for col in range(0 if points else nc):
-                        uf = np.float32(c0 + col)
-                        ok = hrow[col] & (((m32 + m30 * uf) + m31 * vf) > zero)
-                        rz = one / (((m22 + m20 * uf) + m21 * vf) if ok else one)
-                        u = ((m02 + m00 * uf) + m01 * vf) * rz
-                        v = ((m12 + m10 * uf) + m11 * vf) * rz
-                        inside = ok & (u >= zero) & (u <= umax) & (v >= zero) & (v <= vmax)
-                        u = u if inside else zero
-                        v = v if inside else zero
-                        u0 = min(max(np.floor(u), zero), u0max)
-                        v0 = min(max(np.floor(v), zero), v0max)
-                        fus[col] = u - u0
-                        fvs[col] = v - v0
-                        idx[col] = np.uint32(np.int32(v0) * w32 + np.int32(u0))
-                        ms[col] = one if inside else zero
-                    # Weights: 1 per covered view, or the blended alpha.
-                    aw = acc[channels, r, c0:c0 + nc]
-                    if masked:
-                        a_i = alpha[i]
-                        for col in range(nc):
-                            k = np.uint64(idx[col])
-                            b00[col] = a_i[k]
-                            b01[col] = a_i[k + one_u]
-                            b10[col] = a_i[k + wu]
-                            b11[col] = a_i[k + wu + one_u]
-                        for col in range(nc):
-                            fu = fus[col]
-                            top = b00[col] + fu * (b01[col] - b00[col])
-                            bottom = b10[col] + fu * (b11[col] - b10[col])
-                            aw[col] += (top + fvs[col] * (bottom - top)) * ms[col]
-                    else:
-                        for col in range(nc):
-                            aw[col] += ms[col]
-                    if packed:
-                        # (2) one load per tap fetches every channel of a packed pixel.
-                        img = words[i]
-                        for col in range(nc):
-                            k = np.uint64(idx[col])
-                            q00[col] = img[k]
-                            q01[col] = img[k + one_u]
-                            q10[col] = img[k + wu]
-                            q11[col] = img[k + wu + one_u]
-                        if channels == 3 and not masked:
-                            # (3) RGB: unpack, blend and accumulate the three channels in one pass (vectorised).
-                            a0 = acc[0, r, c0:c0 + nc]
-                            a1 = acc[1, r, c0:c0 + nc]
-                            a2 = acc[2, r, c0:c0 + nc]
-                            for col in range(nc):
-                                fu = fus[col]
-                                fv = fvs[col]
-                                m = ms[col]
-                                x00, x01, x10, x11 = q00[col], q01[col], q10[col], q11[col]
-                                p00 = np.float32(x00 & 255)
-                                p01 = np.float32(x01 & 255)
-                                p10 = np.float32(x10 & 255)
-                                p11 = np.float32(x11 & 255)
-                                top = p00 + fu * (p01 - p00)
-                                bottom = p10 + fu * (p11 - p10)
-                                a0[col] += (top + fv * (bottom - top)) * m
-                                p00 = np.float32((x00 >> 8) & 255)
-                                p01 = np.float32((x01 >> 8) & 255)
-                                p10 = np.float32((x10 >> 8) & 255)
-                                p11 = np.float32((x11 >> 8) & 255)
-                                top = p00 + fu * (p01 - p00)
-                                bottom = p10 + fu * (p11 - p10)
-                                a1[col] += (top + fv * (bottom - top)) * m
-                                p00 = np.float32((x00 >> 16) & 255)
-                                p01 = np.float32((x01 >> 16) & 255)
-                                p10 = np.float32((x10 >> 16) & 255)
-                                p11 = np.float32((x11 >> 16) & 255)
-                                top = p00 + fu * (p01 - p00)
-                                bottom = p10 + fu * (p11 - p10)
-                                a2[col] += (top + fv * (bottom - top)) * m
-                            continue
-                        # (3) any channel count: per channel, unpack, blend and accumulate (vectorised).
-                        for c in range(channels):
-                            sh = np.int32(8 * c)
-                            a = acc[c, r, c0:c0 + nc]
-                            if masked:
-                                for col in range(nc):
-                                    fu = fus[col]
-                                    p00 = np.float32((q00[col] >> sh) & 255) * b00[col]
-                                    p01 = np.float32((q01[col] >> sh) & 255) * b01[col]
-                                    p10 = np.float32((q10[col] >> sh) & 255) * b10[col]
-                                    p11 = np.float32((q11[col] >> sh) & 255) * b11[col]
-                                    top = p00 + fu * (p01 - p00)
-                                    bottom = p10 + fu * (p11 - p10)
-                                    a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
-                            else:
-                                for col in range(nc):
-                                    fu = fus[col]
-                                    p00 = np.float32((q00[col] >> sh) & 255)
-                                    p01 = np.float32((q01[col] >> sh) & 255)
-                                    p10 = np.float32((q10[col] >> sh) & 255)
-                                    p11 = np.float32((q11[col] >> sh) & 255)
-                                    top = p00 + fu * (p01 - p00)
-                                    bottom = p10 + fu * (p11 - p10)
-                                    a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
-                        continue
-                    for c in range(channels):
-                        # (2) the taps of one channel; (3) blend and accumulate.
-                        img_c = values[i, :, c]
-                        for col in range(nc):
-                            k = np.uint64(idx[col])
-                            g00[col] = np.float32(img_c[k])
-                            g01[col] = np.float32(img_c[k + one_u])
-                            g10[col] = np.float32(img_c[k + wu])
-                            g11[col] = np.float32(img_c[k + wu + one_u])
-                        a = acc[c, r, c0:c0 + nc]
-                        if masked:
-                            for col in range(nc):
-                                fu = fus[col]
-                                p00, p01 = g00[col] * b00[col], g01[col] * b01[col]
-                                p10, p11 = g10[col] * b10[col], g11[col] * b11[col]
-                                top = p00 + fu * (p01 - p00)
-                                bottom = p10 + fu * (p11 - p10)
-                                a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
-                        else:
-                            for col in range(nc):
-                                fu = fus[col]
-                                top = g00[col] + fu * (g01[col] - g00[col])
-                                bottom = g10[col] + fu * (g11[col] - g10[col])
-                                a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+                    _plane_coords(mt, r, c0, nc, hit[r, c0:c0 + nc], src.width, src.height, idx, fus, fvs, ms)
+                    _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g01, g10, g11,
+                               b00, b01, b10, b11, acc)
 
 
 @_jit
-def _shift_sums(words, values, packed, width, height, maps, alpha, masked, band, acc):
-    """`_plane_sums` for maps that are pure translations (`_kernels.is_shift`), with the arithmetic of
-    `_kernels.accumulate_shift`: image i is sampled at (u + tx_i, v + ty_i), so its taps are contiguous runs of
-    pixels at one sub-pixel offset (no gathers, no per-pixel coordinates; vectorised)."""
+def _point_kernel(src, maps, pts, hit, min_depth, band, tile, acc):
+    """`_plane_kernel` for any surface: (N, 3, 4) float32 point maps applied to the view-frame points `pts`
+    (3, Hv, Wv) float32 where `hit` holds, in front of an image when z > `min_depth`. A numba kernel for the
+    same reason as `_plane_kernel`."""
+    n = maps.shape[0]
+    hv, wv = hit.shape
+    bands = (hv + band - 1) // band
+    for b in prange(bands):
+        r0 = b * band
+        r1 = min(hv, r0 + band)
+        idx = np.empty(tile, np.uint32)
+        fus = np.empty(tile, np.float32)
+        fvs = np.empty(tile, np.float32)
+        ms = np.empty(tile, np.float32)
+        q00 = np.empty(tile, np.int32)
+        q01 = np.empty(tile, np.int32)
+        q10 = np.empty(tile, np.int32)
+        q11 = np.empty(tile, np.int32)
+        g00 = np.empty(tile, np.float32)
+        g01 = np.empty(tile, np.float32)
+        g10 = np.empty(tile, np.float32)
+        g11 = np.empty(tile, np.float32)
+        b00 = np.empty(tile, np.float32)
+        b01 = np.empty(tile, np.float32)
+        b10 = np.empty(tile, np.float32)
+        b11 = np.empty(tile, np.float32)
+        for i in range(n):
+            a = maps[i]
+            at = (a[0, 0], a[0, 1], a[0, 2], a[0, 3], a[1, 0], a[1, 1], a[1, 2], a[1, 3], a[2, 0], a[2, 1], a[2, 2],
+                  a[2, 3])
+            for c0 in range(0, wv, tile):
+                nc = min(wv, c0 + tile) - c0
+                for r in range(r0, r1):
+                    _point_coords(at, pts[0, r, c0:c0 + nc], pts[1, r, c0:c0 + nc], pts[2, r, c0:c0 + nc],
+                                  hit[r, c0:c0 + nc], nc, src.width, src.height, min_depth, idx, fus, fvs, ms)
+                    _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g01, g10, g11,
+                               b00, b01, b10, b11, acc)
+
+
+@_jit
+def _shift_kernel(src, maps, band, acc):
+    """`_plane_kernel` for maps that are pure translations (`xla.is_shift`), with the arithmetic of
+    `xla.accumulate_shift`: image i is sampled at (u + tx_i, v + ty_i), so its taps are contiguous runs of
+    pixels at one sub-pixel offset (no gathers, no per-pixel coordinates; vectorised). One kernel, not helpers
+    per channel kind, so that each run of taps is sliced once and its loops stay in the compiler's view."""
+    words, values, alpha, packed, masked, width, height = src
     n = maps.shape[0]
     channels = acc.shape[0] - 1
     hv, wv = acc.shape[1], acc.shape[2]
@@ -400,49 +493,52 @@ def plane_sums(src: np.ndarray, packed_channels: int, width: int, height: int, m
     """(C + 1, Hv, Wv) float32: the C sums of (alpha-weighted) bilinear samples, then the weight sum.
 
     Args:
-        src: (N, H * W) int32 packed pixels (`packed_channels` = C, see `_kernels.pack_pixels`) or (N, H * W, C)
+        src: (N, H * W) int32 packed pixels (`packed_channels` = C, see `xla.pack_pixels`) or (N, H * W, C)
             values of any real type (`packed_channels` = 0); W, H >= 2.
-        maps: (N, 4, 3) float32 plane maps (`_kernels.plane_maps`).
+        maps: (N, 4, 3) float32 plane maps (`xla.plane_maps`).
         hit: (Hv, Wv) bool, the view rays that meet the plane in front of the view.
         alpha: (N, H * W) float32 alpha in [0, 1], or None.
-        shift: the maps are pure translations (`_kernels.is_shift`): the gather-free kernel.
+        shift: the maps are pure translations (`xla.is_shift`): the gather-free kernel.
     """
     return _sums(src, packed_channels, width, height, maps, hit, alpha, shift, None)
 
 
 def point_sums(src: np.ndarray, packed_channels: int, width: int, height: int, maps: np.ndarray, points: np.ndarray,
                hit: np.ndarray, alpha: np.ndarray | None) -> np.ndarray:
-    """`plane_sums` for any surface: `maps` (N, 3, 4) float32 point maps (`_kernels.point_maps`) applied to the
+    """`plane_sums` for any surface: `maps` (N, 3, 4) float32 point maps (`xla.point_maps`) applied to the
     view-frame surface points `points` (Hv, Wv, 3) float32 of the view pixels where `hit` is true."""
     pts = np.ascontiguousarray(np.moveaxis(np.asarray(points, np.float32), -1, 0))
     return _sums(src, packed_channels, width, height, np.asarray(maps, np.float32), hit, alpha, False, pts)
 
 
-def _sums(src, packed_channels, width, height, maps, hit, alpha, shift, pts):
+def _source(src, packed_channels: int, width: int, height: int, alpha) -> Source:
     packed = packed_channels > 0
-    channels = packed_channels if packed else src.shape[-1]
     # The other kind of source is a dummy of the same rank, so that each kind compiles once.
     words = src if packed else np.zeros((1, 1), np.int32)
     values = np.zeros((1, 1, 1), np.float32) if packed else src
     a = np.zeros((1, 1), np.float32) if alpha is None else np.asarray(alpha, np.float32)
+    return Source(words, values, a, packed, alpha is not None, int(width), int(height))
+
+
+def _sums(src, packed_channels, width, height, maps, hit, alpha, shift, pts):
+    source = _source(src, packed_channels, width, height, alpha)
+    channels = packed_channels if source.packed else src.shape[-1]
     acc = np.zeros((channels + 1,) + hit.shape, np.float32)
     maps = np.asarray(maps, np.float32)
     hit = np.asarray(hit, np.bool_)
     if shift:
-        _shift_sums(words, values, packed, width, height, maps, a, alpha is not None, BAND, acc)
+        _shift_kernel(source, maps, BAND, acc)
         if not hit.all():
             acc *= hit
+    elif pts is None:
+        _plane_kernel(source, maps, hit, BAND, TILE, acc)
     else:
-        points = pts is not None
-        plane_maps = np.zeros((1, 4, 3), np.float32) if points else maps
-        point_maps = maps if points else np.zeros((1, 3, 4), np.float32)
-        _plane_sums(words, values, packed, width, height, plane_maps, hit, a, alpha is not None, BAND, TILE, acc,
-                    points, point_maps, pts if points else np.zeros((3, 1, 1), np.float32), np.float32(MIN_DEPTH))
+        _point_kernel(source, maps, pts, hit, np.float32(MIN_DEPTH), BAND, TILE, acc)
     return acc
 
 
 def normalise(acc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(image (Hv, Wv, C), weight (Hv, Wv)) from `plane_sums`, as `_integrate._normalise` makes them."""
+    """(image (Hv, Wv, C), weight (Hv, Wv)) from `plane_sums`, as `api._normalise` makes them."""
     image = np.empty(acc.shape[1:] + (acc.shape[0] - 1,), np.float32)
     weight = np.empty(acc.shape[1:], np.float32)
     _normalise(acc, image, weight)
