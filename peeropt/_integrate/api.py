@@ -30,6 +30,7 @@ from .._io.masks import check_masks
 from .._io.recordings import Recording
 from . import pallas as _pallas
 from . import xla as _kernels
+from .dispatch import METHODS, Backend, Facts, Method, needs_plane, parse_method, pick
 
 __all__ = [
     "Integral",
@@ -42,6 +43,9 @@ __all__ = [
     "pinhole_view",
     "view_camera",
     "stack_surfaces",
+    "choose_method",
+    "Method",
+    "METHODS",
 ]
 
 
@@ -145,9 +149,6 @@ def _normalise(acc, wsum):
     return jnp.where(covered[..., None], image, 0.0), jnp.where(covered, wsum, 0.0)
 
 
-METHODS = ("auto", "shift", "plane", "points", "reference", "pallas", "cpu")
-
-
 def _view_points(surface: Surface, view: Camera, dtype):
     """View-frame points (H, W, 3) where the view's rays meet `surface`, and which rays hit it in front."""
     dirs_view = view.intrinsics.rays(dtype=dtype)
@@ -193,40 +194,35 @@ def _integrate_one(src, packed_channels, width, height, cameras, view, surface, 
         pts, hit = _view_points(surface, view, dtype)
         maps = _kernels.point_maps(cameras, view, dtype)
         coords = (pts[..., 0], pts[..., 1], pts[..., 2])
-    parts = _PARTS
-    if parts == 1 or hit.shape[0] < parts:
-        return _kernels.accumulate(src, packed_channels, maps, coords, hit, width, height, alpha, chunk, dtype,
-                                   method == "plane")
-    # Independent loops over bands of output rows: XLA's CPU runtime may run them on separate cores.
-    bounds = np.linspace(0, hit.shape[0], parts + 1).astype(int)
-    outs = [_kernels.accumulate(src, packed_channels, maps, tuple(q[a:b] for q in coords), hit[a:b], width, height,
-                                alpha, chunk, dtype, method == "plane") for a, b in zip(bounds[:-1], bounds[1:])]
-    sums = tuple(jnp.concatenate([o[0][k] for o in outs], axis=0) for k in range(len(outs[0][0])))
-    return sums, jnp.concatenate([o[1] for o in outs], axis=0)
-
-
-_PARTS = 1
-
-
-def _resolve_method(method: str, surface: Surface) -> str:
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if method == "auto":
-        return "plane" if isinstance(surface, Plane) else "points"
-    if method in ("plane", "shift", "pallas") and not isinstance(surface, Plane):
-        raise SurfaceError(f"method '{method}' needs a Plane, got {type(surface).__name__}")
-    return method
+    return _kernels.accumulate(src, packed_channels, maps, coords, hit, width, height, alpha, chunk, dtype,
+                               method == "plane")
 
 
 def choose_method(recording_or_cameras, surface: Surface, view: Camera, method: str = "auto") -> str:
-    """The sampler `integrate` runs: "shift" when every image is a pure sub-pixel translation of the view on
-    this plane (checked on the host in float64 to 1e-4 pixels), else "plane" for planes and "points" for curved
-    surfaces; an explicit method is returned as is. All of them are differentiable."""
-    method = _resolve_method(method, surface)
-    if method != "plane" or not isinstance(recording_or_cameras, (Recording, Camera)):
-        return method
+    """The XLA sampler that `method` runs for this call ("shift", "plane" or "points"; rules 4 and 5 of
+    `dispatch.pick`): for "auto" and "plane" on a Plane, "shift" when every image is a pure sub-pixel translation
+    of the view on it (checked on the host in float64 to 1e-4 pixels, concrete inputs only), else "plane";
+    "points" for curved surfaces; any other method is returned as is. `integrate`'s "auto" may run "pallas" or
+    "cpu" instead where they apply. All three are differentiable."""
+    m = parse_method(method)
+    plane = isinstance(surface, Plane)
+    needs_plane(m, type(surface).__name__, plane)
+    if m in (Method.AUTO, Method.XLA) and not plane:
+        return Method.POINTS.value
+    if m is Method.XLA:
+        return Method.PLANE.value
+    if m not in (Method.AUTO, Method.PLANE):
+        return m.value
+    return "shift" if _is_shift(recording_or_cameras, surface, view) else "plane"
+
+
+def _is_shift(recording_or_cameras, surface: Plane, view: Camera) -> bool:
+    """Every image is a pure sub-pixel translation of the view on this plane (each layer of a stack), checked on
+    the host in float64 to 1e-4 pixels; False for traced inputs."""
+    if not isinstance(recording_or_cameras, (Recording, Camera)):
+        return False
     if not is_concrete((recording_or_cameras, surface, view)):
-        return method
+        return False
     # In float64 numpy on the host: a handful of 3 x 3 products per image, no device round trips.
     cams = recording_or_cameras
     if isinstance(recording_or_cameras, Recording):
@@ -235,20 +231,24 @@ def choose_method(recording_or_cameras, surface: Surface, view: Camera, method: 
         K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = rec.fx, rec.fy, rec.cx, rec.cy, 1.0
         R, t = np.asarray(rec.rotation, np.float64), np.asarray(rec.translation, np.float64)
     else:
-        K = np.broadcast_to(np.asarray(cams.intrinsics.matrix(), np.float64), cams.T_world_camera.rotation.shape)
+        # From the leaves in numpy (jnp operations would be traced under an enclosing jit).
         R = np.asarray(cams.T_world_camera.rotation, np.float64)
         t = np.asarray(cams.T_world_camera.translation, np.float64)
+        intr = cams.intrinsics
+        fx, fy, cx, cy = (np.broadcast_to(np.asarray(x, np.float64), R.shape[:-2]) for x in (intr.fx, intr.fy,
+                                                                                           intr.cx, intr.cy))
+        K = np.zeros(R.shape)
+        K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2], K[..., 2, 2] = fx, fy, cx, cy, 1.0
     Kv, Rv, cv = _host_camera(view)
-    layers = _host_layers(surface)
-    for layer in layers:
+    for layer in _host_layers(surface):
         n = np.asarray(layer.normal, np.float64)
         d = float(np.asarray(layer.offset, np.float64))
         if layer.frame == "world":
             n, d = n @ Rv, d - float(n @ cv)
         maps = _kernels.plane_maps_np(K, R, t, Kv, Rv, cv, n, d)
         if not _kernels.is_shift(maps, view.intrinsics.width, view.intrinsics.height):
-            return method
-    return "shift"
+            return False
+    return True
 
 
 class _ByIdentity:
@@ -383,7 +383,7 @@ def integrate_arrays(
     alpha: Float[Array, "n h w"] | None = None,
     *,
     chunk: int = 1,
-    method: str = "auto",
+    method: str | Method = "xla",
 ) -> Integral:
     """The jit-compiled core of `integrate` over arrays.
 
@@ -394,32 +394,34 @@ def integrate_arrays(
         surface: a focal surface, or a batch of surfaces with a leading axis K on every leaf (a focal stack).
         alpha: optional (N, H, W) alpha in [0, 1].
         chunk: images sampled per loop step (static).
-        method: "auto" (the plane path for a Plane, else the points path; `integrate` also detects pure
-            translations on the host and then takes "shift", on a GPU takes "pallas" for concrete planar
-            integrals of uint8 images without masks, and on the CPU takes "cpu" for concrete integrals),
-            "pallas" (a Triton kernel for planes on a GPU; forward only, no gradients), "cpu" (a numba kernel
-            on the host's cores for any surface, float32, with or without masks, the "plane" path's
-            arithmetic for planes and the "points" path's otherwise; concrete arrays only, forward only, needs
-            numba), "shift" (valid only when every image is a pure
-            translation of the view: gather-free slices), "plane" (one homography per image),
-            "points" (per-pixel surface points projected into every image) or "reference" (the original
-            formulation, kept as the oracle for the others). All give the same integral; all but "pallas" and
-            "cpu" are differentiable in the poses, intrinsics and surface parameters.
+        method: a `Method` name (rules in `dispatch.pick`): "xla" (the default: the differentiable XLA
+            sampler of the surface's kind, "plane" for a Plane and "points" otherwise, chosen without looking
+            at values), "auto" (the fastest backend that applies, as in `integrate`), "plane" ("shift" where
+            concrete inputs make every image a pure translation of the view, else one homography per image),
+            "shift" (gather-free slices; only when every image is a pure translation of the view), "points"
+            (per-pixel surface points projected into every image), "reference" (the original formulation,
+            kept as the oracle for the others), "pallas" (a Triton kernel for planes on a GPU, uint8 images
+            without masks) or "cpu" (a numba kernel on the host's cores for any surface, float32, with or
+            without masks; concrete arrays only, needs numba). All give the same integral; all but "pallas"
+            and "cpu" are differentiable in the poses, intrinsics and surface parameters.
 
     Returns:
         Integral with image (Hv, Wv, C) and weight (Hv, Wv), or (K, Hv, Wv, ...) for a batch of surfaces.
     """
-    method = _resolve_method(method, surface)
-    if method == "reference":
-        return _integrate_reference(images, cameras, view, surface, alpha, chunk)
     n, h, w, c = images.shape
-    if method == "cpu":
-        _check_cpu(images, cameras, view, surface, alpha, h, w)
-        src, packed = _source(jnp.asarray(images))
-        shift = isinstance(surface, Plane) and choose_method(cameras, surface, view) == "shift"
-        return _integrate_cpu(src, packed, w, h, cameras, view, surface, alpha, shift)
-    src, packed = _source(images)
-    return _integrate_core(src, packed, w, h, cameras, view, surface, alpha, chunk, method)
+    src, packed = _source(jnp.asarray(images))
+    facts = Facts(
+        plane=isinstance(surface, Plane),
+        pallas_applies=lambda: (_pallas.available(src, packed, alpha)
+                                and is_concrete((images, cameras, view, surface, alpha))),
+        cpu_applies=lambda: is_concrete(images) and _cpu_applies(images.shape, cameras, view, surface, alpha),
+        check_cpu=lambda: _check_cpu(images, cameras, view, surface, alpha, h, w),
+        is_shift=lambda: _is_shift(cameras, surface, view),
+    )
+    backend = pick(method, facts, type(surface).__name__)
+    if backend is Backend.REFERENCE:
+        return _integrate_reference(images, cameras, view, surface, alpha, chunk)
+    return _run(backend, src, packed, w, h, cameras, view, surface, alpha, chunk)
 
 
 @functools.cache
@@ -677,7 +679,7 @@ def integrate(
     *,
     alpha=None,
     chunk: int | None = None,
-    method: str = "auto",
+    method: str | Method = "auto",
 ) -> Integral:
     """Integrate a recording on a focal surface as seen from a virtual camera.
 
@@ -689,12 +691,12 @@ def integrate(
         alpha: (N, H, W) alpha in [0, 1] per image pixel; None uses the recording's masks (if any), False
             ignores them.
         chunk: images per loop step (default: 1 on the CPU, 10 on accelerators).
-        method: which sampler runs (see `integrate_arrays`; `choose_method` tells which "auto" picks): "shift"
-            when the plane makes every image a pure translation of the view, else "plane" for a Plane and
-            "points" for curved surfaces; on a GPU, concrete planar integrals of uint8 images without masks run
-            the forward-only "pallas" kernel, and on the CPU concrete integrals run the forward-only "cpu"
-            kernel (numba, every core; the same sums as "plane", "shift" or "points"). Traced (differentiated)
-            calls always run a differentiable path.
+        method: a `Method` name (see `integrate_arrays`; rules in `dispatch.pick`). "auto", the default, runs
+            the fastest backend that applies: on a GPU the forward-only "pallas" kernel for concrete planar
+            integrals of uint8 images without masks; on the CPU the forward-only "cpu" kernel (numba, every
+            core) for concrete integrals; else "shift" when the plane makes every image a pure translation of
+            the view, "plane" for other planes and "points" for curved surfaces (`choose_method` tells which).
+            Traced (differentiated) calls always run a differentiable path.
 
     Returns:
         Integral(image (Hv, Wv, C) float32 in the images' units, weight (Hv, Wv)).
@@ -708,22 +710,26 @@ def integrate(
     a = _resolve_alpha(recording, alpha)
     chunk = chunk or _default_chunk()
     src, packed, cameras = _device_arrays(recording)
-    if (method == "auto" and isinstance(surface, Plane) and _pallas.available(src, packed, a)
-            and is_concrete((surface, cam_view, a))):
-        m = "pallas"  # every planar integral, translations included: no need to look for them on the host
-    elif method == "cpu" or (method == "auto" and _cpu_applies(recording.images.shape, cameras, cam_view, surface,
-                                                               a)):
-        # Translations included, as for "pallas"; curved surfaces too.
-        _resolve_method(method, surface)
-        _check_cpu(None, cameras, cam_view, surface, a, recording.height, recording.width)
-        shift = isinstance(surface, Plane) and choose_method(recording, surface, cam_view) == "shift"
-        return _integrate_cpu(src, packed, recording.width, recording.height, cameras, cam_view, surface, a, shift)
-    else:
-        m = choose_method(recording, surface, cam_view, method)
-    if m == "reference":
-        return integrate_arrays(jnp.asarray(recording.images), recording.cameras(), cam_view, surface, a,
-                                chunk=chunk, method=m)
-    return _integrate_core(src, packed, recording.width, recording.height, cameras, cam_view, surface, a, chunk, m)
+    h, w = recording.height, recording.width
+    facts = Facts(
+        plane=isinstance(surface, Plane),
+        pallas_applies=lambda: _pallas.available(src, packed, a) and is_concrete((surface, cam_view, a)),
+        cpu_applies=lambda: _cpu_applies(recording.images.shape, cameras, cam_view, surface, a),
+        check_cpu=lambda: _check_cpu(None, cameras, cam_view, surface, a, h, w),
+        is_shift=lambda: _is_shift(recording, surface, cam_view),
+    )
+    backend = pick(method, facts, type(surface).__name__)
+    if backend is Backend.REFERENCE:
+        return _integrate_reference(jnp.asarray(recording.images), recording.cameras(), cam_view, surface, a, chunk)
+    return _run(backend, src, packed, w, h, cameras, cam_view, surface, a, chunk)
+
+
+def _run(backend: Backend, src, packed: int, width: int, height: int, cameras: Camera, view: Camera,
+         surface: Surface, alpha, chunk: int) -> Integral:
+    """Run one of the backends but "reference" on the sampler's source (`_source`)."""
+    if backend in (Backend.CPU, Backend.CPU_SHIFT):
+        return _integrate_cpu(src, packed, width, height, cameras, view, surface, alpha, backend is Backend.CPU_SHIFT)
+    return _integrate_core(src, packed, width, height, cameras, view, surface, alpha, chunk, backend.value)
 
 
 def focal_stack(
@@ -733,7 +739,7 @@ def focal_stack(
     *,
     alpha=None,
     chunk: int | None = None,
-    method: str = "auto",
+    method: str | Method = "auto",
 ) -> Integral:
     """Integrals on K surfaces in one pass over the images.
 
