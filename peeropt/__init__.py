@@ -53,6 +53,7 @@ from ._io.masks import depth_alpha as depth_alpha
 from ._io.masks import ramp as ramp
 from ._io.masks import vdvi as vdvi
 from ._io.masks import vdvi_alpha as vdvi_alpha
+from ._io.motion_files import load_motion_file as load_motion_file
 from ._io.recordings import Recording as Recording
 from ._io.recordings import load_recording as load_recording
 from ._io.recordings import save_recording as save_recording
@@ -71,18 +72,17 @@ from ._planning.visibility import target_points as target_points
 from ._planning.visibility import visibility_matrix as visibility_matrix
 from ._planning.visibility import visibility_stats as visibility_stats
 from ._planning.visibility import visibility_variance as visibility_variance
+from ._scenes.bake import build_scene_model as build_scene_model
+from ._scenes.baked import LABELS as LABELS
 from ._scenes.model import Scene as Scene
 from ._scenes.model import SceneError as SceneError
 from ._scenes.model import load_scene as load_scene
 from ._scenes.model import scene_from_dict as scene_from_dict
 from ._scenes.model import scene_to_dict as scene_to_dict
-from ._scenes.render import LABELS as LABELS
-from ._scenes.render import GroundTruth as GroundTruth
-from ._scenes.render import build_scene_model as build_scene_model
-from ._scenes.render import load_motion_file as load_motion_file
-from ._scenes.render import occluded as occluded
+from ._scenes.raytrace import occluded as occluded
 from ._scenes.render import render_reference as render_reference
 from ._scenes.render import render_views as render_views
-from ._scenes.render import simulate as simulate
+from ._scenes.simulate import simulate as simulate
+from ._scenes.truth import GroundTruth as GroundTruth
 
 __version__ = "0.1.0"

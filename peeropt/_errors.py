@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["PeeroptError", "RecordingError", "SurfaceError", "MaskError", "OutputExistsError", "PeeroptWarning"]
+__all__ = [
+    "PeeroptError", "RecordingError", "SurfaceError", "MaskError", "SceneError", "OutputExistsError", "PeeroptWarning",
+]
 
 
 class PeeroptError(Exception):
@@ -19,6 +21,10 @@ class SurfaceError(PeeroptError, ValueError):
 
 class MaskError(PeeroptError, ValueError):
     """A mask is invalid: wrong size or range, or it removes every pixel of an image."""
+
+
+class SceneError(PeeroptError, ValueError):
+    """A scene description is invalid: the message names the file or table, the key and the value."""
 
 
 class OutputExistsError(PeeroptError, FileExistsError):

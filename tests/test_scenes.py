@@ -21,7 +21,10 @@ from peeropt._geometry.cameras import Camera, Pose, pinhole_from_fov
 from peeropt._geometry.motions import axial_rotation, diagonal_shift, horizontal_shift
 from peeropt._geometry.surfaces import Plane
 from peeropt._integrate.api import integrate
+from peeropt._io.motion_files import load_motion_file
 from peeropt._io.recordings import load_recording, save_recording
+from peeropt._scenes.bake import build_scene_model
+from peeropt._scenes.baked import LABELS
 from peeropt._scenes.model import (
     Backdrop,
     Fence,
@@ -35,7 +38,8 @@ from peeropt._scenes.model import (
     scene_to_dict,
     vdvi,
 )
-from peeropt._scenes.render import LABELS, build_scene_model, load_motion_file, render_views, resolve_motion, simulate
+from peeropt._scenes.render import render_views
+from peeropt._scenes.simulate import resolve_motion, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 W, H = 128, 96

@@ -22,7 +22,7 @@ import typing
 import cv2
 import numpy as np
 
-from .._errors import PeeroptError
+from .._errors import SceneError
 
 __all__ = [
     "Material",
@@ -51,10 +51,6 @@ BANDS = {"rgb": (0, 1, 2), "rgbn": (0, 1, 2, 3), "nir": (3,), "thermal": (4,)}
 PATTERNS = ("plain", "checker", "bars", "hbars", "bricks", "noise", "camo", "panels", "gravel")
 OBJECT_KINDS = ("car", "bicycle", "cone", "text", "disc")
 FENCE_ORIENTATIONS = ("vertical", "horizontal", "diagonal", "grid", "diamond")
-
-
-class SceneError(PeeroptError, ValueError):
-    """A scene description is invalid: the message names the file or table, the key and the value."""
 
 
 def _choice(value, options, what):
