@@ -1,2 +1,3 @@
-"""The synthetic-aperture integrator: the public functions and the choice of backend (`api`), and its backends:
-the XLA samplers (`xla`), the numba CPU kernel (`cpu`) and the Pallas GPU kernel (`pallas`)."""
+"""The synthetic-aperture integrator: the public functions (`api`), the method names and the rules that pick a
+backend for a call (`dispatch`), and the backends: the XLA samplers (`xla`), the numba CPU kernels (`cpu`) and
+the Pallas GPU kernel (`pallas`)."""
