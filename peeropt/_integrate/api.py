@@ -495,22 +495,25 @@ def _point_inputs(cameras: Camera, view: Camera, surface: Surface):
 
 def _integrate_cpu(src, packed_channels: int, width: int, height: int, cameras: Camera, view: Camera,
                    surface: Surface, alpha, shift: bool = False) -> Integral:
-    """The "cpu" method: `_cpu.plane_sums` (numba, every core) on the host copies of concrete arrays; `shift`
-    (every image a pure translation of the view, see `choose_method`) takes its gather-free kernel, and a
-    curved surface `_cpu.point_sums` on its per-pixel points."""
+    """The "cpu" backends: `cpu.plane_sums` (numba, every core) on the host copies of concrete arrays; `shift`
+    (every image a pure translation of the view, see `choose_method`) takes the gather-free `cpu.shift_sums`,
+    and a curved surface `cpu.point_sums` on its per-pixel points."""
     from . import cpu as _cpu  # imports numba: only when this path runs
 
     src_host = np.asarray(src)
     a = None if alpha is None else np.asarray(alpha, np.float32).reshape(src_host.shape[0], -1)
+    images = _cpu.source(src_host, packed_channels, width, height, a)
+    channels = packed_channels or src_host.shape[-1]
     if isinstance(surface, Plane):
         maps, hit = _plane_inputs(cameras, view, surface)
         batched = maps.ndim == 4
-        layers = [_cpu.normalise(_cpu.plane_sums(src_host, packed_channels, width, height, m, h, a, shift=shift))
-                  for m, h in (zip(maps, hit) if batched else [(maps, hit)])]
+        sums = _cpu.shift_sums if shift else _cpu.plane_sums
+        layers = [_cpu.normalise(sums(images, channels, m, h)) for m, h in (zip(maps, hit) if batched
+                                                                            else [(maps, hit)])]
     else:
         maps, pts, hit = (np.asarray(x) for x in _point_inputs(cameras, view, surface))
         batched = hit.ndim == 3
-        layers = [_cpu.normalise(_cpu.point_sums(src_host, packed_channels, width, height, maps, p, h, a))
+        layers = [_cpu.normalise(_cpu.point_sums(images, channels, maps, p, h))
                   for p, h in (zip(pts, hit) if batched else [(pts, hit)])]
     if batched:
         return Integral(jnp.asarray(np.stack([x[0] for x in layers])), jnp.asarray(np.stack([x[1] for x in layers])))

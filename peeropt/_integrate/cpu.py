@@ -33,7 +33,7 @@ from numba import prange
 
 from .._geometry.cameras import MIN_DEPTH
 
-__all__ = ["plane_sums", "point_sums", "normalise"]
+__all__ = ["Source", "source", "plane_sums", "shift_sums", "point_sums", "normalise"]
 
 # Output rows per band and columns per tile: 16 rows of a 1080-wide RGB view hold 276 KB of accumulators,
 # inside L2; a tile's footprint in one image is a few kB.
@@ -161,9 +161,10 @@ def _point_coords(at, xs, ys, zs, hrow, nc, width, height, min_depth, idx, fus, 
 def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g01, g10, g11, b00, b01, b10, b11,
                acc):
     """Passes (2) and (3) for view pixels (c0 .. c0 + nc - 1, r) of image i, after pass (1) filled `idx`, `fus`,
-    `fvs` and `ms`: the
-    weight (1 per covered view, or the blended alpha) and the taps, blended horizontally first, added into
-    `acc` (C + 1, Hv, Wv)."""
+    `fvs` and `ms`: the weight (1 per covered view, or the blended alpha) and the taps, blended horizontally
+    first, added into `acc` (C + 1, Hv, Wv); the other buffers are scratch for the taps (`q` packed, `g` values,
+    `b` alpha). The inner loops of the kernels, one straight loop per pass and kind of pixel so that the
+    compiler vectorises each; hence its length."""
     channels = acc.shape[0] - 1
     wu = np.uint64(src.width)
     one_u = np.uint64(1)
@@ -488,52 +489,49 @@ def _normalise(acc, image, weight):
                 image[r, col, c] = acc[c, r, col] / wsum if covered else zero
 
 
-def plane_sums(src: np.ndarray, packed_channels: int, width: int, height: int, maps: np.ndarray, hit: np.ndarray,
-               alpha: np.ndarray | None, shift: bool = False) -> np.ndarray:
-    """(C + 1, Hv, Wv) float32: the C sums of (alpha-weighted) bilinear samples, then the weight sum.
+def source(src: np.ndarray, packed_channels: int, width: int, height: int, alpha: np.ndarray | None) -> Source:
+    """The images as the kernels read them.
 
     Args:
         src: (N, H * W) int32 packed pixels (`packed_channels` = C, see `xla.pack_pixels`) or (N, H * W, C)
-            values of any real type (`packed_channels` = 0); W, H >= 2.
-        maps: (N, 4, 3) float32 plane maps (`xla.plane_maps`).
-        hit: (Hv, Wv) bool, the view rays that meet the plane in front of the view.
-        alpha: (N, H * W) float32 alpha in [0, 1], or None.
-        shift: the maps are pure translations (`xla.is_shift`): the gather-free kernel.
+            values of any real type (`packed_channels` = 0), host arrays.
+        width, height: W, H of the images, in pixels (>= 2).
+        alpha: (N, H * W) alpha in [0, 1], or None.
     """
-    return _sums(src, packed_channels, width, height, maps, hit, alpha, shift, None)
-
-
-def point_sums(src: np.ndarray, packed_channels: int, width: int, height: int, maps: np.ndarray, points: np.ndarray,
-               hit: np.ndarray, alpha: np.ndarray | None) -> np.ndarray:
-    """`plane_sums` for any surface: `maps` (N, 3, 4) float32 point maps (`xla.point_maps`) applied to the
-    view-frame surface points `points` (Hv, Wv, 3) float32 of the view pixels where `hit` is true."""
-    pts = np.ascontiguousarray(np.moveaxis(np.asarray(points, np.float32), -1, 0))
-    return _sums(src, packed_channels, width, height, np.asarray(maps, np.float32), hit, alpha, False, pts)
-
-
-def _source(src, packed_channels: int, width: int, height: int, alpha) -> Source:
     packed = packed_channels > 0
     # The other kind of source is a dummy of the same rank, so that each kind compiles once.
-    words = src if packed else np.zeros((1, 1), np.int32)
-    values = np.zeros((1, 1, 1), np.float32) if packed else src
+    words = np.asarray(src) if packed else np.zeros((1, 1), np.int32)
+    values = np.zeros((1, 1, 1), np.float32) if packed else np.asarray(src)
     a = np.zeros((1, 1), np.float32) if alpha is None else np.asarray(alpha, np.float32)
     return Source(words, values, a, packed, alpha is not None, int(width), int(height))
 
 
-def _sums(src, packed_channels, width, height, maps, hit, alpha, shift, pts):
-    source = _source(src, packed_channels, width, height, alpha)
-    channels = packed_channels if source.packed else src.shape[-1]
-    acc = np.zeros((channels + 1,) + hit.shape, np.float32)
-    maps = np.asarray(maps, np.float32)
+def plane_sums(src: Source, channels: int, maps: np.ndarray, hit: np.ndarray) -> np.ndarray:
+    """(C + 1, Hv, Wv) float32: the C sums of (alpha-weighted) bilinear samples of `src` (C `channels`), then
+    the weight sum, through `maps` (N, 4, 3) float32 plane maps (`xla.plane_maps`) where `hit` (Hv, Wv) bool
+    (the view rays that meet the plane in front of the view) holds."""
+    acc = np.zeros((channels + 1,) + np.shape(hit), np.float32)
+    _plane_kernel(src, np.asarray(maps, np.float32), np.asarray(hit, np.bool_), BAND, TILE, acc)
+    return acc
+
+
+def shift_sums(src: Source, channels: int, maps: np.ndarray, hit: np.ndarray) -> np.ndarray:
+    """`plane_sums` for maps that are pure translations (`xla.is_shift`), by the gather-free kernel."""
+    acc = np.zeros((channels + 1,) + np.shape(hit), np.float32)
+    _shift_kernel(src, np.asarray(maps, np.float32), BAND, acc)
     hit = np.asarray(hit, np.bool_)
-    if shift:
-        _shift_kernel(source, maps, BAND, acc)
-        if not hit.all():
-            acc *= hit
-    elif pts is None:
-        _plane_kernel(source, maps, hit, BAND, TILE, acc)
-    else:
-        _point_kernel(source, maps, pts, hit, np.float32(MIN_DEPTH), BAND, TILE, acc)
+    if not hit.all():
+        acc *= hit
+    return acc
+
+
+def point_sums(src: Source, channels: int, maps: np.ndarray, points: np.ndarray, hit: np.ndarray) -> np.ndarray:
+    """`plane_sums` for any surface: `maps` (N, 3, 4) float32 point maps (`xla.point_maps`) applied to the
+    view-frame surface points `points` (Hv, Wv, 3) float32 of the view pixels where `hit` is true."""
+    pts = np.ascontiguousarray(np.moveaxis(np.asarray(points, np.float32), -1, 0))
+    acc = np.zeros((channels + 1,) + np.shape(hit), np.float32)
+    _point_kernel(src, np.asarray(maps, np.float32), pts, np.asarray(hit, np.bool_), np.float32(MIN_DEPTH), BAND,
+                  TILE, acc)
     return acc
 
 
