@@ -13,6 +13,7 @@ __all__ = [
     "RecordingError",
     "SurfaceError",
     "MaskError",
+    "SceneError",
     "OutputExistsError",
     "OutputPathError",
     "IndexOutOfRangeError",
@@ -36,6 +37,10 @@ class SurfaceError(PeeroptError, ValueError):
 
 class MaskError(PeeroptError, ValueError):
     """A mask is invalid: wrong size or range, or it removes every pixel of an image."""
+
+
+class SceneError(PeeroptError, ValueError):
+    """A scene description is invalid: the message names the file or table, the key and the value."""
 
 
 class OutputExistsError(PeeroptError, FileExistsError):

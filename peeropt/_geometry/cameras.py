@@ -222,6 +222,3 @@ def check_rotation(rotation: np.ndarray, tol: float = 1e-4) -> str | None:
         return f"rotation has determinant {det:.6g}, expected +1 (a reflection or a scaled matrix)"
     return None
 
-
-def _as_f32(x) -> jax.Array:
-    return jnp.asarray(x, jnp.float32)

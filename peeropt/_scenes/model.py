@@ -22,7 +22,7 @@ import typing
 import cv2
 import numpy as np
 
-from .._errors import PeeroptError
+from .._errors import SceneError
 
 __all__ = [
     "Material",
@@ -51,10 +51,6 @@ BANDS = {"rgb": (0, 1, 2), "rgbn": (0, 1, 2, 3), "nir": (3,), "thermal": (4,)}
 PATTERNS = ("plain", "checker", "bars", "hbars", "bricks", "noise", "camo", "panels", "gravel")
 OBJECT_KINDS = ("car", "bicycle", "cone", "text", "disc")
 FENCE_ORIENTATIONS = ("vertical", "horizontal", "diagonal", "grid", "diamond")
-
-
-class SceneError(PeeroptError, ValueError):
-    """A scene description is invalid: the message names the file or table, the key and the value."""
 
 
 def _choice(value, options, what):
@@ -460,14 +456,11 @@ def spectrum(material: Material, sensor: Sensor) -> np.ndarray:
 
 
 def vdvi(image: np.ndarray) -> np.ndarray:
-    """Visible-band difference vegetation index (2G - R - B) / (2G + R + B) of an (..., 3+) RGB image, in [-1, 1].
+    """`peeropt._io.masks.vdvi` of an (..., 3+) RGB image as a numpy array: (2G - R - B) / (2G + R + B) in
+    [-1, 1], 0 where there is no signal (2G + R + B = 0)."""
+    from .._io.masks import vdvi as vdvi_of
 
-    Pixels with no signal (2G + R + B = 0) get 0.
-    """
-    img = np.asarray(image, np.float64)
-    r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    num, den = 2 * g - r - b, 2 * g + r + b
-    return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+    return np.asarray(vdvi_of(image))
 
 
 # ----------------------------------------------------------------------------- hashing and value noise
