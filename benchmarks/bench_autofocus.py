@@ -17,8 +17,7 @@ import time
 import jax
 import numpy as np
 
-from peeropt._autofocus.search import autofocus
-from peeropt._scenes.synthetic import plane_recording, random_texture
+from peeropt import autofocus, plane_recording, random_texture
 
 
 def main() -> None:

@@ -119,15 +119,19 @@ def main(argv=None) -> None:
         first = time.perf_counter() - t0
         rows.append((name, timed(fn, repeat, jsync), first))
 
-    auto = po._integrate.choose_method(rec, plane, rec.camera(view))
+    from peeropt._integrate.api import choose_method
+
+    auto = choose_method(rec, plane, rec.camera(view))
     add("peeropt.integrate (auto: pallas kernel)", lambda: po.integrate(rec, plane, view).image.block_until_ready())
     stats1 = dev.memory_stats() or {}
     # The kernel alone at other block sizes (same maps, no host-side checks).
+    # Kernel-level timing reads the backends directly: the public API has no "kernel alone".
+    from peeropt._integrate import api as _api
     from peeropt._integrate import pallas as _pallas
     from peeropt._integrate import xla as _kernels
-    src, packed, cams = po._integrate._device_arrays(rec)
+    src, packed, cams = _api._device_arrays(rec)
     vcam = rec.camera(view)
-    nv, dv = po._integrate._view_plane(plane, vcam, jnp.float32)
+    nv, dv = _api._view_plane(plane, vcam, jnp.float32)
     maps = _kernels.plane_maps(cams, vcam, nv, dv, jnp.float32)
     hit = jnp.ones((s, s), bool)
     for cfg in args.kernels if jax.default_backend() == "gpu" else []:

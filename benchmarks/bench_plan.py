@@ -12,15 +12,15 @@ ROOT = Path(__file__).resolve().parents[1]
 def main(robot: str = "polygon") -> None:
     import numpy as np
 
-    from peeropt._planning import plan as _plan
-    from peeropt._scenes.model import load_scene
+    import peeropt as po
+    from peeropt import load_scene
 
     t0 = time.perf_counter()
     if robot == "polygon":
         a = np.linspace(0, 2 * np.pi, 48, endpoint=False)
-        reach = _plan.PlanarReach(np.stack([0.138 * np.cos(a), 0.10 * np.sin(a)], 1), max_pan=np.radians(20))
+        reach = po.PlanarReach(np.stack([0.138 * np.cos(a), 0.10 * np.sin(a)], 1), max_pan=np.radians(20))
     else:
-        from peeropt._robot.model import load_robot
+        from peeropt import load_robot
 
         reach = load_robot(robot)
     load = time.perf_counter() - t0
@@ -28,7 +28,7 @@ def main(robot: str = "polygon") -> None:
     rows = []
     for i, seed in enumerate((2, 7, 11)):
         t = time.perf_counter()
-        p = _plan.plan(scene.replace(seed=seed), reach, samples=30)
+        p = po.plan(scene.replace(seed=seed), reach, samples=30)
         rows.append(("first" if i == 0 else "warm", seed, time.perf_counter() - t, p))
     print(f"reach: {robot} (load {load:.1f} s)")
     print(f"{'call':6} {'seed':>4} {'total s':>8}  stages (s)")

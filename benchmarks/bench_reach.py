@@ -24,7 +24,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
 
-    from peeropt._robot.model import CHUNK, IK_STEPS, load_robot
+    from peeropt import Robot, load_robot
+
+    CHUNK, IK_STEPS = Robot.ik_chunk, Robot.ik_steps
 
     t = time.perf_counter()
     robot = load_robot(args.robot)

@@ -21,10 +21,13 @@ if "--devices" in sys.argv:  # must be set before jax starts: one CPU device per
 
 import jax  # noqa: E402
 
-from peeropt._geometry.cameras import pinhole_from_fov  # noqa: E402
-from peeropt._geometry.motions import horizontal_shift  # noqa: E402
-from peeropt._scenes.model import load_scene  # noqa: E402
-from peeropt._scenes.render import _render_chunked, build_scene_model  # noqa: E402
+from peeropt import (  # noqa: E402
+    build_scene_model,
+    horizontal_shift,  # noqa: E402
+    load_scene,  # noqa: E402
+    pinhole_from_fov,  # noqa: E402
+    render_chunked,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ["dense_foliage", "fence_foliage", "car_behind_plants", "ducts_behind_plants"]
@@ -51,12 +54,12 @@ def main(argv=None) -> None:
         model, cal = build_scene_model(scene, intr, poses)
         t_bake = time.perf_counter() - t0
         t0 = time.perf_counter()
-        _render_chunked(model, poses[: args.chunk * len(jax.devices())], intr, args.chunk, False)
+        render_chunked(model, poses[: args.chunk * len(jax.devices())], intr, args.chunk, False)
         t_compile = time.perf_counter() - t0
         best, best_cpu = float("inf"), float("inf")
         for _ in range(args.repeat):
             t0, c0 = time.perf_counter(), time.process_time()
-            _render_chunked(model, poses, intr, args.chunk, False)
+            render_chunked(model, poses, intr, args.chunk, False)
             best = min(best, time.perf_counter() - t0)
             best_cpu = min(best_cpu, time.process_time() - c0)
         print(f"{scene.name:28s} bake+calibrate {t_bake:5.2f} s  compile {t_compile:5.2f} s  "

@@ -46,7 +46,7 @@ def scene_specs(config: dict) -> list[SceneSpec]:
 
 
 def evaluate(spec: SceneSpec, config: dict) -> tuple[dict, object]:
-    from peeropt._autofocus.search import autofocus
+    from peeropt import autofocus
 
     rec, truth = render(spec)
     near = float(config["near_factor"]) * float(config["distance"][0])
@@ -144,7 +144,7 @@ def run(config: dict, out_dir: Path = FIGURES, progress: bool = True) -> dict:
     w = csv.DictWriter(buf, fieldnames=list(rows[0].keys()))
     w.writeheader()
     w.writerows(rows)
-    from peeropt._io.files import atomic_path
+    from peeropt import atomic_path
 
     with atomic_path(out_dir / f"{name}.csv", force=True) as tmp:
         tmp.write_text(buf.getvalue())

@@ -30,7 +30,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     import matplotlib.pyplot as plt
 
     import peeropt as po
-    from peeropt._autofocus.search import autofocus, result_to_dict
+    from peeropt import autofocus
 
     t0 = time.perf_counter()
     root = shared_data(config["recording"])
@@ -95,7 +95,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     out_dir = Path(out_dir)
     save_figure(fig, out_dir / config["output"])
     plt.close(fig)
-    numbers = result_to_dict(r)
+    numbers = r.to_dict()
     numbers["world_z"] = float(r.surface.offset)
     numbers["peaks_world_z"] = [float(p.surface.offset) for p in r.peaks]
     numbers["plain_maximum_world_z"] = canopy_z

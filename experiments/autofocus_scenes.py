@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from peeropt._io.recordings import Recording
+from peeropt import Recording
 
 
 @dataclasses.dataclass(frozen=True)

@@ -50,7 +50,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     import matplotlib.pyplot as plt
 
     import peeropt as po
-    from peeropt._scenes.render import LABELS
+    from peeropt import LABELS
 
     out_dir = Path(out_dir)
     n, aperture, size = qm.capture(config)

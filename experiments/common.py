@@ -32,14 +32,14 @@ def shared_data(subdir: str) -> Path | None:
 
 def save_figure(fig, path: Path) -> None:
     """Save a matplotlib figure atomically."""
-    from peeropt._io.files import atomic_path
+    from peeropt import atomic_path
 
     with atomic_path(path, force=True) as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight", format=path.suffix.lstrip("."))
 
 
 def save_json(data, path: Path) -> None:
-    from peeropt._io.files import atomic_path
+    from peeropt import atomic_path
 
     with atomic_path(path, force=True) as tmp:
         tmp.write_text(json.dumps(data, indent=2))

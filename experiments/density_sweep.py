@@ -32,7 +32,7 @@ def _integrals(images, alpha, cameras, view, focus_m: float, check_loop: bool):
     import jax.numpy as jnp
 
     import peeropt as po
-    from peeropt._sweeps import sharded_map
+    from peeropt import sharded_map
 
     plane = po.Plane.at_distance(jnp.float32(focus_m))
 
@@ -61,7 +61,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from peeropt._scenes.render import LABELS, simulate
+    from peeropt import LABELS, simulate
 
     out_dir = Path(out_dir)
     densities = [float(d) for d in config["densities"]]

@@ -25,7 +25,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     import matplotlib.pyplot as plt
 
     import peeropt as po
-    from peeropt._scenes.render import LABELS, simulate
+    from peeropt import LABELS, simulate
 
     out_dir = Path(out_dir)
     n, aperture, size = qm.capture(config)

@@ -40,7 +40,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     import matplotlib.pyplot as plt
 
     import peeropt as po
-    from peeropt._autofocus.measures import focus_measure
+    from peeropt import focus_measure
 
     out_dir = Path(out_dir)
     n, aperture, size = qm.capture(config)

@@ -33,8 +33,7 @@ TITLES = {"none": "no masks", "vdvi": "VDVI masks", "depth": "depth masks", "gro
 
 def _masks(rec, gt, config) -> tuple[dict, dict]:
     """Alpha (N, H, W) per method, or the reason the method cannot run on these images."""
-    from peeropt import MaskError
-    from peeropt._io.masks import depth_alpha, vdvi_alpha
+    from peeropt import MaskError, depth_alpha, vdvi_alpha
 
     alphas, why = {"none": np.ones(gt.masks.shape, np.float32), "ground_truth": gt.alpha}, {}
     try:
@@ -56,7 +55,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     import matplotlib.pyplot as plt
 
     import peeropt as po
-    from peeropt._scenes.render import LABELS, simulate
+    from peeropt import LABELS, simulate
 
     out_dir = Path(out_dir)
     n, aperture, size = qm.capture(config)
@@ -166,7 +165,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
 
 
 def _vdvi(image):
-    from peeropt._io.masks import vdvi
+    from peeropt import vdvi
 
     return vdvi(image)
 

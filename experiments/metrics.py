@@ -22,7 +22,7 @@ SSIM_WINDOW_PX = 7  # skimage's default window (uniform weights)
 
 def load_scene(name: str, **changes):
     """The scene configs/scenes/NAME.toml (or a path), with top-level fields replaced (`Scene.replace`)."""
-    from peeropt._scenes.model import load_scene as _load
+    from peeropt import load_scene as _load
 
     p = Path(name)
     scene = _load(p if p.suffix else SCENES / f"{name}.toml")
@@ -38,7 +38,7 @@ def render_config_scene(config: dict, motion: str = "horizontal"):
     """Render the config's scene with its capture: (scene, recording, ground truth, seconds spent rendering)."""
     import time
 
-    from peeropt._scenes.render import simulate
+    from peeropt import simulate
 
     n, aperture, size = capture(config)
     t0 = time.perf_counter()
@@ -101,14 +101,14 @@ def psnr(image: np.ndarray, reference: np.ndarray, mask: np.ndarray, data_range:
 
 def n_eff(samples, aperture_m, occluder_depth_m, focus_depth_m, occluder_size_m):
     """Effective number of independent views (`peeropt._planning.visibility.effective_views`), as numpy."""
-    from peeropt._planning.visibility import effective_views
+    from peeropt import effective_views
 
     return np.asarray(effective_views(samples, aperture_m, occluder_size_m, occluder_depth_m, focus_depth_m),
                       np.float64)
 
 
 def visible_mean(density):
-    from peeropt._planning.visibility import expected_visible_fraction
+    from peeropt import expected_visible_fraction
 
     return np.asarray(expected_visible_fraction(np.asarray(density, np.float32)), np.float64)
 
@@ -137,7 +137,7 @@ def foliage_model_geometry(scene) -> tuple[float, float]:
 
 def save_csv(rows: list[dict], path: Path) -> None:
     """Rows of equal keys as a CSV file, written atomically."""
-    from peeropt._io.files import atomic_path
+    from peeropt import atomic_path
 
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(rows[0]))

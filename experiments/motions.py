@@ -18,15 +18,15 @@ from experiments.common import FIGURES, REPO, load_config, save_figure, save_jso
 
 def reach_for(config: dict):
     """The reach a config asks for: a robot config (IK with MJX), a `peeropt reach` JSON, or an ellipse."""
-    from peeropt._planning import plan as _plan
+    import peeropt as po
 
     if config.get("reach_json"):
-        return _plan.PlanarReach.from_description(REPO / config["reach_json"])
+        return po.PlanarReach.from_description(REPO / config["reach_json"])
     if config.get("robot"):
         return str(REPO / config["robot"])
     rx, ry = config["polygon_radii_m"]
     a = np.linspace(0, 2 * np.pi, 48, endpoint=False)
-    return _plan.PlanarReach(np.stack([rx * np.cos(a), ry * np.sin(a)], 1))
+    return po.PlanarReach(np.stack([rx * np.cos(a), ry * np.sin(a)], 1))
 
 
 def run(config: dict, out_dir: Path = FIGURES) -> dict:
@@ -37,8 +37,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
 
     import matplotlib.pyplot as plt
 
-    from peeropt._planning.compare import compare_motions
-    from peeropt._scenes.model import load_scene
+    from peeropt import compare_motions, load_scene
 
     scene = load_scene(REPO / config["scene"])
     if scene.fence is not None and config.get("fence_orientation"):

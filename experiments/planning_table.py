@@ -15,22 +15,22 @@ from experiments.common import FIGURES, load_config, save_figure, save_json  # n
 
 def scenes(config: dict):
     """The scene set: foliage densities x leaf sizes, then horizontal and diagonal fences (with light leaves)."""
-    from peeropt._scenes import model as sc
+    import peeropt as po
 
-    cam = sc.CameraSpec(50.0, int(config["plan_width"]), int(round(config["plan_width"] * 0.75)))
-    target = sc.Target(distance_m=4.0, texture=sc.Texture("checker", 0.25, ("concrete", "white")),
-                       objects=(sc.SceneObject("text", (0.3, -0.2), 1.2, "black"),))
+    cam = po.CameraSpec(50.0, int(config["plan_width"]), int(round(config["plan_width"] * 0.75)))
+    target = po.Target(distance_m=4.0, texture=po.Texture("checker", 0.25, ("concrete", "white")),
+                       objects=(po.SceneObject("text", (0.3, -0.2), 1.2, "black"),))
     out, i = [], 0
     for d in config["densities"]:
         for leaf in config["leaf_lengths_m"]:
-            fol = sc.Foliage(density=d, near_m=1.2, far_m=2.2, layers=3, leaf_length_m=leaf)
-            out.append(sc.Scene(name=f"foliage_d{d:g}_l{leaf:g}", seed=100 + i, camera=cam, target=target,
+            fol = po.Foliage(density=d, near_m=1.2, far_m=2.2, layers=3, leaf_length_m=leaf)
+            out.append(po.Scene(name=f"foliage_d{d:g}_l{leaf:g}", seed=100 + i, camera=cam, target=target,
                                 foliage=fol))
             i += 1
     for orient in config["fences"]:
-        fence = sc.Fence(distance_m=1.5, orientation=orient, angle_deg=45.0, bar_width_m=0.03, spacing_m=0.1)
-        fol = sc.Foliage(density=0.45, near_m=1.8, far_m=2.4, layers=2, leaf_length_m=0.06)
-        out.append(sc.Scene(name=f"fence_{orient}", seed=100 + i, camera=cam, target=target, fence=fence, foliage=fol))
+        fence = po.Fence(distance_m=1.5, orientation=orient, angle_deg=45.0, bar_width_m=0.03, spacing_m=0.1)
+        fol = po.Foliage(density=0.45, near_m=1.8, far_m=2.4, layers=2, leaf_length_m=0.06)
+        out.append(po.Scene(name=f"fence_{orient}", seed=100 + i, camera=cam, target=target, fence=fence, foliage=fol))
         i += 1
     return out[: int(config.get("max_scenes", len(out)))]
 
@@ -52,25 +52,25 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from peeropt._planning import plan as _plan
-    from peeropt._scenes.render import simulate
+    import peeropt as po
+    from peeropt import simulate
 
     if config.get("robot"):
         robot = str(Path(__file__).resolve().parents[1] / config["robot"])
     else:
         a = np.linspace(0, 2 * np.pi, 48, endpoint=False)
         rx, ry = config["polygon_radii_m"]
-        robot = _plan.PlanarReach(np.stack([rx * np.cos(a), ry * np.sin(a)], 1), max_pan=np.radians(20))
+        robot = po.PlanarReach(np.stack([rx * np.cos(a), ry * np.sin(a)], 1), max_pan=np.radians(20))
     n = int(config["samples"])
     size = (int(config["render_width"]), int(round(config["render_width"] * 0.75)))
     rows = []
     for scene in scenes(config):
-        p = _plan.plan(scene, robot, samples=n, grid=tuple(config["grid"]), width=int(config["plan_width"]))
+        p = po.plan(scene, robot, samples=n, grid=tuple(config["grid"]), width=int(config["plan_width"]))
         best = max(p.references, key=lambda k: (p.references[k]["seen_fraction"], p.references[k]["mean_visibility"]))
         ref = p.references[best]
-        reach = _plan.reach_model(robot)
+        reach = po.reach_model(robot)
         qr = reach.reference_params(best, ref["aperture_m"], n)
-        ref_motion = _plan.Motion(best, p.motion.times, _plan.poses_from_params(qr, reach.pivot), p.motion.offsets)
+        ref_motion = po.Motion(best, p.motion.times, po.poses_from_params(qr, reach.pivot), p.motion.offsets)
         row = {"scene": scene.name, "best_reference": best, "plan_seen": p.predicted["seen_fraction"],
                "ref_seen": ref["seen_fraction"], "plan_mean_vis": p.predicted["mean_visibility"],
                "ref_mean_vis": ref["mean_visibility"], "plan_std_vis": p.predicted["std_visibility"],
@@ -99,7 +99,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
     w.writeheader()
     w.writerows(rows)
-    from peeropt._io.files import atomic_path
+    from peeropt import atomic_path
 
     with atomic_path(out_dir / f"{stem}.csv", force=True) as tmp:
         tmp.write_text(buf.getvalue())

@@ -12,11 +12,7 @@ from experiments.common import FIGURES, REPO, load_config, save_json  # noqa: E4
 
 
 def run(config: dict, out_dir: Path = FIGURES) -> dict:
-    from peeropt._planning.plan import plan
-    from peeropt._plots import reach_figure
-    from peeropt._robot.model import load_robot
-    from peeropt._robot.reach import describe_reach
-    from peeropt._scenes.model import load_scene
+    from peeropt import describe_reach, load_robot, load_scene, plan, reach_figure
 
     robot = load_robot(REPO / config["robot"])
     desc = describe_reach(robot, samples=int(config["reach_samples"]), seed=int(config["seed"]), progress=True)

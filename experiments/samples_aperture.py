@@ -37,9 +37,7 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     import matplotlib.pyplot as plt
 
     import peeropt as po
-    from peeropt._geometry.motions import ordered_points
-    from peeropt._scenes.render import LABELS, simulate
-    from peeropt._sweeps import sharded_map
+    from peeropt import LABELS, ordered_points, sharded_map, simulate
 
     out_dir = Path(out_dir)
     size = (int(config["width_px"]), int(config["height_px"]))

@@ -17,19 +17,19 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from peeropt._planning import visibility as vis
+    import peeropt as po
 
     s, zo, zf = config["occluder_size_m"], config["occluder_distance_m"], config["focal_distance_m"]
     pts, seed = int(config["points"]), int(config["seed"])
     rows = []
 
     def point(d, n, a):
-        mc = vis.monte_carlo_visibility(seed, d, n, a, s, zo, zf, points=pts)
-        model = float(vis.visibility_variance(d, n, a, s, zo, zf))
-        exact = vis.visibility_variance_boolean(d, n, a, s, zo, zf)
+        mc = po.monte_carlo_visibility(seed, d, n, a, s, zo, zf, points=pts)
+        model = float(po.visibility_variance(d, n, a, s, zo, zf))
+        exact = po.visibility_variance_boolean(d, n, a, s, zo, zf)
         row = {"density": d, "samples": n, "aperture_m": a, "mc_mean": mc["mean"], "model_mean": 1 - d,
                "mc_variance": mc["variance"], "model_variance": model, "boolean_variance": exact,
-               "n_eff": float(vis.effective_views(n, a, s, zo, zf)),
+               "n_eff": float(po.effective_views(n, a, s, zo, zf)),
                "model_rel_error": model / max(mc["variance"], 1e-12) - 1}
         rows.append(row)
         return row

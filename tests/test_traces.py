@@ -73,13 +73,13 @@ def test_integrate_with_other_values_compiles_nothing():
 def test_rendering_compiles_once_for_any_number_of_views(scene_model):
     """`simulate` renders in chunks of a fixed size (the last one padded): 9 views and then 13 views (both more
     than one chunk of 8) share one compilation of the renderer."""
-    from peeropt._scenes.render import _render_chunked
+    from peeropt._scenes.render import render_chunked
 
     model, intr, wide = scene_model
     take = lambda idx: jax.tree_util.tree_map(lambda a: a[np.asarray(idx)], wide)  # noqa: E731
-    _render_chunked(model, take(range(9)), intr, 8, False)
+    render_chunked(model, take(range(9)), intr, 8, False)
     with compiled_names() as names:
-        views = _render_chunked(model, take(range(13)), intr, 8, False)
+        views = render_chunked(model, take(range(13)), intr, 8, False)
     assert views.image.shape[0] == 13
     assert not [n for n in names if "render_views" in n], names
 

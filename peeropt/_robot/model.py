@@ -488,6 +488,9 @@ class Robot:
     Build with `load_robot(config_or_path)`. `standing` is the IK solution of the nominal stance.
     """
 
+    ik_chunk = CHUNK  # poses per compiled IK call (batches are padded to a multiple: one compilation)
+    ik_steps = IK_STEPS  # Levenberg-Marquardt iterations per solve
+
     def __init__(self, config: RobotConfig):
         import mujoco
 

@@ -29,7 +29,7 @@ from .._geometry.cameras import Camera, Intrinsics, Pose
 from .baked import SceneModel
 from .raytrace import _trace
 
-__all__ = ["Views", "render_views", "render_reference"]
+__all__ = ["Views", "render_views", "render_chunked", "render_reference"]
 
 
 class Views(NamedTuple):
@@ -120,7 +120,7 @@ def render_reference(model: SceneModel, camera: Camera):
     return _expose(model, out["clean"], 0, False), out["clean_depth"], out["clean_labels"]
 
 
-def _render_chunked(model, T_world_camera: Pose, intr: Intrinsics, chunk: int, progress: bool) -> Views:
+def render_chunked(model, T_world_camera: Pose, intr: Intrinsics, chunk: int, progress: bool = False) -> Views:
     """Render all views in chunks of a fixed size; chunks go round-robin to the local devices (with several CPU
     devices, e.g. XLA_FLAGS=--xla_force_host_platform_device_count=2, they run in parallel)."""
     n = T_world_camera.batch_shape[0]

@@ -15,7 +15,7 @@ from .._io.recordings import Recording
 from . import model as sc
 from .bake import build_scene_model
 from .model import Scene
-from .render import _render_chunked, render_reference
+from .render import render_chunked, render_reference
 from .truth import GroundTruth
 
 __all__ = ["simulate", "resolve_motion"]
@@ -76,7 +76,7 @@ def simulate(
     T_world_camera = mot.T_start_camera  # world = the centre camera's frame
     intr = pinhole_from_fov(cam.fov_deg, cam.width, cam.height)
     model, cal = build_scene_model(scene, intr, T_world_camera)
-    views = _render_chunked(model, T_world_camera, intr, chunk, progress)
+    views = render_chunked(model, T_world_camera, intr, chunk, progress)
     n = mot.samples
     rec = Recording(
         images=views.image,
