@@ -64,3 +64,29 @@ def test_imports_point_down_the_layers():
                 bad.append(f"{path.relative_to(PKG)} ({me}, layer {LAYER[me]}) imports {other} "
                            f"(layer {LAYER[other]})")
     assert not bad, "\n".join(bad)
+
+
+MAX_LINES = 60  # lines of code a library function may have, its docstring not counted
+
+
+def _long_functions():
+    for path in sorted(PKG.rglob("*.py")):
+        if "__pycache__" in path.parts:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            doc = ast.get_docstring(node) or ""
+            first = node.body[0]
+            doc_lines = first.end_lineno - first.lineno + 1 if doc and isinstance(first, ast.Expr) else 0
+            code = node.end_lineno - node.lineno + 1 - doc_lines
+            if code > MAX_LINES:
+                yield path.relative_to(PKG), node.name, code, doc
+
+
+def test_long_functions_say_why():
+    """A function over MAX_LINES lines says in its docstring why its length is needed (a kernel whose speed
+    needs one body, say); the others are split into named steps."""
+    unexplained = [f"{path}:{name} ({code} lines)" for path, name, code, doc in _long_functions()
+                   if "length" not in doc]
+    assert not unexplained, "split these or say why in the docstring: " + ", ".join(unexplained)

@@ -289,14 +289,7 @@ def cmd_demo(args) -> int:
     return run_demo(Path(args.out), force=args.force)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="peeropt",
-        description="Synthetic-aperture peering: integrate posed images on focal surfaces to see through "
-        "occlusion. Lengths in metres, angles in degrees on the command line.",
-    )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
+def _register_integrate(sub) -> None:
     p = sub.add_parser("integrate", help="integrate a recording on a focal surface",
                        description="Integrate a recording on a focal surface seen from a virtual view. " + PNG_HELP)
     add_recording_args(p)
@@ -309,6 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_integrate)
 
+
+def _register_focal_stack(sub) -> None:
     p = sub.add_parser("focal-stack", help="integrals on K planes from near to far",
                        description="A focal stack: K fronto-parallel planes from --near to --far (metres), "
                        "spaced uniformly in inverse distance by default. " + PNG_HELP)
@@ -325,6 +320,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
     p.set_defaults(func=cmd_focal_stack)
 
+
+def _register_view(sub) -> None:
     p = sub.add_parser("view", help="write one recorded image (optionally reprojected to another view)",
                        description="The reference tool's pinhole mode: one image alone. With --view and a "
                        "surface, it is reprojected to that view through the surface. " + PNG_HELP)
@@ -337,6 +334,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.set_defaults(func=cmd_view)
 
+
+def _register_demo(sub) -> None:
     p = sub.add_parser("demo", help="run the end-to-end demo on an embedded default scene",
                        description="Generate a small occluded scene, integrate it, and write a report.")
     p.add_argument("--out", required=True, type=Path, help="a new output directory")
@@ -346,6 +345,17 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{QUICK_DEMO['size'][0]} x {QUICK_DEMO['size'][1]} pixels instead of the defaults")
     p.set_defaults(func=cmd_demo)
 
+
+def build_parser() -> argparse.ArgumentParser:
+    """The `peeropt` parser: the commands defined here, then one per module of `_COMMAND_MODULES`."""
+    parser = argparse.ArgumentParser(
+        prog="peeropt",
+        description="Synthetic-aperture peering: integrate posed images on focal surfaces to see through "
+        "occlusion. Lengths in metres, angles in degrees on the command line.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for register in (_register_integrate, _register_focal_stack, _register_view, _register_demo):
+        register(sub)
     for name in _COMMAND_MODULES:
         try:
             mod = importlib.import_module(name)

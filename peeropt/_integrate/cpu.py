@@ -365,7 +365,8 @@ def _shift_kernel(src, maps, band, acc):
     """`_plane_kernel` for maps that are pure translations (`xla.is_shift`), with the arithmetic of
     `xla.accumulate_shift`: image i is sampled at (u + tx_i, v + ty_i), so its taps are contiguous runs of
     pixels at one sub-pixel offset (no gathers, no per-pixel coordinates; vectorised). One kernel, not helpers
-    per channel kind, so that each run of taps is sliced once and its loops stay in the compiler's view."""
+    per channel kind, so that each run of taps is sliced once and its loops stay in the compiler's view: hence
+    its length."""
     words, values, alpha, packed, masked, width, height = src
     n = maps.shape[0]
     channels = acc.shape[0] - 1

@@ -45,6 +45,9 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
         num_warps: Triton warps per program (None: Triton's default).
         masked: masked loads of the taps of covered samples instead of clamping every sample's coordinates
             (the same sums, fewer instructions per sample).
+
+    Its length: the kernel is defined inside, closing over the static sizes and options that Pallas needs at
+    trace time.
     """
     layered = maps.ndim == 4
     maps4 = maps if layered else maps[None]
@@ -61,6 +64,9 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
         grid = (k_layers, pl.cdiv(view_height, th), pl.cdiv(view_width, tw))
 
     def kernel(src_ref, maps_ref, hit_ref, *out_refs):
+        """One program: a block (or tile) of output pixels of one layer, every image's four taps in turn. Its
+        length is the kernel's: sample coordinates, taps, unpacking and the blend in one body, so that Triton
+        keeps every intermediate in registers."""
         layer = pl.program_id(0)
         if tile is None:
             p = pl.program_id(1) * block + jnp.arange(block, dtype=jnp.int32)
