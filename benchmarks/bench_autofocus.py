@@ -28,7 +28,7 @@ def main() -> None:
     args = ap.parse_args()
     distance, aperture = 10.0, 1.0
     rec, _ = plane_recording(width=args.size, height=args.size, samples=args.images, aperture=aperture,
-                             distance=distance, texture=random_texture(0, 0.05), dtype=np.uint8)
+                             distance=distance, texture=random_texture(0, cell=0.05), dtype=np.uint8)
     f = float(rec.fx[0])
     t0 = time.perf_counter()
     autofocus(rec)

@@ -54,12 +54,12 @@ def main(argv=None) -> None:
         model, cal = build_scene_model(scene, intr, poses)
         t_bake = time.perf_counter() - t0
         t0 = time.perf_counter()
-        render_chunked(model, poses[: args.chunk * len(jax.devices())], intr, args.chunk, False)
+        render_chunked(model, poses[: args.chunk * len(jax.devices())], intr, args.chunk)
         t_compile = time.perf_counter() - t0
         best, best_cpu = float("inf"), float("inf")
         for _ in range(args.repeat):
             t0, c0 = time.perf_counter(), time.process_time()
-            render_chunked(model, poses, intr, args.chunk, False)
+            render_chunked(model, poses, intr, args.chunk)
             best = min(best, time.perf_counter() - t0)
             best_cpu = min(best_cpu, time.process_time() - c0)
         print(f"{scene.name:28s} bake+calibrate {t_bake:5.2f} s  compile {t_compile:5.2f} s  "

@@ -4,12 +4,14 @@ in `peeropt.__all__`-style exports resolves."""
 from __future__ import annotations
 
 import inspect
-import re
+
+import numpy as np
 
 import peeropt as po
 
 # Parameters with defaults that may be passed by position: the data a call is about, not its options.
 POSITIONAL_DATA = {
+    "random_texture": {"seed"},
     "autofocus": {"view"},
     "build_scene_model": {"T_world_camera"},
     "effective_views": {"aperture_y"},
@@ -26,7 +28,7 @@ POSITIONAL_DATA = {
     "visibility_stats": {"weight"},
     "visibility_variance": {"aperture_y"},
 }
-ANGLE = re.compile(r"(angle|tilt|fov|rpy|yaw|pitch|roll|pan)")
+ANGLE_WORDS = {"angle", "angles", "tilt", "fov", "rpy", "yaw", "pitch", "roll", "pan"}
 RADIANS = {"tilt_x", "tilt_y", "max_pan", "rx", "ry", "rz"}  # documented radians (docs/conventions.md)
 
 
@@ -73,7 +75,7 @@ def test_angles_are_radians_unless_named_deg():
     unclear = []
     for name, sig in _public_signatures():
         for p in sig.parameters:
-            if ANGLE.search(p) and not p.endswith("_deg") and p not in RADIANS:
+            if ANGLE_WORDS & set(p.split("_")) and not p.endswith("_deg") and p not in RADIANS:
                 unclear.append(f"{name}({p})")
     assert not unclear, "angle parameters must end in _deg (degrees) or be documented radians: " + ", ".join(
         unclear)
@@ -82,3 +84,21 @@ def test_angles_are_radians_unless_named_deg():
 def test_fov_deg_is_degrees():
     cam = po.pinhole_from_fov(90.0, 101, 51)  # 90 degrees: f = (W / 2) / tan(45 deg) = W / 2
     assert abs(float(cam.fx) - 50.5) < 1e-4
+
+
+def test_one_serialisation_style_round_trips():
+    """Result and description types share to_dict / from_dict."""
+    import json
+
+    surfaces = [po.Plane.at_distance(4.0, tilt_x=0.1), po.Plane.world_z(-2.0),
+                po.Sphere(np.array([0.0, 0.0, 8.0]), np.float32(6.0)),
+                po.HalfSphere.create(5.0, sx=20.0, sy=10.0, sz=2.0, rz=0.3)]
+    for s in surfaces:
+        back = po.Surface.from_dict(json.loads(json.dumps(s.to_dict())))
+        assert type(back) is type(s) and back.frame == s.frame
+        for k, v in s.parameters().items():
+            np.testing.assert_allclose(back.parameters()[k], v, rtol=1e-6)
+    scene = po.load_scene("fence_foliage")
+    assert po.Scene.from_dict(scene.to_dict()) == scene
+    for cls in (po.AutofocusResult, po.Plan, po.PlanarReach, po.Scene, po.Surface):
+        assert callable(getattr(cls, "to_dict")) and callable(getattr(cls, "from_dict")), cls

@@ -60,7 +60,7 @@ def test_plane_recovered_within_depth_of_field(plane_scene):
 
 def test_two_layers_report_both_peaks_and_pick_the_target_behind():
     f = 48 / math.tan(math.radians(25))
-    rec, _ = plane_recording(samples=VIEWS, aperture=0.3, distance=4.0, texture=random_texture(0, 0.1),
+    rec, _ = plane_recording(samples=VIEWS, aperture=0.3, distance=4.0, texture=random_texture(0, cell=0.1),
                              occluder=(2.0, bars_occluder(0.03, 0.1), 0.2))
     r = autofocus(rec, near=1.0, far=20.0)
     near_ok = [p for p in r.peaks if _dof_px(p.distance, 2.0, f, 0.3) <= DOF_PX]
@@ -200,7 +200,7 @@ def test_detrended_score_cancels_a_smooth_trend():
 
 def test_polish_at_full_resolution():
     # A downsampled evaluation (factor 2) is polished at full resolution on a centre crop.
-    rec, _ = plane_recording(samples=VIEWS, aperture=0.3, distance=4.0, texture=random_texture(0, 0.05))
+    rec, _ = plane_recording(samples=VIEWS, aperture=0.3, distance=4.0, texture=random_texture(0, cell=0.05))
     f = float(rec.fx[0])
     r = autofocus(rec, near=1.0, far=20.0, downsample=2, polish_pixels=48 * 32)
     assert r.downsample == 2 and r.polish is not None

@@ -77,9 +77,9 @@ def test_rendering_compiles_once_for_any_number_of_views(scene_model):
 
     model, intr, wide = scene_model
     take = lambda idx: jax.tree_util.tree_map(lambda a: a[np.asarray(idx)], wide)  # noqa: E731
-    render_chunked(model, take(range(9)), intr, 8, False)
+    render_chunked(model, take(range(9)), intr, 8)
     with compiled_names() as names:
-        views = render_chunked(model, take(range(13)), intr, 8, False)
+        views = render_chunked(model, take(range(13)), intr, 8)
     assert views.image.shape[0] == 13
     assert not [n for n in names if "render_views" in n], names
 

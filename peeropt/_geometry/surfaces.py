@@ -68,6 +68,15 @@ class Surface(eqx.Module):
             if not np.all(np.isfinite(np.asarray(value))):
                 raise SurfaceError(f"{type(self).__name__}: parameter {name} = {value} is not finite")
 
+    def to_dict(self) -> dict:
+        """`surface_to_dict(self)`: {"kind", "frame", parameters...}, JSON-ready."""
+        return surface_to_dict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> Surface:
+        """`surface_from_dict(d)`: the surface of a `to_dict` description or a config table."""
+        return surface_from_dict(d)
+
     def parameters(self) -> dict[str, np.ndarray]:
         """The named parameters as numpy values."""
         out = {}

@@ -338,6 +338,15 @@ class Scene:
     def channels(self) -> tuple[int, ...]:
         return BANDS[self.bands]
 
+    def to_dict(self) -> dict:
+        """`scene_to_dict(self)`: nested tables, as a scene TOML holds them."""
+        return scene_to_dict(self)
+
+    @staticmethod
+    def from_dict(doc: dict) -> Scene:
+        """`scene_from_dict(doc)`: a scene from nested tables (unknown keys are errors)."""
+        return scene_from_dict(doc)
+
     def replace(self, **changes) -> Scene:
         return dataclasses.replace(self, **changes)
 

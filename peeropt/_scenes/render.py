@@ -120,7 +120,7 @@ def render_reference(model: SceneModel, camera: Camera):
     return _expose(model, out["clean"], 0, False), out["clean_depth"], out["clean_labels"]
 
 
-def render_chunked(model, T_world_camera: Pose, intr: Intrinsics, chunk: int, progress: bool = False) -> Views:
+def render_chunked(model, T_world_camera: Pose, intr: Intrinsics, chunk: int, *, progress: bool = False) -> Views:
     """Render all views in chunks of a fixed size; chunks go round-robin to the local devices (with several CPU
     devices, e.g. XLA_FLAGS=--xla_force_host_platform_device_count=2, they run in parallel)."""
     n = T_world_camera.batch_shape[0]

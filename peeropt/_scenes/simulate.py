@@ -76,7 +76,7 @@ def simulate(
     T_world_camera = mot.T_start_camera  # world = the centre camera's frame
     intr = pinhole_from_fov(cam.fov_deg, cam.width, cam.height)
     model, cal = build_scene_model(scene, intr, T_world_camera)
-    views = render_chunked(model, T_world_camera, intr, chunk, progress)
+    views = render_chunked(model, T_world_camera, intr, chunk, progress=progress)
     n = mot.samples
     rec = Recording(
         images=views.image,

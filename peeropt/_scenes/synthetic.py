@@ -26,7 +26,7 @@ def smooth_texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
             + 0.1 * np.sin(2 * math.pi * (x + 0.7 * y) / 3.3) + 0.1 * np.cos(2 * math.pi * (0.4 * x - y) / 2.4))
 
 
-def random_texture(seed: int = 0, cell: float = 0.02) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+def random_texture(seed: int = 0, *, cell: float = 0.02) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """A piecewise-constant random texture (cells of `cell` metres): sharp edges everywhere."""
     rng = np.random.default_rng(seed)
     table = rng.uniform(0.05, 0.95, size=(1024, 1024))

@@ -72,6 +72,11 @@ class GroundTruth:
                             "probability": self.calibration.probability})
         return out
 
+    def to_dict(self) -> dict:
+        """JSON-ready numbers: target distance, densities, occluder layers, bands, sensor (what truth.json
+        holds; the arrays are written beside it by `save_truth`)."""
+        return self.summary()
+
     def summary(self) -> dict:
         """JSON-ready numbers: target distance, densities, occluder layers, bands, sensor."""
         cal = self.calibration
