@@ -13,6 +13,7 @@ import tomllib
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -55,59 +56,15 @@ class Recording:
 
     def __post_init__(self):
         src = self.source or "recording"
-        images = np.asarray(self.images)
-        if images.ndim == 3:
-            images = images[..., None]
-        if images.ndim != 4:
-            raise RecordingError(f"{src}: images must be (N, H, W, C), got shape {images.shape}")
+        images = _checked_images(self.images, src)
         n = images.shape[0]
-        if n == 0:
-            raise RecordingError(f"{src}: the recording is empty (no images)")
-        if images.dtype not in (np.uint8, np.uint16, np.float32):
-            images = images.astype(np.float32)
         names = tuple(self.names) if self.names else tuple(f"image {i}" for i in range(n))
         if len(names) != n:
             raise RecordingError(f"{src}: {len(names)} names for {n} images")
-        if images.dtype == np.float32:
-            finite = np.isfinite(images.reshape(n, -1)).all(axis=1)
-            if not finite.all():
-                bad = int(np.flatnonzero(~finite)[0])
-                raise RecordingError(f"{src}: image {bad} ({names[bad]}) has non-finite pixel values")
-        rot = np.asarray(self.rotation, np.float64)
-        trans = np.asarray(self.translation, np.float64)
-        if rot.shape != (n, 3, 3) or trans.shape != (n, 3):
-            raise RecordingError(
-                f"{src}: {n} images but poses of shapes {rot.shape} and {trans.shape} "
-                f"(expected ({n}, 3, 3) and ({n}, 3))"
-            )
-        for i in range(n):
-            if not np.all(np.isfinite(trans[i])):
-                raise RecordingError(f"{src}: pose {i} ({names[i]}) has a non-finite translation {trans[i]}")
-            why = check_rotation(rot[i])
-            if why:
-                raise RecordingError(f"{src}: pose {i} ({names[i]}) is not a rigid transform: {why}")
-        intr = {}
-        for key in ("fx", "fy", "cx", "cy"):
-            a = np.broadcast_to(np.asarray(getattr(self, key), np.float64), (n,)).copy()
-            if not np.all(np.isfinite(a)):
-                i = int(np.flatnonzero(~np.isfinite(a))[0])
-                raise RecordingError(f"{src}: image {i} ({names[i]}) has a non-finite intrinsic {key}")
-            intr[key] = a
-        for key in ("fx", "fy"):
-            if np.any(intr[key] <= 0):
-                i = int(np.flatnonzero(intr[key] <= 0)[0])
-                raise RecordingError(f"{src}: image {i} ({names[i]}) has a non-positive focal length {key}")
-        masks = self.masks
-        if masks is not None:
-            masks = np.asarray(masks, np.float32)
-            if masks.ndim == 4 and masks.shape[-1] == 1:
-                masks = masks[..., 0]
-            if masks.shape != images.shape[:3]:
-                raise RecordingError(f"{src}: masks of shape {masks.shape} for images of shape {images.shape}")
-            bad = ~np.isfinite(masks) | (masks < 0) | (masks > 1)
-            if bad.any():
-                i = int(np.flatnonzero(bad.reshape(n, -1).any(axis=1))[0])
-                raise RecordingError(f"{src}: mask {i} ({names[i]}) has values outside [0, 1] or non-finite")
+        _check_pixels(images, names, src)
+        rot, trans = _checked_poses(self.rotation, self.translation, names, src)
+        intr = _checked_intrinsics({k: getattr(self, k) for k in ("fx", "fy", "cx", "cy")}, names, src)
+        masks = _checked_masks(self.masks, images.shape, names, src)
         set_ = object.__setattr__
         set_(self, "images", images)
         set_(self, "rotation", rot)
@@ -186,6 +143,85 @@ class Recording:
 
     def with_masks(self, masks: np.ndarray | None) -> Recording:
         return dataclasses.replace(self, masks=masks)
+
+
+# ------------------------------------------------------------------------------------------- validation
+
+
+def _checked_images(images, src: str) -> np.ndarray:
+    """Images as (N, H, W, C), N > 0, in uint8, uint16 or else float32."""
+    images = np.asarray(images)
+    if images.ndim == 3:
+        images = images[..., None]
+    if images.ndim != 4:
+        raise RecordingError(f"{src}: images must be (N, H, W, C), got shape {images.shape}")
+    if images.shape[0] == 0:
+        raise RecordingError(f"{src}: the recording is empty (no images)")
+    if images.dtype not in (np.uint8, np.uint16, np.float32):
+        images = images.astype(np.float32)
+    return images
+
+
+def _check_pixels(images: np.ndarray, names: tuple[str, ...], src: str) -> None:
+    """Float images must hold finite pixel values only."""
+    if images.dtype != np.float32:
+        return
+    finite = np.isfinite(images.reshape(images.shape[0], -1)).all(axis=1)
+    if not finite.all():
+        bad = int(np.flatnonzero(~finite)[0])
+        raise RecordingError(f"{src}: image {bad} ({names[bad]}) has non-finite pixel values")
+
+
+def _checked_poses(rotation, translation, names: tuple[str, ...], src: str) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3, 3) rotations and (N, 3) translations in float64, each pose finite and rigid."""
+    n = len(names)
+    rot = np.asarray(rotation, np.float64)
+    trans = np.asarray(translation, np.float64)
+    if rot.shape != (n, 3, 3) or trans.shape != (n, 3):
+        raise RecordingError(
+            f"{src}: {n} images but poses of shapes {rot.shape} and {trans.shape} "
+            f"(expected ({n}, 3, 3) and ({n}, 3))"
+        )
+    for i in range(n):
+        if not np.all(np.isfinite(trans[i])):
+            raise RecordingError(f"{src}: pose {i} ({names[i]}) has a non-finite translation {trans[i]}")
+        why = check_rotation(rot[i])
+        if why:
+            raise RecordingError(f"{src}: pose {i} ({names[i]}) is not a rigid transform: {why}")
+    return rot, trans
+
+
+def _checked_intrinsics(values: dict, names: tuple[str, ...], src: str) -> dict[str, np.ndarray]:
+    """fx, fy, cx, cy (pixels) broadcast to (N,) float64 copies, finite, with positive focal lengths."""
+    n = len(names)
+    intr = {}
+    for key, value in values.items():
+        a = np.broadcast_to(np.asarray(value, np.float64), (n,)).copy()
+        if not np.all(np.isfinite(a)):
+            i = int(np.flatnonzero(~np.isfinite(a))[0])
+            raise RecordingError(f"{src}: image {i} ({names[i]}) has a non-finite intrinsic {key}")
+        intr[key] = a
+    for key in ("fx", "fy"):
+        if np.any(intr[key] <= 0):
+            i = int(np.flatnonzero(intr[key] <= 0)[0])
+            raise RecordingError(f"{src}: image {i} ({names[i]}) has a non-positive focal length {key}")
+    return intr
+
+
+def _checked_masks(masks, image_shape: tuple[int, ...], names: tuple[str, ...], src: str) -> np.ndarray | None:
+    """Masks as (N, H, W) float32 in [0, 1] matching images of `image_shape` (N, H, W, C), or None."""
+    if masks is None:
+        return None
+    masks = np.asarray(masks, np.float32)
+    if masks.ndim == 4 and masks.shape[-1] == 1:
+        masks = masks[..., 0]
+    if masks.shape != image_shape[:3]:
+        raise RecordingError(f"{src}: masks of shape {masks.shape} for images of shape {image_shape}")
+    bad = ~np.isfinite(masks) | (masks < 0) | (masks > 1)
+    if bad.any():
+        i = int(np.flatnonzero(bad.reshape(len(names), -1).any(axis=1))[0])
+        raise RecordingError(f"{src}: mask {i} ({names[i]}) has values outside [0, 1] or non-finite")
+    return masks
 
 
 # ----------------------------------------------------------------------------------------------- loading
@@ -433,20 +469,81 @@ def _load_masks_dir(directory: Path, rec: Recording) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------- manifest
 
 
+_UNITS = {"metres": 1.0, "meters": 1.0, "m": 1.0, "millimetres": 1e-3, "mm": 1e-3, "centimetres": 1e-2}
+_OPENGL_TO_OPENCV = np.diag([1.0, -1.0, -1.0])  # OpenGL camera axes (y up, z backward) -> OpenCV.
+
+
+class _Frame(NamedTuple):
+    """How a manifest writes poses: metres per length unit, pose direction and camera axes."""
+
+    scale: float
+    direction: str  # "T_world_camera" or "T_camera_world"
+    axes: str  # "opencv" or "opengl"
+
+
+class _Entry(NamedTuple):
+    """One [[images]] entry of a manifest, its pose as OpenCV `T_world_camera` in metres."""
+
+    file: Path
+    mask: Path | None
+    rotation: np.ndarray
+    translation: np.ndarray
+    name: str
+    intrinsics: list[float]  # fx, fy, cx, cy in pixels
+    size: tuple[int, int]  # (width, height) the intrinsics were given for; (0, 0) when not given
+
+
 def _load_manifest(manifest: Path, *, images_dir=None, progress: bool) -> Recording:
+    doc = _read_manifest(manifest)
+    frame = _manifest_frame(manifest, doc.get("recording", {}))
+    entries = doc.get("images", [])
+    if not entries:
+        raise RecordingError(f"{manifest}: the recording is empty (no [[images]] entries)")
+    idir = Path(images_dir) if images_dir is not None else manifest.parent
+    table = _index_dir(idir) if images_dir is not None else None
+    shared = doc.get("intrinsics")
+    parsed = [_manifest_entry(manifest, i, e, frame, shared, idir, table) for i, e in enumerate(entries)]
+    mask_files = [p.mask for p in parsed if p.mask is not None]
+    if mask_files and len(mask_files) != len(entries):
+        raise RecordingError(f"{manifest}: {len(mask_files)} masks for {len(entries)} images (give all or none)")
+    files = [p.file for p in parsed]
+    for i, p in enumerate(files):
+        if not p.is_file():
+            raise RecordingError(f"{p}: image {i} named in {manifest} not found")
+    arrays = _read_all(files, progress, "reading images")
+    images = _stack_images(arrays, files, str(manifest))
+    _check_sizes(files, [p.size for p in parsed], images)
+    masks = _load_masks(mask_files, images.shape[1:3], progress) if mask_files else None
+    K = np.array([p.intrinsics for p in parsed])
+    return Recording(
+        images=images,
+        rotation=np.stack([p.rotation for p in parsed]),
+        translation=np.stack([p.translation for p in parsed]),
+        fx=K[:, 0],
+        fy=K[:, 1],
+        cx=K[:, 2],
+        cy=K[:, 3],
+        masks=masks,
+        names=tuple(p.name for p in parsed),
+        source=str(manifest),
+    )
+
+
+def _read_manifest(manifest: Path) -> dict:
     try:
-        doc = tomllib.loads(manifest.read_text())
+        return tomllib.loads(manifest.read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise RecordingError(f"{manifest}: not a readable TOML manifest ({exc})") from exc
-    head = doc.get("recording", {})
+
+
+def _manifest_frame(manifest: Path, head: dict) -> _Frame:
+    """Check the [recording] table (format, version) and read its units, pose direction and camera axes."""
     if head.get("format") != MANIFEST_FORMAT:
         raise RecordingError(f"{manifest}: [recording] format must be '{MANIFEST_FORMAT}'")
     if int(head.get("version", 0)) != MANIFEST_VERSION:
         raise RecordingError(f"{manifest}: unsupported manifest version {head.get('version')}")
     units = head.get("units", "metres")
-    scale = {"metres": 1.0, "meters": 1.0, "m": 1.0, "millimetres": 1e-3, "mm": 1e-3, "centimetres": 1e-2}.get(
-        units
-    )
+    scale = _UNITS.get(units)
     if scale is None:
         raise RecordingError(f"{manifest}: unknown length units '{units}'")
     direction = head.get("pose", "T_world_camera")
@@ -455,84 +552,65 @@ def _load_manifest(manifest: Path, *, images_dir=None, progress: bool) -> Record
     axes = head.get("camera_axes", "opencv")
     if axes not in ("opencv", "opengl"):
         raise RecordingError(f"{manifest}: camera_axes must be 'opencv' or 'opengl', not '{axes}'")
-    entries = doc.get("images", [])
-    if not entries:
-        raise RecordingError(f"{manifest}: the recording is empty (no [[images]] entries)")
-    base = manifest.parent
-    idir = Path(images_dir) if images_dir is not None else base
-    shared = doc.get("intrinsics")
+    return _Frame(scale, direction, axes)
 
-    def intrinsics_of(table, where):
-        if table is None:
-            raise RecordingError(f"{where}: no intrinsics (give [intrinsics] or per-image intrinsics)")
-        dist = table.get("distortion", [])
-        if dist and any(float(d) != 0.0 for d in dist):
-            raise RecordingError(f"{where}: lens distortion {dist} is not supported yet; undistort the images")
-        return [_number(table.get(k), f"{where} intrinsics {k}") for k in ("fx", "fy", "cx", "cy")], (
-            int(table.get("width", 0)),
-            int(table.get("height", 0)),
-        )
 
-    table = _index_dir(idir) if images_dir is not None else {}
-    flip = np.diag([1.0, -1.0, -1.0])  # OpenGL camera axes (y up, z backward) -> OpenCV.
-    files, mask_files, rots, trans, names, K, sizes = [], [], [], [], [], [], []
-    for i, e in enumerate(entries):
-        where = f"{manifest}: image {i}"
-        if "file" not in e:
-            raise RecordingError(f"{where}: entry has no 'file'")
-        where = f"{where} ({e['file']})"
-        try:
-            R = np.array([[_number(v, f"{where} rotation") for v in row] for row in e["rotation"]])
-            t = np.array([_number(v, f"{where} translation") for v in e["translation"]]) * scale
-        except KeyError as exc:
-            raise RecordingError(f"{where}: missing {exc.args[0]}") from None
-        if R.shape != (3, 3) or t.shape != (3,):
-            raise RecordingError(f"{where}: rotation must be 3x3 and translation 3 numbers")
-        why = check_rotation(R)
-        if why:
-            raise RecordingError(f"{where}: pose is not a rigid transform: {why}")
-        if direction == "T_camera_world":
-            R, t = R.T, -R.T @ t
-        if axes == "opengl":
-            R = R @ flip
-        kk, size = intrinsics_of(e.get("intrinsics", shared), where)
-        K.append(kk)
-        sizes.append(size)
-        rots.append(R)
-        trans.append(t)
-        if images_dir is None:
-            files.append(idir / e["file"])
-        else:
-            files.append(_resolve(idir, Path(e["file"]).name, table, f"image {i}"))
-        names.append(str(e.get("name", e["file"])))
-        if "mask" in e:
-            mask_files.append(base / e["mask"])
-    if mask_files and len(mask_files) != len(entries):
-        raise RecordingError(f"{manifest}: {len(mask_files)} masks for {len(entries)} images (give all or none)")
-    for i, p in enumerate(files):
-        if not p.is_file():
-            raise RecordingError(f"{p}: image {i} named in {manifest} not found")
-    arrays = _read_all(files, progress, "reading images")
-    images = _stack_images(arrays, files, str(manifest))
+def _manifest_entry(manifest: Path, i: int, e: dict, frame: _Frame, shared: dict | None, idir: Path,
+                    table: dict[str, list[Path]] | None) -> _Entry:
+    """Parse entry `i`; its image is `idir / file` as written (`table` None), else found in `idir` by name."""
+    where = f"{manifest}: image {i}"
+    if "file" not in e:
+        raise RecordingError(f"{where}: entry has no 'file'")
+    where = f"{where} ({e['file']})"
+    R, t = _entry_pose(e, where, frame)
+    kk, size = _entry_intrinsics(e.get("intrinsics", shared), where)
+    if table is None:
+        file = idir / e["file"]
+    else:
+        file = _resolve(idir, Path(e["file"]).name, table, f"image {i}")
+    mask = manifest.parent / e["mask"] if "mask" in e else None
+    return _Entry(file, mask, R, t, str(e.get("name", e["file"])), kk, size)
+
+
+def _entry_pose(e: dict, where: str, frame: _Frame) -> tuple[np.ndarray, np.ndarray]:
+    """An entry's rigid pose as OpenCV `T_world_camera`: (3, 3) rotation and (3,) translation in metres."""
+    try:
+        R = np.array([[_number(v, f"{where} rotation") for v in row] for row in e["rotation"]])
+        t = np.array([_number(v, f"{where} translation") for v in e["translation"]]) * frame.scale
+    except KeyError as exc:
+        raise RecordingError(f"{where}: missing {exc.args[0]}") from None
+    if R.shape != (3, 3) or t.shape != (3,):
+        raise RecordingError(f"{where}: rotation must be 3x3 and translation 3 numbers")
+    why = check_rotation(R)
+    if why:
+        raise RecordingError(f"{where}: pose is not a rigid transform: {why}")
+    if frame.direction == "T_camera_world":
+        R, t = R.T, -R.T @ t
+    if frame.axes == "opengl":
+        R = R @ _OPENGL_TO_OPENCV
+    return R, t
+
+
+def _entry_intrinsics(table: dict | None, where: str) -> tuple[list[float], tuple[int, int]]:
+    """[fx, fy, cx, cy] in pixels and the (width, height) they were given for ((0, 0) when not given)."""
+    if table is None:
+        raise RecordingError(f"{where}: no intrinsics (give [intrinsics] or per-image intrinsics)")
+    dist = table.get("distortion", [])
+    if dist and any(float(d) != 0.0 for d in dist):
+        raise RecordingError(f"{where}: lens distortion {dist} is not supported yet; undistort the images")
+    return [_number(table.get(k), f"{where} intrinsics {k}") for k in ("fx", "fy", "cx", "cy")], (
+        int(table.get("width", 0)),
+        int(table.get("height", 0)),
+    )
+
+
+def _check_sizes(files: Sequence[Path], sizes: Sequence[tuple[int, int]], images: np.ndarray) -> None:
+    """Each image must have the size its intrinsics were given for (where given)."""
     for i, (w, h) in enumerate(sizes):
         if (w, h) != (images.shape[2], images.shape[1]) and (w, h) != (0, 0):
             raise RecordingError(
                 f"{files[i]}: image {i} is {images.shape[2]}x{images.shape[1]} but its intrinsics say {w}x{h}"
             )
-    masks = _load_masks(mask_files, images.shape[1:3], progress) if mask_files else None
-    K = np.array(K)
-    return Recording(
-        images=images,
-        rotation=np.stack(rots),
-        translation=np.stack(trans),
-        fx=K[:, 0],
-        fy=K[:, 1],
-        cx=K[:, 2],
-        cy=K[:, 3],
-        masks=masks,
-        names=tuple(names),
-        source=str(manifest),
-    )
 
 
 def _image_suffix(images: np.ndarray) -> str:

@@ -103,91 +103,121 @@ def build_scene_model(scene: Scene, intrinsics: Intrinsics, T_world_camera: Pose
         SceneError: the density cannot be met (the fence alone hides more, or too few leaf candidates), or the
             target is not visible in the centre view.
     """
-    eye = np.eye(3)[None]
-    if T_world_camera is None:
-        R, t = eye, np.zeros((1, 3))
-    else:
-        R = np.concatenate([eye, np.asarray(T_world_camera.rotation, np.float64).reshape(-1, 3, 3)])
-        t = np.concatenate([np.zeros((1, 3)), np.asarray(T_world_camera.translation, np.float64).reshape(-1, 3)])
+    R, t = _view_poses(T_world_camera)
     rays = _border_rays(intrinsics)
     f = float(np.asarray(intrinsics.fx))
-    mats = scene.material_table
-    spec = lambda name: sc.spectrum(mats[name], scene.sensor)[list(scene.channels)]
     bits = 8 if scene.sensor.dtype == "uint8" else 16
     tg = scene.target
-
-    def plane_grid(z, margin_scale=0.1):
-        ext = _plane_extent(2, z, R, t, rays, 0.05 + margin_scale * z)
-        if ext is None:
-            raise SceneError(f"scene '{scene.name}': no view sees the plane at depth {z} m")
-        return _grid(*ext, z / f / OVERSAMPLE)
-
-    # Target: a plane, or the unrolled surface of the ducts.
-    if tg.kind == "plane":
-        xs, ys, texel = plane_grid(tg.distance_m)
-        cov = sc.silhouette_mask(tg, xs, ys) if tg.bounded else None
-        target = _texture(_bake_surface(tg.texture, tg.objects, xs, ys, scene, 1, cov), xs, ys, texel, bits)
-        ducts = None
-    else:
-        r, s, n = tg.duct_radius_m, tg.duct_spacing_m, int(tg.duct_count)
-        vertical = tg.duct_axis == "vertical"
-        lo, hi = _plane_extent(2, tg.distance_m, R, t, rays, 0.05 + 0.1 * tg.distance_m)
-        first = -0.5 * (n - 1) * s
-        across = np.array([first - math.pi * r, -first + math.pi * r])
-        if vertical:
-            lo, hi = np.array([across[0], lo[1]]), np.array([across[1], hi[1]])
-        else:
-            lo, hi = np.array([lo[0], across[0]]), np.array([hi[0], across[1]])
-        xs, ys, texel = _grid(lo, hi, tg.distance_m / f / OVERSAMPLE)
-        target = _texture(_bake_surface(tg.texture, tg.objects, xs, ys, scene, 1), xs, ys, texel, bits)
-        ducts = DuctRow(jnp.float32(tg.distance_m), jnp.float32(r), jnp.float32(s), n, vertical)
-
-    backdrop = backdrop_depth = None
-    if scene.backdrop is not None:
-        z = scene.backdrop.distance_m
-        xs, ys, texel = plane_grid(z)
-        backdrop = _texture(_bake_surface(scene.backdrop.texture, (), xs, ys, scene, 2), xs, ys, texel, bits)
-        backdrop_depth = jnp.float32(z)
-
-    ground = ground_height = None
-    if scene.ground is not None:
-        h = scene.ground.height_m
-        far = scene.backdrop.distance_m if scene.backdrop else (
-            tg.distance_m + 2 * tg.duct_radius_m if tg.kind == "ducts" else (50.0 if tg.bounded else tg.distance_m))
-        ext = _plane_extent(1, h, R, t, rays, 0.1, other=(0, 2))
-        if ext is not None:
-            lo, hi = ext
-            hi[1] = min(hi[1], far + 0.1)
-            lo[1] = max(lo[1], 0.0)
-            z_near = max(lo[1], 0.2)
-            xs, zs, texel = _grid(lo, np.maximum(hi, lo + 0.1), z_near / f / OVERSAMPLE)
-            ground = _texture(_bake_surface(scene.ground.texture, (), xs, zs, scene, 3), xs, zs, texel, bits)
-            ground_height = jnp.float32(h)
-
-    fence = None
-    order: list[tuple[float, str, int]] = []
-    if scene.fence is not None:
-        fz = scene.fence
-        normals = np.array([[math.cos(a), math.sin(a)] for a in fz.normal_angles_rad], np.float32)
-        fence = FenceModel(jnp.float32(fz.distance_m), jnp.float32(fz.bar_width_m), jnp.float32(fz.spacing_m),
-                           jnp.float32(fz.offset_m), jnp.asarray(normals), jnp.asarray(spec(fz.material)))
-        order.append((fz.distance_m, "fence", 0))
-
-    leaves = None
-    if scene.foliage is not None:
-        leaves = _bake_leaves(scene, R, t, rays, f, bits)
-        order += [(z, "leaf", k) for k, z in enumerate(scene.foliage.depths_m)]
-
-    order.sort(key=lambda o: -o[0])
+    target, ducts = _bake_target(scene, R, t, rays, f, bits)
+    backdrop, backdrop_depth = _bake_backdrop(scene, R, t, rays, f, bits)
+    ground, ground_height = _bake_ground(scene, R, t, rays, f, bits)
+    leaves = _bake_leaves(scene, R, t, rays, f, bits) if scene.foliage is not None else None
     model = SceneModel(
         target=target, target_depth=jnp.float32(tg.distance_m), ducts=ducts, backdrop=backdrop,
-        backdrop_depth=backdrop_depth, ground=ground, ground_height=ground_height, leaves=leaves, fence=fence,
-        sky=jnp.asarray(spec(scene.sky)), exposure=jnp.float32(scene.sensor.exposure),
-        noise_std=jnp.float32(scene.sensor.noise_std), seed=jnp.asarray(scene.seed % (1 << 31), jnp.int32),
-        channels=scene.channels, dtype=scene.sensor.dtype, bounded=tg.bounded,
-        noisy=scene.sensor.noise_std > 0, occluder_order=tuple((kind, k) for _, kind, k in order),
+        backdrop_depth=backdrop_depth, ground=ground, ground_height=ground_height, leaves=leaves,
+        fence=_fence_model(scene), sky=jnp.asarray(_spectrum(scene, scene.sky)),
+        exposure=jnp.float32(scene.sensor.exposure), noise_std=jnp.float32(scene.sensor.noise_std),
+        seed=jnp.asarray(scene.seed % (1 << 31), jnp.int32), channels=scene.channels, dtype=scene.sensor.dtype,
+        bounded=tg.bounded, noisy=scene.sensor.noise_std > 0, occluder_order=_occluder_order(scene),
     )
     return _calibrate(model, scene, intrinsics) if calibrate else (model, Calibration(1.0, math.nan, math.nan, 0))
+
+
+def _view_poses(T_world_camera: Pose | None) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 3, 3) rotations and (M, 3) translations (float64, `T_world_camera`) of the centre camera (first)
+    followed by the given views."""
+    eye = np.eye(3)[None]
+    if T_world_camera is None:
+        return eye, np.zeros((1, 3))
+    R = np.concatenate([eye, np.asarray(T_world_camera.rotation, np.float64).reshape(-1, 3, 3)])
+    t = np.concatenate([np.zeros((1, 3)), np.asarray(T_world_camera.translation, np.float64).reshape(-1, 3)])
+    return R, t
+
+
+def _spectrum(scene: Scene, material: str) -> np.ndarray:
+    """The sensor response to the named material, in the scene's channels."""
+    return sc.spectrum(scene.material_table[material], scene.sensor)[list(scene.channels)]
+
+
+def _plane_grid(scene: Scene, z: float, R, t, rays, f: float):
+    """Texel grid (xs, ys, texel) of the fronto-parallel plane at depth `z` metres seen by the views."""
+    ext = _plane_extent(2, z, R, t, rays, 0.05 + 0.1 * z)
+    if ext is None:
+        raise SceneError(f"scene '{scene.name}': no view sees the plane at depth {z} m")
+    return _grid(*ext, z / f / OVERSAMPLE)
+
+
+def _bake_target(scene: Scene, R, t, rays, f: float, bits: int) -> tuple[SurfaceTexture, DuctRow | None]:
+    """The target texture: a plane, or the unrolled surface of the ducts (with their `DuctRow`)."""
+    tg = scene.target
+    if tg.kind == "plane":
+        xs, ys, texel = _plane_grid(scene, tg.distance_m, R, t, rays, f)
+        cov = sc.silhouette_mask(tg, xs, ys) if tg.bounded else None
+        return _texture(_bake_surface(tg.texture, tg.objects, xs, ys, scene, 1, cov), xs, ys, texel, bits), None
+    r, s, n = tg.duct_radius_m, tg.duct_spacing_m, int(tg.duct_count)
+    vertical = tg.duct_axis == "vertical"
+    lo, hi = _plane_extent(2, tg.distance_m, R, t, rays, 0.05 + 0.1 * tg.distance_m)
+    first = -0.5 * (n - 1) * s
+    across = np.array([first - math.pi * r, -first + math.pi * r])
+    if vertical:
+        lo, hi = np.array([across[0], lo[1]]), np.array([across[1], hi[1]])
+    else:
+        lo, hi = np.array([lo[0], across[0]]), np.array([hi[0], across[1]])
+    xs, ys, texel = _grid(lo, hi, tg.distance_m / f / OVERSAMPLE)
+    target = _texture(_bake_surface(tg.texture, tg.objects, xs, ys, scene, 1), xs, ys, texel, bits)
+    return target, DuctRow(jnp.float32(tg.distance_m), jnp.float32(r), jnp.float32(s), n, vertical)
+
+
+def _bake_backdrop(scene: Scene, R, t, rays, f: float, bits: int):
+    """The backdrop texture and depth (metres), or (None, None) without a backdrop."""
+    if scene.backdrop is None:
+        return None, None
+    z = scene.backdrop.distance_m
+    xs, ys, texel = _plane_grid(scene, z, R, t, rays, f)
+    backdrop = _texture(_bake_surface(scene.backdrop.texture, (), xs, ys, scene, 2), xs, ys, texel, bits)
+    return backdrop, jnp.float32(z)
+
+
+def _bake_ground(scene: Scene, R, t, rays, f: float, bits: int):
+    """The ground texture (x, z) up to the farthest surface and its height (metres), or (None, None) without a
+    ground or when no view sees it."""
+    if scene.ground is None:
+        return None, None
+    tg = scene.target
+    h = scene.ground.height_m
+    far = scene.backdrop.distance_m if scene.backdrop else (
+        tg.distance_m + 2 * tg.duct_radius_m if tg.kind == "ducts" else (50.0 if tg.bounded else tg.distance_m))
+    ext = _plane_extent(1, h, R, t, rays, 0.1, other=(0, 2))
+    if ext is None:
+        return None, None
+    lo, hi = ext
+    hi[1] = min(hi[1], far + 0.1)
+    lo[1] = max(lo[1], 0.0)
+    z_near = max(lo[1], 0.2)
+    xs, zs, texel = _grid(lo, np.maximum(hi, lo + 0.1), z_near / f / OVERSAMPLE)
+    ground = _texture(_bake_surface(scene.ground.texture, (), xs, zs, scene, 3), xs, zs, texel, bits)
+    return ground, jnp.float32(h)
+
+
+def _fence_model(scene: Scene) -> FenceModel | None:
+    """The fence's bars and colour, or None without a fence."""
+    fz = scene.fence
+    if fz is None:
+        return None
+    normals = np.array([[math.cos(a), math.sin(a)] for a in fz.normal_angles_rad], np.float32)
+    return FenceModel(jnp.float32(fz.distance_m), jnp.float32(fz.bar_width_m), jnp.float32(fz.spacing_m),
+                      jnp.float32(fz.offset_m), jnp.asarray(normals), jnp.asarray(_spectrum(scene, fz.material)))
+
+
+def _occluder_order(scene: Scene) -> tuple[tuple[str, int], ...]:
+    """The occluders ((kind, index): the fence, then leaf layers) from far to near (ties keep that order)."""
+    order: list[tuple[float, str, int]] = []
+    if scene.fence is not None:
+        order.append((scene.fence.distance_m, "fence", 0))
+    if scene.foliage is not None:
+        order += [(z, "leaf", k) for k, z in enumerate(scene.foliage.depths_m)]
+    order.sort(key=lambda o: -o[0])
+    return tuple((kind, k) for _, kind, k in order)
 
 
 def _bake_leaves(scene: Scene, R, t, rays, f, bits: int) -> LeafLayers:
