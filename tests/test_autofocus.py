@@ -400,7 +400,9 @@ def test_stage_peaks_starts_brackets_and_choice():
 def test_stage_prepare(plane_stages):
     prep = plane_stages["prep"]
     assert prep.downsample == 1 and prep.ev.view.intrinsics.width == 96 and prep.ev.view.intrinsics.height == 64
-    assert prep.ev.measure == "tenv" and prep.view_noise > 0
+    # The scene is a noiseless piecewise-constant render: its noise estimate is 0 where sampling the view is
+    # exact (a GPU) and rounding-small elsewhere; finite and non-negative either way.
+    assert prep.ev.measure == "tenv" and np.isfinite(prep.view_noise) and 0 <= prep.view_noise < 1e-3
     assert prep.aperture == pytest.approx(0.3, rel=1e-3)
     assert prep.planes.near == pytest.approx(1.0) and prep.planes.far == pytest.approx(20.0)
     assert set(prep.aux0) == {"ray", "g", "cz"}

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import TRANSFORM_F32
 
 import peeropt as po
 from peeropt._integrate.api import choose_method
@@ -269,7 +270,10 @@ def test_cpu_kernel_focal_stack_and_integrate_arrays():
     for k, d in enumerate(distances):
         one, _, _ = _assert_cpu_equals_plane(rec, po.Plane.at_distance(d), 1)
         np.testing.assert_array_equal(np.asarray(got.weight[k]), np.asarray(one.weight))
-        np.testing.assert_array_equal(np.asarray(got.image[k]), np.asarray(one.image))
+        # The kernel is the same; its plane maps come from one batched XLA program for the stack and one per
+        # layer alone. On the CPU those agree to the bit; on a GPU they differ by a few ulps (H100: <= 5.4e-7
+        # relative, the same hits), so the values agree to float32 rounding, not bit for bit.
+        np.testing.assert_allclose(np.asarray(got.image[k]), np.asarray(one.image), rtol=TRANSFORM_F32, atol=0)
     assert got.image.shape == want.image.shape
     plane = po.Plane.at_distance(4.0, 0.1)
     arrays = po.integrate_arrays(jnp.asarray(rec.images), rec.cameras(), rec.camera(1), plane, method="cpu")

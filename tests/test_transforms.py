@@ -89,8 +89,9 @@ CASES = [
          lambda rng: _f32([rng.uniform(4.0, 6.0), rng.uniform(20.0, 30.0), rng.uniform(1.0, 2.0)])),
     Case("surface_points", lambda a: po.surface_points(po.Plane.at_distance(a[0], tilt_x=a[1]), VIEW),
          lambda rng: _f32([rng.uniform(2.0, 6.0), rng.uniform(-0.3, 0.3)])),
-    Case("integrate_arrays", _integral,
-         lambda rng: _f32([rng.uniform(3.0, 6.0)], rng.normal(size=(3, 2)) * 0.05, _images(rng))),
+    # integrate_arrays: eager = jit = vmap and float64 finite-difference gradients live in tests/test_integrate.py
+    # (test_eager_jit_vmap_and_focal_stack_agree, test_gradients_match_finite_differences_float64); op-by-op
+    # eager runs of its scan cost a minute here.
     Case("vdvi", lambda rgb: po.vdvi(rgb), lambda rng: _f32(rng.uniform(0.1, 1.0, (4, 5, 3)))),
     Case("ramp", lambda s: po.ramp(s, 0.1, -0.2, 0.4), lambda rng: _f32(rng.uniform(-0.15, 0.35, (4, 5)))),
     # With a given noise level: the estimated one is a median, held constant in the gradient by design. The
@@ -159,3 +160,11 @@ def test_gradients_are_finite_consistent_and_match_differences(case):
     numeric = (plus - minus) / (2 * h)
     analytic = float(np.sum(g * direction))
     assert abs(numeric - analytic) <= 5e-3 * max(1.0, abs(analytic), abs(numeric)), (case.name, numeric, analytic)
+
+
+def test_integrate_arrays_takes_numpy_images_under_grad():
+    """Images straight from numpy (as a loader returns them), differentiated in the focal distance."""
+    rng = np.random.default_rng(3)
+    images, offsets = _images(rng, n=2), np.asarray(rng.normal(size=(2, 2)) * 0.05, np.float32)
+    g = jax.jit(jax.grad(lambda d: jnp.sum(_integral(d, offsets, images)[0])))(np.float32([4.0]))
+    assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)
