@@ -4,6 +4,7 @@ in `peeropt.__all__`-style exports resolves."""
 from __future__ import annotations
 
 import inspect
+import re
 
 import numpy as np
 
@@ -102,3 +103,20 @@ def test_one_serialisation_style_round_trips():
     assert po.Scene.from_dict(scene.to_dict()) == scene
     for cls in (po.AutofocusResult, po.Plan, po.PlanarReach, po.Scene, po.Surface):
         assert callable(getattr(cls, "to_dict")) and callable(getattr(cls, "from_dict")), cls
+
+
+def test_types_in_public_signatures_are_exported():
+    """Every peeropt type a public function or method takes or returns can be imported from peeropt."""
+    import sys
+
+    missing = set()
+    for name, sig in _public_signatures():
+        owner = getattr(po, name.split(".")[0])
+        module = sys.modules[(owner if inspect.isfunction(owner) else owner).__module__]
+        notes = [p.annotation for p in sig.parameters.values()] + [sig.return_annotation]
+        for note in notes:
+            for token in re.findall(r"\b[A-Z][A-Za-z0-9_]+\b", note if isinstance(note, str) else ""):
+                obj = getattr(module, token, None)
+                if inspect.isclass(obj) and obj.__module__.startswith("peeropt") and not hasattr(po, token):
+                    missing.add(f"{token} (in {name})")
+    assert not missing, "export these from peeropt: " + ", ".join(sorted(missing))

@@ -79,7 +79,8 @@ class Pose(eqx.Module):
 
     def apply(self, points: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
         """Transform points (..., 3) from the source to the destination frame (pose unbatched)."""
-        return matmul(points, self.rotation.T) + self.translation
+        rotated = matmul(points, self.rotation.T)
+        return rotated + jnp.broadcast_to(self.translation, rotated.shape)
 
     def __getitem__(self, index) -> Pose:
         return Pose(self.rotation[index], self.translation[index])

@@ -26,6 +26,7 @@ _EPS = 1e-9
 
 
 def _dot(a, b):
+    a, b = jnp.broadcast_arrays(a, b)  # explicit: the library runs under jax_numpy_rank_promotion="raise"
     return jnp.sum(a * b, axis=-1)
 
 
@@ -206,8 +207,9 @@ class HalfSphere(Surface):
         inv_s = 1.0 / jnp.stack([self.sx, self.sy, self.sz])
         c = jnp.stack([self.tx, self.ty, self.z + self.sz])
         # Into the unit sphere's frame: p = S^-1 R^T (X - c).
-        o = matmul(origin - c, R) * inv_s
-        d = matmul(direction, R) * inv_s
+        o = matmul(origin - jnp.broadcast_to(c, jnp.shape(origin)), R)
+        d = matmul(direction, R)
+        o, d = o * jnp.broadcast_to(inv_s, o.shape), d * jnp.broadcast_to(inv_s, d.shape)
         t1, t2, real = _solve_quadratic(_dot(d, d), 2.0 * _dot(d, o), _dot(o, o) - 1.0)
         on_half1 = (o[..., 2] + t1 * d[..., 2]) <= 0.0
         on_half2 = (o[..., 2] + t2 * d[..., 2]) <= 0.0

@@ -62,7 +62,7 @@ def point_maps(cameras: Camera, view: Camera, dtype):
     cv = view.T_world_camera.translation.astype(dtype)
     # X_i = R_i^T (R_v X_view + c_v - c_i)
     Rt = jnp.swapaxes(R, -1, -2)
-    M = jnp.concatenate([_mm(Rt, Rv), _mm(Rt, (cv - t)[..., None])], axis=-1)
+    M = jnp.concatenate([_mm(Rt, Rv), _mm(Rt, (jnp.broadcast_to(cv, t.shape) - t)[..., None])], axis=-1)
     return _mm(K, M)
 
 

@@ -126,7 +126,7 @@ def in_frustum(intrinsics: Intrinsics, T_world_camera: Pose, points_world: Float
     """(N, P) whether each camera (poses (N,), shared intrinsics) images each point inside its pixel hull."""
 
     def one(R, t):
-        uv, front = intrinsics.project(matmul(points_world - t, R))
+        uv, front = intrinsics.project(matmul(points_world - t[None, :], R))
         return (front & (uv[:, 0] >= 0) & (uv[:, 0] <= intrinsics.width - 1) & (uv[:, 1] >= 0)
                 & (uv[:, 1] <= intrinsics.height - 1))
 

@@ -656,7 +656,7 @@ class Robot:
         off = jnp.asarray(offsets, jnp.float32)
         R = jax.vmap(rotation_xyz)(off[:, 3], off[:, 4], off[:, 5])
         T0 = self.T_world_base_nominal
-        return Pose(jnp.einsum("bij,jk->bik", R, T0.rotation), T0.translation + off[:, :3])
+        return Pose(jnp.einsum("bij,jk->bik", R, T0.rotation), T0.translation[None, :] + off[:, :3])
 
     def base_poses_for_camera(self, T_world_camera: Pose) -> Pose:
         """Base poses (B,) that put the rigidly mounted camera at `T_world_camera` (B,)."""
