@@ -25,6 +25,7 @@ from .options import (
     distance,
     field_of_view,
     finite_float,
+    fraction,
     nonneg_int,
     output_path,
     positive_int,
@@ -214,7 +215,7 @@ def cmd_integrate(args) -> int:
     surface = surface_from_args(args)
     rec = load_from_args(args)
     t0 = time.perf_counter()
-    out = integrate(rec, surface, view_from_args(rec, args))
+    out = integrate(rec, surface, view_from_args(rec, args), reduce=args.reduce, trim=args.trim)
     image = np.asarray(out.image)
     weight = np.asarray(out.weight)
     dt = time.perf_counter() - t0
@@ -298,6 +299,11 @@ def _register_integrate(sub) -> None:
     p.add_argument("--out", required=True, type=output_path(*IMAGE_OUTPUTS), help="output image (.png, .tiff, .npy)")
     p.add_argument("--weight-out", type=output_path(*IMAGE_OUTPUTS),
                    help="also write the weight image (views per pixel) here (.png, .tiff, .npy)")
+    p.add_argument("--reduce", default="mean", choices=["mean", "median", "trimmed"],
+                   help="how each pixel's samples are combined: the (alpha-weighted) mean, or the median or "
+                        "trimmed mean, robust to occluders left in a minority of the views (default: mean)")
+    p.add_argument("--trim", type=fraction, default=0.2,
+                   help="--reduce trimmed: the fraction of the samples dropped at each end, below 0.5 (0.2)")
     add_normalize_arg(p)
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_integrate)

@@ -159,9 +159,9 @@ class Cylinder(Surface):
 
     def intersect(self, origin, direction):
         a = self.axis / jnp.linalg.norm(self.axis)
-        oc = origin - self.point
-        d_perp = direction - _dot(direction, a)[..., None] * a
-        oc_perp = oc - _dot(oc, a)[..., None] * a
+        oc = origin - jnp.broadcast_to(self.point, jnp.shape(origin))
+        d_perp = direction - _dot(direction, a)[..., None] * jnp.broadcast_to(a, jnp.shape(direction))
+        oc_perp = oc - _dot(oc, a)[..., None] * jnp.broadcast_to(a, jnp.shape(oc))
         t1, t2, real = _solve_quadratic(_dot(d_perp, d_perp), 2.0 * _dot(d_perp, oc_perp),
                                         _dot(oc_perp, oc_perp) - self.radius**2)
         return _first_positive(t1, t2, real, real)

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Shaped
 
-from .._errors import MaskError, SurfaceError
+from .._errors import MaskError, OptionError, SurfaceError
 from .._geometry.cameras import MIN_DEPTH, Camera, Intrinsics, Pose
 from .._geometry.surfaces import Plane, Surface, is_concrete
 from .._io.masks import check_masks
@@ -31,6 +31,9 @@ from .._io.recordings import Recording
 from . import pallas as _pallas
 from . import xla as _kernels
 from .dispatch import METHODS, Backend, Facts, Method, needs_plane, parse_method, pick
+from .robust import REDUCTIONS, robust_sums
+
+ROBUST_TILE_ROWS = 16  # view rows per step of a median / trimmed-mean integral
 
 __all__ = [
     "Integral",
@@ -68,11 +71,11 @@ def surface_points(surface: Surface, view: Camera) -> tuple[Float[Array, "h w 3"
     if surface.frame == "view":
         t, hit = surface.intersect(jnp.zeros(3, dirs_view.dtype), dirs_view)
         points_view = dirs_view * t[..., None]
-        points_world = _kernels._mm(points_view, R.T) + c
+        points_world = _kernels._mm(points_view, R.T) + c[None, None, :]
     else:
         dirs_world = _kernels._mm(dirs_view, R.T)
         t, hit = surface.intersect(c, dirs_world)
-        points_world = c + dirs_world * t[..., None]
+        points_world = c[None, None, :] + dirs_world * t[..., None]
     return points_world, hit
 
 
@@ -351,6 +354,31 @@ def _integrate_core(src, packed_channels: int, width: int, height: int, cameras:
     acc = jnp.stack(sums, axis=-1)
     image, weight = _normalise(acc, wsum)
     return Integral(image, weight)
+
+
+@jax.default_matmul_precision("highest")
+@eqx.filter_jit
+def _integrate_robust(src, packed_channels: int, width: int, height: int, cameras: Camera, view: Camera,
+                      surface: Surface, alpha, trim, *, reduce: str, tile_rows: int) -> Integral:
+    """The median / trimmed-mean integral (`robust.robust_sums`) on the points path's geometry."""
+    dtype = view.T_world_camera.rotation.dtype
+    pts, hit = _view_points(surface, view, dtype)
+    maps = _kernels.point_maps(cameras, view, dtype)
+    a = None if alpha is None else alpha.reshape(alpha.shape[0], -1)
+    image, weight = robust_sums(src, packed_channels, width, height, maps, pts, hit, a, reduce=reduce, trim=trim,
+                                tile_rows=tile_rows, dtype=dtype)
+    return Integral(image, weight)
+
+
+def _check_reduce(reduce: str, trim: float, method, surface) -> None:
+    if reduce not in REDUCTIONS:
+        raise OptionError(f"reduce must be one of {', '.join(REDUCTIONS)}, got {reduce!r}")
+    if reduce == "trimmed" and not 0.0 <= float(trim) < 0.5:
+        raise OptionError(f"trim must be in [0, 0.5) (the fraction dropped at each end), got {trim!r}")
+    if reduce != "mean" and str(method) not in ("auto", "xla", "points"):
+        raise OptionError(f"reduce={reduce!r} runs on the points path; method {str(method)!r} does not apply")
+    if reduce != "mean" and _surface_batch(surface) is not None:
+        raise OptionError(f"reduce={reduce!r} takes one surface, not a batch (integrate each layer)")
 
 
 def _source(images):
@@ -683,6 +711,8 @@ def integrate(
     alpha=None,
     chunk: int | None = None,
     method: str | Method = "auto",
+    reduce: str = "mean",
+    trim: float = 0.2,
 ) -> Integral:
     """Integrate a recording on a focal surface as seen from a virtual camera.
 
@@ -700,6 +730,11 @@ def integrate(
             core) for concrete integrals; else "shift" when the plane makes every image a pure translation of
             the view, "plane" for other planes and "points" for curved surfaces (`choose_method` tells which).
             Traced (differentiated) calls always run a differentiable path.
+        reduce: "mean" (the alpha-weighted mean, every backend), or "median" / "trimmed" (the median, or the
+            mean after dropping the lowest and highest `trim` of each pixel's samples): robust to occluders
+            left in a minority of the views; points path, tiled over view rows (`robust`), weight = the number
+            of samples with alpha >= 1/2.
+        trim: the fraction dropped at each end by reduce="trimmed", in [0, 0.5).
 
     Returns:
         Integral(image (Hv, Wv, C) float32 in the images' units, weight (Hv, Wv)).
@@ -708,12 +743,16 @@ def integrate(
         SurfaceError: invalid parameters, or a surface behind the view / missed by every ray.
         MaskError: alpha of the wrong shape or range, or a mask that removes every pixel of an image.
     """
+    _check_reduce(reduce, trim, method, surface)
     cam_view = resolve_view(recording, view)
     _check_surface(surface, cam_view)
     a = _resolve_alpha(recording, alpha)
     chunk = chunk or _default_chunk()
     src, packed, cameras = _device_arrays(recording)
     h, w = recording.height, recording.width
+    if reduce != "mean":
+        return _integrate_robust(src, packed, w, h, cameras, cam_view, surface, a, jnp.float32(trim),
+                                 reduce=reduce, tile_rows=ROBUST_TILE_ROWS)
     facts = Facts(
         plane=isinstance(surface, Plane),
         pallas_applies=lambda: _pallas.available(src, packed, a) and is_concrete((surface, cam_view, a)),

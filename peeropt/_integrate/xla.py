@@ -81,7 +81,7 @@ def plane_maps(cameras: Camera, view: Camera, normal_view, offset_view, dtype):
     lift = jnp.concatenate([jnp.eye(3, dtype=dtype), (n / d)[None, :]], axis=0)  # (4, 3)
     H = _mm(_mm(A, lift), Kv_inv)  # (N, 3, 3); depth_i = t * (H[2] . p)
     # depth_i > MIN_DEPTH  <=>  H[2] . p > MIN_DEPTH / t = MIN_DEPTH (n . K_v^-1 p) / d, linear in p.
-    front = H[:, 2, :] - MIN_DEPTH * _mm((n / d)[None, :], Kv_inv)[0]
+    front = H[:, 2, :] - MIN_DEPTH * _mm((n / d)[None, :], Kv_inv)  # (N, 3) - (1, 3)
     return jnp.concatenate([H, front[:, None, :]], axis=1)
 
 
