@@ -9,6 +9,13 @@ import pytest
 
 # Keep tests on one CPU device unless a test asks for more (in a subprocess).
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# Strict JAX at test time: an implicit rank promotion (adding (N, 3) and (3,)) is an error, so every broadcast
+# in the library is written out. Set before jax is imported; subprocesses of the tests inherit it.
+os.environ.setdefault("JAX_NUMPY_RANK_PROMOTION", "raise")
+
+import jax  # noqa: E402  (a plugin may have imported it before the variable was set: set the flag too)
+
+jax.config.update("jax_numpy_rank_promotion", os.environ["JAX_NUMPY_RANK_PROMOTION"])
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 F0 = SHARED / "data" / "aos_f0"

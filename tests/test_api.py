@@ -120,3 +120,14 @@ def test_types_in_public_signatures_are_exported():
                 if inspect.isclass(obj) and obj.__module__.startswith("peeropt") and not hasattr(po, token):
                     missing.add(f"{token} (in {name})")
     assert not missing, "export these from peeropt: " + ", ".join(sorted(missing))
+
+
+def test_the_suite_runs_with_strict_rank_promotion():
+    """tests/conftest.py makes implicit rank promotion an error for the whole suite."""
+    import jax
+    import jax.numpy as jnp
+    import pytest
+
+    assert jax.config.jax_numpy_rank_promotion == "raise"
+    with pytest.raises(ValueError, match="rank_promotion"):
+        jnp.ones((4, 3)) + jnp.ones(3)

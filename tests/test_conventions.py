@@ -90,7 +90,7 @@ def test_default_view_is_middle_image_and_integral_layout():
 
 
 def test_jit_and_vmap_of_projection():
-    pts = jax.random.normal(jax.random.PRNGKey(0), (5, 3)) + jnp.array([0.0, 0.0, 5.0])
+    pts = jax.random.normal(jax.random.PRNGKey(0), (5, 3)) + jnp.array([[0.0, 0.0, 5.0]])
     uv, _ = K.project(pts)
     uv_j, _ = jax.jit(lambda k, p: k.project(p))(K, pts)
     uv_v, _ = jax.vmap(lambda p: K.project(p))(pts)

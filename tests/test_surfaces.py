@@ -30,7 +30,7 @@ def test_plane_hits_lie_on_plane(seed, dist, tx, ty):
     o, d = _rays(seed)
     p = po.Plane.at_distance(dist, tx, ty)
     t, hit = _hit(p, o, d)
-    X = np.asarray(o + d * t[:, None])
+    X = np.asarray(o[None, :] + d * t[:, None])
     n = np.asarray(p.normal)
     res = X @ n - float(p.offset)
     assert np.all(np.abs(res[np.asarray(hit)]) < 1e-4 * dist)
@@ -47,12 +47,12 @@ def test_sphere_and_cylinder_hits_lie_on_them(seed, cz, r, ax, ay):
     c = jnp.array([0.2, -0.1, cz])
     s = po.Sphere(c, jnp.float32(r))
     t, hit = _hit(s, o, d)
-    X = np.asarray(o + d * t[:, None])[np.asarray(hit)]
+    X = np.asarray(o[None, :] + d * t[:, None])[np.asarray(hit)]
     np.testing.assert_allclose(np.linalg.norm(X - np.asarray(c), axis=1), r, rtol=1e-4)
     axis = np.array([ax, 1.0, ay])
     cyl = po.Cylinder(c, jnp.asarray(axis, jnp.float32), jnp.float32(r))
     t, hit = _hit(cyl, o, d)
-    X = np.asarray(o + d * t[:, None])[np.asarray(hit)]
+    X = np.asarray(o[None, :] + d * t[:, None])[np.asarray(hit)]
     a = axis / np.linalg.norm(axis)
     v = X - np.asarray(c)
     dist = np.linalg.norm(v - (v @ a)[:, None] * a, axis=1)
@@ -76,7 +76,7 @@ def test_half_sphere_apex_half_and_plane_limit():
     assert bool(hit[0]) and abs(float(t[0]) - 4.0) < 1e-5
     o, d = _rays(1)
     t, hit = _hit(hs, o, d)
-    X = np.asarray(o + d * t[:, None])[np.asarray(hit)]
+    X = np.asarray(o[None, :] + d * t[:, None])[np.asarray(hit)]
     p = (X - [0.3, 0.0, 4.5]) / [2.0, 1.0, 0.5]
     np.testing.assert_allclose(np.linalg.norm(p, axis=1), 1.0, rtol=1e-4)
     assert np.all(p[:, 2] <= 1e-5)  # only the half facing the camera

@@ -81,7 +81,7 @@ def surface_points(surface: Surface, view: Camera) -> tuple[Float[Array, "h w 3"
 
 def _sample_one(image_flat, width, height, fx, fy, cx, cy, R, t, alpha_flat, points, valid):
     """Bilinear samples of one image at the projections of `points` (P, 3): (value (P, C), weight (P,))."""
-    p_cam = _kernels._mm(points - t, R)  # X_camera = R_world_camera^T (X_world - t_world_camera)
+    p_cam = _kernels._mm(points - t[None, :], R)  # X_camera = R_world_camera^T (X_world - t_world_camera)
     z = p_cam[:, 2]
     front = z > MIN_DEPTH
     # Double where: keep u, v (and their gradients) finite for points behind the camera.
@@ -101,7 +101,7 @@ def _sample_one(image_flat, width, height, fx, fy, cx, cy, R, t, alpha_flat, poi
     m = inside.astype(w.dtype)
     if alpha_flat is not None:
         w = w * jnp.take(alpha_flat, idx, axis=0)
-    w = w * m
+    w = w * m[None, :]
     g = jnp.take(image_flat, idx, axis=0).astype(w.dtype)  # (4, P, C)
     value = jnp.einsum("kp,kpc->pc", w, g, precision=jax.lax.Precision.HIGHEST)
     # Without masks a view's weight is exactly 1 (the bilinear weights sum to 1 only up to rounding).

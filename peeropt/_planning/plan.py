@@ -654,7 +654,7 @@ def _field_visibility_fn(field_hard: OccupancyField, tp, intr, reach):
 def _refine_loss(z, args):
     """Minus the smooth objective of scaled params z (N, 3) plus the reach penalty."""
     field, pts, w, frustum, prior, sd, span, scale, pivot, coverage, spread_weight, frames, floor = args
-    q = z * scale
+    q = z * scale[None, :]
     T = poses_from_params(q, pivot)
     v = soft_visibility(field, pts, T.translation) * frustum
     wsum = jnp.maximum(w.sum(), 1e-12)
@@ -697,10 +697,10 @@ def _refine(q0, field: OccupancyField, tp, intr, reach: ReachModel, prior, prior
             jnp.asarray(reach.span, jnp.float32), scale, jnp.float32(reach.pivot), jnp.asarray(objective == "coverage"),
             jnp.float32(spread_weight), jnp.maximum(frustum.astype(jnp.float32).sum(0) + prior_framed, 1.0),
             jnp.float32(floor))
-    z0 = jnp.asarray(q0, jnp.float32) / scale
+    z0 = jnp.asarray(q0, jnp.float32) / scale[None, :]
     sol = optx.minimise(_refine_loss, _SOLVER, z0, args, max_steps=max_steps, throw=False)
     z = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, z0)
-    return np.asarray(z * scale, np.float64)
+    return np.asarray(z * scale[None, :], np.float64)
 
 
 _SOLVER = None
