@@ -18,8 +18,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from .._geometry.cameras import MIN_DEPTH
-from .xla import _project, _taps
+from .xla import sample_image
 
 __all__ = ["REDUCTIONS", "robust_sums", "reduce_sorted"]
 
@@ -55,14 +54,8 @@ def _samples(src, packed_channels, maps, pts, hit, width, height, alpha, dtype):
     coords = tuple(pts[..., j] for j in range(3))
 
     def one(i):
-        M = maps[i]
-        x, y, z = (_project(M[r], coords) for r in range(3))
-        ok = hit & (z > MIN_DEPTH)
-        rz = 1.0 / jnp.where(ok, z, 1.0)
-        u, v = x * rz, y * rz
-        inside = ok & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
-        vals, w = _taps(src[i], packed_channels, u, v, inside, width, height,
-                        None if alpha is None else alpha[i], dtype)
+        vals, w, inside = sample_image(src[i], packed_channels, maps[i], coords, hit, width, height,
+                                       None if alpha is None else alpha[i], dtype, False)
         good = inside & (w >= MIN_ALPHA)
         return jnp.stack([c / jnp.where(good, w, 1.0) for c in vals]), good
 

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from .._geometry.cameras import MIN_DEPTH, Camera
+from .._geometry.cameras import MIN_DEPTH, Camera, matmul
 
 __all__ = ["packable", "pack_pixels", "plane_maps", "point_maps", "accumulate"]
 
@@ -40,10 +40,7 @@ def pack_pixels(images):
     return lax.bitcast_convert_type(packed, jnp.int32).reshape(n, h * w)
 
 
-def _mm(a, b):
-    # Full float32 products: accelerators default to reduced-precision (TF32) matmuls, which would move
-    # samples by a good fraction of a pixel.
-    return jnp.matmul(a, b, precision=lax.Precision.HIGHEST)
+_mm = matmul  # full float32 products on every backend (see `cameras.HIGHEST`)
 
 
 def _camera_matrices(cameras: Camera, dtype):
@@ -138,6 +135,24 @@ def _project(row, coords):
     return out
 
 
+def sample_image(src_i, packed_channels, M, coords, hit, width, height, alpha_i, dtype, planar):
+    """Bilinear samples of one image through its map `M` at the output pixels' `coords` where `hit` holds:
+    (tuple of C alpha-weighted values, weight, inside), each shaped like `hit`; `inside` says where the point
+    lies in front of the camera and inside its pixel hull.
+
+    M: a (4, 3) plane map acting on (u, v) pixel grids (`planar`) or a (3, 4) point map on (X, Y, Z) points.
+    """
+    x, y, z = (_project(M[r], coords) for r in range(3))
+    front = _project(M[3], coords) > 0 if planar else z > MIN_DEPTH
+    ok = hit & front
+    # Double where: finite division (and gradient) where the point is behind the camera.
+    rz = 1.0 / jnp.where(ok, z, 1.0)
+    u, v = x * rz, y * rz
+    inside = ok & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
+    values, weight = _taps(src_i, packed_channels, u, v, inside, width, height, alpha_i, dtype)
+    return values, weight, inside
+
+
 def accumulate(src, packed_channels, maps, coords, hit, width, height, alpha, chunk, dtype, planar):
     """Sum over images of (alpha-weighted) bilinear samples: (tuple of C sums, weight sum), shaped like `hit`.
 
@@ -155,21 +170,9 @@ def accumulate(src, packed_channels, maps, coords, hit, width, height, alpha, ch
 
     def one(i):
         ic = jnp.minimum(i, n - 1)  # padding steps re-read the last image and count for nothing
-        M = maps[ic]
-        x, y = _project(M[0], coords), _project(M[1], coords)
-        if planar:
-            z = _project(M[2], coords)
-            front = _project(M[3], coords) > 0
-        else:
-            z = _project(M[2], coords)
-            front = z > MIN_DEPTH
-        ok = hit & front & (i < n)
-        # Double where: finite division (and gradient) where the point is behind camera i.
-        rz = 1.0 / jnp.where(ok, z, 1.0)
-        u, v = x * rz, y * rz
-        inside = ok & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
-        return _taps(src[ic], packed_channels, u, v, inside, width, height,
-                     None if alpha is None else alpha[ic], dtype)
+        values, weight, _ = sample_image(src[ic], packed_channels, maps[ic], coords, hit & (i < n), width, height,
+                                         None if alpha is None else alpha[ic], dtype, planar)
+        return values, weight
 
     init = tuple(jnp.zeros(hit.shape, dtype) for _ in range(channels + 1))
     if chunk >= n:
