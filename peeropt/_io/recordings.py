@@ -41,6 +41,8 @@ class Recording:
         masks: optional (N, H, W) float32 alpha in [0, 1] (1 = keep, 0 = occluder).
         names: N image names (file names or labels).
         source: where the recording came from (for messages), or None.
+        notes: what loading did to the data, one sentence each (e.g. that distorted images were resampled to
+            pinhole images); kept by `save_recording` in the manifest.
     """
 
     images: np.ndarray
@@ -53,6 +55,7 @@ class Recording:
     masks: np.ndarray | None = None
     names: tuple[str, ...] = ()
     source: str | None = None
+    notes: tuple[str, ...] = ()
 
     def __post_init__(self):
         src = self.source or "recording"
@@ -73,6 +76,7 @@ class Recording:
             set_(self, key, a)
         set_(self, "masks", masks)
         set_(self, "names", names)
+        set_(self, "notes", tuple(str(t) for t in self.notes))
 
     def __len__(self) -> int:
         return self.images.shape[0]
@@ -235,21 +239,31 @@ def load_recording(
     images: str | os.PathLike | None = None,
     masks: str | os.PathLike | None = None,
     progress: bool = False,
+    **options,
 ) -> Recording:
-    """Load a recording.
+    """Load a recording, recognising its format from `path`.
 
-    `path` is a peeropt manifest (`recording.toml`), an AOS poses JSON file, or a directory holding either
-    `recording.toml`, or `poses.json` (or one JSON file under `poses/`) beside an `images/` folder.
+    `path` is one of (docs/own_recording.md shows each):
+    - a peeropt manifest (`recording.toml`) or a directory holding one;
+    - an AOS poses JSON file, or a directory holding `poses.json` (or one JSON file under `poses/`) beside an
+      `images/` folder;
+    - a COLMAP sparse model folder (`sparse/0`, binary or text; needs the `colmap` extra) or a COLMAP project
+      folder holding `sparse/`, with the images in `images/` beside it (`peeropt._io.colmap.load_colmap`);
+    - a nerfstudio / instant-ngp `transforms.json`, or a directory holding one
+      (`peeropt._io.nerfstudio.load_transforms_json`);
+    - any other format listed in `peeropt._io.sources.SOURCES`.
+    Distorted images (COLMAP, nerfstudio) are resampled to pinhole images on load; `Recording.notes` says so.
 
     Args:
         path: the recording.
         fov_deg: horizontal field of view in degrees for formats without intrinsics (AOS): a square-pixel
-            pinhole camera centred on the image. Ignored for manifests.
-        poses: an AOS poses file overriding the one found at `path`.
+            pinhole camera centred on the image. Ignored for formats that carry intrinsics.
+        poses: an AOS poses file overriding the one found at `path` (the recording is then AOS).
         images: the image folder overriding the one found at `path`.
         masks: a folder of mask files matched to images by file stem (8-bit PNG = value / 255, 16-bit PNG =
-            value / 65535, float32 TIFF / .npy = as is in [0, 1]); overrides masks named in a manifest.
+            value / 65535, float32 TIFF / .npy = as is in [0, 1]); overrides masks named in the recording.
         progress: show a progress bar while reading images.
+        **options: options of a format's reader (see `SOURCES`); AOS and manifests take none.
 
     Raises:
         RecordingError: naming the file, the image index and the problem.
@@ -257,6 +271,15 @@ def load_recording(
     path = Path(path)
     if not path.exists() and poses is None:
         raise RecordingError(f"{path}: no such file or directory")
+    if poses is None and not _is_manifest(path):
+        from .sources import find_source
+
+        source = find_source(path)
+        if source is not None:
+            return source.load(path, images=images, masks=masks, progress=progress, **options)
+    if options:
+        raise RecordingError(f"{path}: options {', '.join(sorted(options))} do not apply to AOS recordings or "
+                             "manifests")
     manifest = None
     if poses is not None:
         poses_file = Path(poses)
@@ -279,6 +302,10 @@ def load_recording(
     if masks is not None:
         rec = rec.with_masks(_load_masks_dir(Path(masks), rec))
     return rec
+
+
+def _is_manifest(path: Path) -> bool:
+    return path.suffix.lower() == ".toml" if path.is_file() else (path / MANIFEST_NAME).is_file()
 
 
 def _find_poses_json(directory: Path) -> Path:
@@ -526,6 +553,7 @@ def _load_manifest(manifest: Path, *, images_dir=None, progress: bool) -> Record
         masks=masks,
         names=tuple(p.name for p in parsed),
         source=str(manifest),
+        notes=tuple(doc["recording"].get("notes", ())),
     )
 
 
@@ -653,6 +681,8 @@ def save_recording(
             "mask_values": "alpha in [0, 1]: 1 keeps a pixel, 0 drops it (occluder)",
         }
     }
+    if rec.notes:
+        doc["recording"]["notes"] = list(rec.notes)
     shared = rec.shared_intrinsics
     if shared:
         doc["intrinsics"] = _intr_table(rec, 0)
