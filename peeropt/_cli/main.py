@@ -40,6 +40,7 @@ _COMMAND_MODULES = (
     "peeropt._cli.reach",
     "peeropt._cli.plan",
     "peeropt._cli.figures",
+    "peeropt._cli.convert",
 )
 
 PNG_HELP = (
@@ -54,9 +55,12 @@ PNG_HELP = (
 
 
 def add_recording_args(p: argparse.ArgumentParser, masks: bool = True) -> None:
-    p.add_argument("recording", help="a recording.toml, an AOS poses .json, or a directory holding one")
+    p.add_argument("recording", help="a recording.toml, an AOS poses .json, a COLMAP sparse model folder (or its "
+                   "project folder), a nerfstudio transforms.json, or a directory holding one "
+                   "(docs/own_recording.md)")
     p.add_argument("--poses", help="AOS poses JSON overriding the one found in RECORDING")
-    p.add_argument("--images", help="image folder overriding the one found in RECORDING")
+    p.add_argument("--images", help="image folder overriding the one found in RECORDING (for COLMAP: where the "
+                   "model's image names are found; default images/ beside the model)")
     p.add_argument("--fov", type=field_of_view,
                    help="horizontal field of view in degrees, in (0, 180) (AOS recordings have none)")
     if masks:

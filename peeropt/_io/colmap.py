@@ -160,12 +160,12 @@ def load_colmap(
     """
     model = find_colmap_model(path)
     rec = _read_reconstruction(model)
-    image_dir = _images_dir(model, images)
-    lenses_by_id = {}
     entries = sorted(((im.name, iid, im) for iid, im in rec.images.items()), key=lambda e: e[0])
     posed = [(name, iid, im) for name, iid, im in entries if im.has_pose]
     if not posed:
         raise RecordingError(f"{model}: the COLMAP model has no registered images ({len(entries)} unposed)")
+    image_dir = _images_dir(model, images)
+    lenses_by_id = {}
     views, lenses = [], []
     for name, iid, im in posed:
         cid = int(im.camera_id)
