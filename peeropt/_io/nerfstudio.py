@@ -111,10 +111,9 @@ def _pose(frame: dict, where: str) -> tuple[np.ndarray, np.ndarray]:
     if "transform_matrix" not in frame:
         raise RecordingError(f"{where}: no transform_matrix")
     m = frame["transform_matrix"]
-    rows = m if isinstance(m, list) else []
-    M = np.array([[_number(v, f"{where}: transform_matrix") for v in row] for row in rows]) if rows else None
-    if M is None or M.shape not in ((4, 4), (3, 4)):
+    if not (isinstance(m, list) and len(m) in (3, 4) and all(isinstance(r, list) and len(r) == 4 for r in m)):
         raise RecordingError(f"{where}: transform_matrix must be 4 rows (or 3) of 4 numbers")
+    M = np.array([[_number(v, f"{where}: transform_matrix") for v in row] for row in m])
     if M.shape == (4, 4) and np.max(np.abs(M[3] - [0.0, 0.0, 0.0, 1.0])) > 1e-6:
         raise RecordingError(f"{where}: transform_matrix's last row {M[3].tolist()} is not [0, 0, 0, 1]")
     why = check_rotation(M[:3, :3])
