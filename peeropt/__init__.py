@@ -56,6 +56,8 @@ from ._integrate.api import stack_surfaces as stack_surfaces
 from ._integrate.api import surface_points as surface_points
 from ._integrate.api import view_camera as view_camera
 from ._integrate.dispatch import Method as Method
+from ._io.colmap import load_colmap as load_colmap
+from ._io.distortion import Distortion as Distortion
 from ._io.files import atomic_dir as atomic_dir
 from ._io.files import atomic_path as atomic_path
 from ._io.files import read_image as read_image
@@ -65,6 +67,7 @@ from ._io.masks import ramp as ramp
 from ._io.masks import vdvi as vdvi
 from ._io.masks import vdvi_alpha as vdvi_alpha
 from ._io.motion_files import load_motion_file as load_motion_file
+from ._io.nerfstudio import load_transforms_json as load_transforms_json
 from ._io.recordings import Recording as Recording
 from ._io.recordings import load_recording as load_recording
 from ._io.recordings import save_recording as save_recording

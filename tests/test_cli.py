@@ -93,5 +93,5 @@ def test_help_lists_commands(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     text = capsys.readouterr().out
-    for cmd in ("integrate", "focal-stack", "view", "demo"):
+    for cmd in ("integrate", "focal-stack", "view", "demo", "convert"):
         assert cmd in text

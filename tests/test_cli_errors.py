@@ -212,6 +212,7 @@ def test_bad_input_exits_2_naming_the_problem(argv, words, tmp_path, recs, capsy
     ["integrate", "{rec}", "--distance", "4", "--out", "{out}"],
     ["focal-stack", "{rec}", "--near", "2", "--far", "5", "--layers", "2", "--out", "{out}"],
     ["view", "{rec}", "--index", "0", "--out", "{out}"],
+    ["convert", "{rec}", "--out", "{out}"],
     ["autofocus", "{rec}", "--json", "{out}"],
     ["plan", SCENE, "--robot", "small_quadruped", "--samples", "4", "--out", "{out}"],
     ["reach", "--robot", "small_quadruped", "--out", "{out}"],

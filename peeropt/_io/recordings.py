@@ -322,7 +322,8 @@ def _find_poses_json(directory: Path) -> Path:
             names = ", ".join(p.name for p in found)
             raise RecordingError(f"{sub}: several pose files ({names}); choose one with poses=... / --poses")
     raise RecordingError(
-        f"{directory}: no {MANIFEST_NAME}, poses.json or poses/*.json found; pass poses=... / --poses"
+        f"{directory}: no {MANIFEST_NAME}, poses.json or poses/*.json found (nor a COLMAP model or a "
+        "transforms.json); pass poses=... / --poses"
     )
 
 
