@@ -67,8 +67,12 @@ def test_layouts_project_folder_model_file_and_images_option(project, truth, tmp
         assert_same_cameras(po.load_recording(path), truth)
     moved = tmp_path / "elsewhere"
     shutil.copytree(project / "images", moved)
-    rec = po.load_recording(project / "sparse" / "0", images=moved)
+    (tmp_path / "masks").mkdir()
+    for i, name in enumerate(truth.names):  # masks matched by stem: im00.png for im00.tiff
+        po.write_image(tmp_path / "masks" / name.replace(".tiff", ".png"), np.full((48, 72), 51 * i, np.uint8))
+    rec = po.load_recording(project / "sparse" / "0", images=moved, masks=tmp_path / "masks")
     assert rec.names == truth.names and np.array_equal(rec.images, truth.images)
+    np.testing.assert_allclose(rec.masks[:, 0, 0], [0.0, 0.2, 0.4, 0.6, 0.8], rtol=1e-6)
     alone = tmp_path / "model"
     shutil.copytree(project / "sparse" / "0", alone)
     with pytest.raises(po.RecordingError, match=r"no images/ folder.*--images"):
