@@ -83,6 +83,8 @@ def test_paths_overrides_field_of_view_and_masks(truth, tmp_path):
     rec = po.load_recording(tmp_path / "ngp.json")
     np.testing.assert_allclose(rec.fx[0], FX, rtol=1e-12)
     assert rec.fy[0] == rec.fx[0] and rec.cx[0] == (WIDTH - 1) / 2 and rec.cy[0] == (HEIGHT - 1) / 2
+    with pytest.raises(po.RecordingError, match="nerfstudio recordings take no option topic"):
+        po.load_recording(path, topic="/camera")
     # --images: the file names looked up in another folder.
     (tmp_path / "images").rename(tmp_path / "moved")
     rec = po.load_recording(path, images=tmp_path / "moved")

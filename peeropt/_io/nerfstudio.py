@@ -100,7 +100,7 @@ def _lens(p: dict, size: tuple[int, int], where: str, label: str) -> Lens:
         fy = fx
     cx = _number(p.get("cx", w / 2.0), f"{where}: cx") - 0.5
     cy = _number(p.get("cy", h / 2.0), f"{where}: cy") - 0.5
-    declared = (int(p.get("w", 0)), int(p.get("h", 0)))
+    declared = tuple(int(_number(p.get(k, 0), f"{where}: {k}")) for k in ("w", "h"))
     dist = _distortion(p, where)
     return Lens(fx, fy, cx, cy, *declared, NO_DISTORTION if dist.is_zero else dist,
                 f"{label} ({p.get('camera_model', 'OPENCV')})")

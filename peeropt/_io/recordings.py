@@ -76,7 +76,7 @@ class Recording:
             set_(self, key, a)
         set_(self, "masks", masks)
         set_(self, "names", names)
-        set_(self, "notes", tuple(str(t) for t in self.notes))
+        set_(self, "notes", (self.notes,) if isinstance(self.notes, str) else tuple(str(t) for t in self.notes))
 
     def __len__(self) -> int:
         return self.images.shape[0]
@@ -272,11 +272,11 @@ def load_recording(
     if not path.exists() and poses is None:
         raise RecordingError(f"{path}: no such file or directory")
     if poses is None and not _is_manifest(path):
-        from .sources import find_source
+        from .sources import find_source, load_source
 
         source = find_source(path)
         if source is not None:
-            return source.load(path, images=images, masks=masks, progress=progress, **options)
+            return load_source(source, path, images=images, masks=masks, progress=progress, **options)
     if options:
         raise RecordingError(f"{path}: options {', '.join(sorted(options))} do not apply to AOS recordings or "
                              "manifests")

@@ -7,14 +7,16 @@ reader is one more entry here. AOS poses and manifests stay `load_recording`'s o
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
+from .._errors import RecordingError
 from .colmap import is_colmap, load_colmap
 from .nerfstudio import is_transforms_json, load_transforms_json
 
-__all__ = ["Source", "SOURCES", "find_source"]
+__all__ = ["Source", "SOURCES", "find_source", "load_source"]
 
 
 class Source(NamedTuple):
@@ -37,3 +39,13 @@ def find_source(path: Path) -> Source | None:
         if source.detect(path):
             return source
     return None
+
+
+def load_source(source: Source, path: Path, **kwargs):
+    """`source.load(path, **kwargs)`, refusing keyword options its loader does not take (a RecordingError)."""
+    params = inspect.signature(source.load).parameters
+    if not any(p.kind == p.VAR_KEYWORD for p in params.values()):
+        unknown = sorted(k for k in kwargs if k not in params)
+        if unknown:
+            raise RecordingError(f"{path}: {source.name} recordings take no option {', '.join(unknown)}")
+    return source.load(path, **kwargs)
