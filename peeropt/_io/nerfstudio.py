@@ -9,8 +9,9 @@ Conventions mapped:
   horizontal field of view `camera_angle_x` (radians; `camera_angle_y` for `fl_y`, else `fl_y = fl_x`); without
   `cx` / `cy`, the image centre. nerfstudio puts the centre of the top-left pixel at (0.5, 0.5), peeropt at
   (0, 0): `cx = cx_file - 0.5`, `cy = cy_file - 0.5`.
-- Distortion: `camera_model` "OPENCV" (default: `k1, k2, k3, p1, p2`, OpenCV's radial-tangential model) or
-  "OPENCV_FISHEYE" (`k1, k2, k3, k4`); distorted images are resampled on load to pinhole images with the same
+- Distortion: `camera_model` "OPENCV" (default; also "PINHOLE", "SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"
+  as nerfstudio reads them: `k1, k2, k3, p1, p2`, OpenCV's radial-tangential model) or "OPENCV_FISHEYE"
+  (`k1, k2, k3, k4`); distorted images are resampled on load to pinhole images with the same
   fx, fy, cx, cy (see `distortion`).
 - Files: `file_path` (and the optional `mask_path`, alpha 1 keep / 0 drop) relative to the JSON's folder, with or
   without a leading "./" and with or without the extension.
@@ -36,6 +37,8 @@ __all__ = ["load_transforms_json", "is_transforms_json", "find_transforms_json",
 
 TRANSFORMS_NAME = "transforms.json"
 _OPENGL_TO_OPENCV = np.diag([1.0, -1.0, -1.0])
+# nerfstudio's perspective camera models: all take OpenCV's radial-tangential coefficients k1, k2, k3, p1, p2.
+_PERSPECTIVE = ("OPENCV", "PINHOLE", "SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL")
 _INTRINSICS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "camera_angle_x", "camera_angle_y", "camera_model",
                "k1", "k2", "k3", "k4", "p1", "p2")
 
@@ -72,7 +75,7 @@ def is_transforms_json(path: Path) -> bool:
 def _distortion(p: dict, where: str) -> Distortion:
     model = p.get("camera_model", "OPENCV")
     k = {key: _number(p.get(key, 0.0), f"{where}: {key}") for key in ("k1", "k2", "k3", "k4", "p1", "p2")}
-    if model == "OPENCV":
+    if model in _PERSPECTIVE:
         if k["k4"]:
             raise RecordingError(f"{where}: k4 = {k['k4']} has no place in OpenCV's radial-tangential model")
         return Distortion("radtan", (k["k1"], k["k2"], k["p1"], k["p2"], k["k3"]))
@@ -80,7 +83,8 @@ def _distortion(p: dict, where: str) -> Distortion:
         if k["p1"] or k["p2"]:
             raise RecordingError(f"{where}: the fisheye model has no tangential terms (p1, p2)")
         return Distortion("fisheye", (k["k1"], k["k2"], k["k3"], k["k4"]))
-    raise RecordingError(f"{where}: camera_model '{model}' is not supported (supported: OPENCV, OPENCV_FISHEYE)")
+    raise RecordingError(f"{where}: camera_model '{model}' is not supported (supported: "
+                         f"{', '.join(_PERSPECTIVE)}, OPENCV_FISHEYE)")
 
 
 def _lens(p: dict, size: tuple[int, int], where: str, label: str) -> Lens:
