@@ -68,6 +68,7 @@ from ._io.motion_files import load_motion_file as load_motion_file
 from ._io.recordings import Recording as Recording
 from ._io.recordings import load_recording as load_recording
 from ._io.recordings import save_recording as save_recording
+from ._io.rosbag import load_rosbag as load_rosbag
 from ._planning.compare import MotionResult as MotionResult
 from ._planning.compare import compare_motions as compare_motions
 from ._planning.plan import Plan as Plan

@@ -40,6 +40,7 @@ _COMMAND_MODULES = (
     "peeropt._cli.reach",
     "peeropt._cli.plan",
     "peeropt._cli.figures",
+    "peeropt._cli.rosbag",
 )
 
 PNG_HELP = (
