@@ -8,6 +8,7 @@ interpolation (linear + slerp) between poses recorded at another rate than the i
 from __future__ import annotations
 
 import math
+import sys
 
 import cv2
 import numpy as np
@@ -300,6 +301,14 @@ def test_ros1_tf_chain_loads_the_simulated_cameras(ros1_bag, truth):
     _assert_cameras(rec, truth)
     with pytest.raises(po.RecordingError, match="frame 'map' is not in TF; its frames are: base_link"):
         po.load_rosbag(ros1_bag, image_topic="/cam/image", world_frame="map")
+    with pytest.warns(po.PeeroptWarning, match="not named \\*_optical_frame"):  # the camera body frame
+        po.load_rosbag(ros1_bag, image_topic="/cam/image", world_frame="world", camera_frame="camera_link")
+
+
+def test_without_rosbags_the_error_names_the_extra(monkeypatch, tmp_path):
+    monkeypatch.setitem(sys.modules, "rosbags", None)
+    with pytest.raises(po.RecordingError, match=r"pip install peeropt\[ros\]"):
+        po.load_rosbag(tmp_path, image_topic="/cam/image", pose_topic="/odom")
 
 
 @pytest.fixture(scope="module")

@@ -697,7 +697,7 @@ def _sibling_info_topic(bag: _Bag, image_topic: str) -> str:
 
 def _camera_info(msg, size: tuple[int, int], where: str) -> tuple[np.ndarray, tuple[float, ...], str]:
     """(K, D, distortion model) of a CameraInfo, checked against the image size (width, height)."""
-    k = np.asarray(getattr(msg, "k", None) if hasattr(msg, "k") else msg.K, np.float64)
+    k = np.asarray(msg.k if hasattr(msg, "k") else msg.K, np.float64)  # ROS 2 / ROS 1 field names
     D = tuple(float(d) for d in (msg.d if hasattr(msg, "d") else msg.D))
     K = k.reshape(3, 3)
     w, h = size
