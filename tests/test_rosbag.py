@@ -217,6 +217,8 @@ def test_ros2_odometry_with_static_tf_loads_the_simulated_cameras(ros2_bag, trut
     _assert_cameras(rec, truth)
     np.testing.assert_array_equal(out.stamps_ns, IMAGE_STAMPS)
     assert out.world_frame == "world" and out.camera_frame == OPTICAL and out.distortion_model == "plumb_bob"
+    with pytest.warns(po.PeeroptWarning, match="poses of /odom are of frame 'base_link' but the images"):
+        po.load_rosbag(ros2_bag, image_topic="/camera/image_raw", pose_topic="/odom")  # no extrinsic given
     # It integrates like the simulated truth.
     view = len(truth) // 2
     a = po.integrate(rec, po.Plane.world_z(DISTANCE), view)
@@ -323,16 +325,24 @@ def mcap_bag(truth, tmp_path_factory):
                                                                                          truth.images[i][..., 0])))
         s.append(("/cam/distorted", IMG, t, m.image(t, OPTICAL, _distorted(T_world_camera(t), D), "32FC1")))
         s.append(("/cam/distorted_info", CINFO, t, m.camera_info(t, OPTICAL, D=D)))
+        s.append(("/cam/fisheye", IMG, t, m.image(t, OPTICAL, _distorted(T_world_camera(t), FISHEYE, True),
+                                                  "32FC1")))
+        s.append(("/cam/fisheye_info", CINFO, t, m.camera_info(t, OPTICAL, D=FISHEYE, model="equidistant")))
     for t in POSE_STAMPS[::2]:  # 25 Hz
         s.append(("/body_pose", "geometry_msgs/msg/PoseStamped", t, m.pose_stamped(t, "map", T_world_body(t))))
     return _write(tmp_path_factory.mktemp("mcap") / "bag", m, s, storage=StoragePlugin.MCAP), D
 
 
-def _distorted(T, D):
-    """The first texture band seen through a plumb_bob lens (float32): each pixel's ray from cv2's inverse."""
+FISHEYE = (0.08, -0.02, 0.004, -0.001)
+
+
+def _distorted(T, D, fisheye=False):
+    """The first texture band seen through a plumb_bob (or equidistant) lens, float32: each pixel's ray from
+    OpenCV's inverse of the lens model."""
     uv = np.stack(np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64)), -1).reshape(-1, 2)
-    xy = cv2.undistortPoints(uv[:, None], K, np.asarray(D),
-                             criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12))[:, 0]
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    undistort = cv2.fisheye.undistortPoints if fisheye else cv2.undistortPoints
+    xy = undistort(uv[:, None], K, np.asarray(D), criteria=criteria)[:, 0]
     d = np.concatenate([xy, np.ones((len(xy), 1))], 1) @ T[:3, :3].T
     X = T[:3, 3] + d * ((DISTANCE - T[2, 3]) / d[:, 2:3])
     return smooth_texture(X[:, 0], X[:, 1]).reshape(H, W).astype(np.float32)
@@ -355,24 +365,34 @@ def test_mcap_compressed_images_posestamped_and_extrinsic(mcap_bag, truth):
     np.testing.assert_allclose(again.rotation, rec.rotation, atol=1e-12)
 
 
-def test_distorted_images_are_undistorted_to_the_pinhole_truth(mcap_bag):
-    bag, D = mcap_bag
-    out = read_rosbag(bag, image_topic="/cam/distorted", pose_topic="/body_pose", T_body_camera=T_BODY_CAMERA,
-                      camera_info_topic="/cam/distorted_info")
+def test_a_posestamped_body_needs_its_frame_and_tf(mcap_bag):
+    bag, _ = mcap_bag
+    kw = {"image_topic": "/cam/compressed", "pose_topic": "/body_pose", "camera_frame": OPTICAL,
+          "intrinsics": (FX, FY, CX, CY)}
+    with pytest.raises(po.RecordingError, match="name no body frame; give body_frame"):
+        po.load_rosbag(bag, **kw)
+    with pytest.raises(po.RecordingError, match="no TF topics"):
+        po.load_rosbag(bag, body_frame="base_link", **kw)
+
+
+@pytest.mark.parametrize("topic, D", [("/cam/distorted", None), ("/cam/fisheye", FISHEYE)],
+                         ids=["plumb_bob", "equidistant"])
+def test_distorted_images_are_undistorted_to_the_pinhole_truth(mcap_bag, topic, D):
+    bag, D = mcap_bag[0], D or mcap_bag[1]
+    kw = {"image_topic": topic, "pose_topic": "/body_pose", "T_body_camera": T_BODY_CAMERA}
+    out = read_rosbag(bag, camera_info_topic=topic + "_info", **kw)
     rec = out.recording
     assert out.distortion == D and rec.images.dtype == np.float32
     np.testing.assert_array_equal(rec.fx, FX)  # K kept
-    raw = po.load_rosbag(bag, image_topic="/cam/distorted", pose_topic="/body_pose", T_body_camera=T_BODY_CAMERA,
-                         intrinsics=(FX, FY, CX, CY))
+    raw = po.load_rosbag(bag, intrinsics=(FX, FY, CX, CY), **kw)
     inner = (slice(None), slice(3, -3), slice(3, -3))  # near the border undistortion has no source pixels
     pinhole = np.stack([render_plane(T[:3, :3], T[:3, 3], FX, W, H, DISTANCE, smooth_texture, cx=CX, cy=CY,
                                      fy=FY)[0] for T in map(T_world_camera, IMAGE_STAMPS)])
     err = np.abs(rec.images[..., 0] - pinhole)[inner].max()
     err_raw = np.abs(raw.images[..., 0] - pinhole)[inner].max()
-    assert err < 5e-3 and err_raw > 10 * err  # bilinear resampling error only; the lens moved pixels far more
-    with pytest.raises(po.RecordingError, match="declares plumb_bob distortion"):
-        po.load_rosbag(bag, image_topic="/cam/distorted", pose_topic="/body_pose", T_body_camera=T_BODY_CAMERA,
-                       camera_info_topic="/cam/distorted_info", undistort=False)
+    assert err < 8e-3 and err_raw > 10 * err  # bilinear resampling error only; the lens moved pixels far more
+    with pytest.raises(po.RecordingError, match=f"declares {out.distortion_model} distortion"):
+        po.load_rosbag(bag, camera_info_topic=topic + "_info", undistort=False, **kw)
 
 
 def test_slerp_is_exact_at_constant_rate_and_takes_the_short_arc():

@@ -518,6 +518,11 @@ def _pose_source(bag: _Bag, opts: _Options, camera_frame: str, image_frame: str)
     if opts.T_body_camera is not None:
         return _PoseSource(world, [series, _Fixed(opts.T_body_camera)])
     if opts.camera_frame is None:
+        if child and image_frame and child != image_frame:
+            warnings.warn(f"{bag.path}: the poses of {opts.pose_topic} are of frame '{child}' but the images "
+                          f"are stamped in '{image_frame}'; they are taken as the camera's poses. Give "
+                          "camera_frame=... (--camera-frame) or T_body_camera=... (--T-body-camera) for the "
+                          "extrinsic", PeeroptWarning, stacklevel=3)
         return _PoseSource(world, [series])
     body = _frame(opts.body_frame) if opts.body_frame else child
     if not body:
