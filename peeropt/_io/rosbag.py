@@ -10,8 +10,9 @@ Frames (docs/ros_bags.md): ROS's camera *optical* frame (REP 103: x right, y dow
 `*_optical_frame` a camera driver stamps its images with) is peeropt's OpenCV camera frame, so a TF transform
 from the world frame to the optical frame is `T_world_camera` as it is. A ROS transform from `parent` to
 `child` (`header.frame_id`, `child_frame_id`) maps child coordinates to parent coordinates: `T_parent_child`.
-A pose message is `T_frame_body` of its `header.frame_id` (Odometry: of its `child_frame_id`). Stamps are
-integer nanoseconds; the time window is in seconds from the bag's first message (its log time).
+A pose message is `T_frame_body`: frame is its `header.frame_id`, body its `child_frame_id` (Odometry,
+TransformStamped) or the frame the user names. Stamps are integer nanoseconds; the time window is in seconds
+from the bag's first message (its log time).
 
 `rosbags` and `rosbags-image` are the `ros` extra (`pip install peeropt[ros]`), imported inside the functions.
 """
@@ -185,15 +186,19 @@ def read_rosbag(path: str | os.PathLike, *, progress: bool = False, **options) -
     path = Path(path)
     with _open_bag(path) as reader:
         bag = _Bag(path, reader)
-        images = _read_images(bag, opts, progress)
-        camera_frame = _frame(opts.camera_frame or images.frame_id)
-        pose_of = _pose_source(bag, opts, camera_frame, images.frame_id)
+        # Topics, frames and the window are checked before any image is decoded.
+        raw = _select_images(bag, opts)
+        first = reader.deserialize(raw[0][1], raw[0][0].msgtype)
+        camera_frame = _frame(opts.camera_frame or first.header.frame_id)
+        pose_of = _pose_source(bag, opts, camera_frame, _frame(first.header.frame_id))
+        info_topic = _info_topic(bag, opts)
+        images = _decode_images(bag, opts, raw, progress)
         rot, trans = [], []
         for i, t in enumerate(images.stamps):
             T = pose_of.at(int(t), _where_image(bag, opts, i, int(t)))
             rot.append(T[:3, :3])
             trans.append(T[:3, 3])
-        K, info = _intrinsics(bag, opts, images)
+        K, info = _intrinsics(bag, opts, images, info_topic)
     pixels = images.pixels
     if info.distorted:
         if not opts.undistort:
@@ -300,11 +305,10 @@ def _frame(name: str) -> str:
 class _Images(NamedTuple):
     pixels: np.ndarray  # (N, H, W, C)
     stamps: np.ndarray  # (N,) int64 ns
-    frame_id: str  # of the first image
 
 
-def _read_images(bag: _Bag, opts: _Options, progress: bool) -> _Images:
-    """Decode the images of the window, every `opts.every`-th, in log-time order."""
+def _select_images(bag: _Bag, opts: _Options) -> list:
+    """The (connection, raw message) of the images of the window, every `opts.every`-th, in log-time order."""
     conns = bag.connections(opts.image_topic, IMAGE_TYPES, "the image topic")
     t0 = bag.reader.start_time
     lo = None if opts.start is None else t0 + round(opts.start * _NS)
@@ -317,12 +321,17 @@ def _read_images(bag: _Bag, opts: _Options, progress: bool) -> _Images:
         raise RecordingError(
             f"{bag.path}: no images of {opts.image_topic} in the window start={opts.start} end={opts.end} s "
             f"(the bag spans 0 to {(bag.reader.end_time - t0) / _NS:.3f} s from its start, with {count} images)")
+    return raw
+
+
+def _decode_images(bag: _Bag, opts: _Options, raw: list, progress: bool) -> _Images:
+    """Decode the selected image messages; all must have one size, band count and pixel type."""
     items = enumerate(raw)
     if progress and len(raw) > 1:
         from tqdm import tqdm
 
         items = tqdm(items, total=len(raw), desc="decoding images", unit="img")
-    pixels, stamps, frame_id = [], [], ""
+    pixels, stamps = [], []
     for i, (conn, data) in items:
         msg = bag.reader.deserialize(data, conn.msgtype)
         t = _stamp(msg.header)
@@ -334,10 +343,9 @@ def _read_images(bag: _Bag, opts: _Options, progress: bool) -> _Images:
                                  f"{pixels[0].shape[2]}")
         if pixels and img.dtype != pixels[0].dtype:
             raise RecordingError(f"{where}: pixels of type {img.dtype}, but image 0 has {pixels[0].dtype}")
-        frame_id = frame_id or _frame(msg.header.frame_id)
         pixels.append(img)
         stamps.append(t)
-    return _Images(np.stack(pixels), np.asarray(stamps, np.int64), frame_id)
+    return _Images(np.stack(pixels), np.asarray(stamps, np.int64))
 
 
 def _decode(msg, where: str) -> np.ndarray:
@@ -655,10 +663,19 @@ class _Info:
         return any(d != 0.0 for Ds in self.per_image_D for d in Ds)
 
 
-def _intrinsics(bag: _Bag, opts: _Options, images: _Images) -> tuple[np.ndarray, _Info]:
+def _info_topic(bag: _Bag, opts: _Options) -> str | None:
+    """The CameraInfo topic to read (checked to exist), or None when the intrinsics are given."""
+    if opts.intrinsics is not None or opts.fov_deg is not None:
+        return None
+    topic = opts.camera_info_topic or _sibling_info_topic(bag, opts.image_topic)
+    bag.connections(topic, INFO_TYPES, "the camera info topic")
+    return topic
+
+
+def _intrinsics(bag: _Bag, opts: _Options, images: _Images, topic: str | None) -> tuple[np.ndarray, _Info]:
     """(N, 3, 3) K per image and the distortion, from the overrides or CameraInfo."""
     n, h, w = images.pixels.shape[:3]
-    if opts.intrinsics is not None or opts.fov_deg is not None:
+    if topic is None:
         if opts.intrinsics is not None:
             fx, fy, cx, cy = (float(v) for v in opts.intrinsics)
         else:
@@ -666,7 +683,6 @@ def _intrinsics(bag: _Bag, opts: _Options, images: _Images) -> tuple[np.ndarray,
             cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
         K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         return np.broadcast_to(K, (n, 3, 3)).copy(), _Info()
-    topic = opts.camera_info_topic or _sibling_info_topic(bag, opts.image_topic)
     conns = bag.connections(topic, INFO_TYPES, "the camera info topic")
     infos = sorted(((_stamp(m.header), k, m) for k, (_, m) in enumerate(bag.messages(conns))),
                    key=lambda x: (x[0], x[1]))
