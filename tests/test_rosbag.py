@@ -109,6 +109,16 @@ class _Msgs:
         return self.T["sensor_msgs/msg/Image"](header=self.header(t_ns, frame), height=h, width=w,
                                                encoding=encoding, is_bigendian=0, step=data.size // h, data=data)
 
+    def padded_image(self, t_ns, frame, pixels, encoding, pad, bigendian=False):
+        """An Image with `pad` bytes after each row, in big-endian byte order if asked."""
+        h = pixels.shape[0]
+        rows = np.ascontiguousarray(pixels.astype(pixels.dtype.newbyteorder(">" if bigendian else "<")))
+        rows = rows.view(np.uint8).reshape(h, -1)
+        data = np.concatenate([rows, np.full((h, pad), 77, np.uint8)], 1).ravel()
+        return self.T["sensor_msgs/msg/Image"](header=self.header(t_ns, frame), height=h, width=pixels.shape[1],
+                                               encoding=encoding, is_bigendian=int(bigendian),
+                                               step=data.size // h, data=data)
+
     def compressed(self, t_ns, frame, pixels):
         ok, buf = cv2.imencode(".png", pixels)
         assert ok
@@ -188,6 +198,9 @@ def ros2_bag(truth, tmp_path_factory):
         s.append(("/camera/camera_info", CINFO, t + 4_000_000, m.camera_info(t, OPTICAL)))
         s.append(("/camera/bad", IMG, t, m.image(t, OPTICAL, truth.images[i], "rgb9")))
         mixed = truth.images[i] if i != 3 else truth.images[i][:, :-2]
+        s.append(("/camera/padded", IMG, t, m.padded_image(t, OPTICAL, truth.images[i], "rgb8", 8)))
+        grey16 = truth.images[i][..., 1].astype(np.uint16) * 250
+        s.append(("/camera/be16", IMG, t, m.padded_image(t, OPTICAL, grey16, "mono16", 2, bigendian=True)))
         s.append(("/camera/mixed", IMG, t, m.image(t, OPTICAL, mixed, "rgb8")))
     for k, t in enumerate(POSE_STAMPS):
         s.append(("/odom", "nav_msgs/msg/Odometry", t, m.odometry(t, "world", "base_link", T_world_body(t))))
@@ -250,6 +263,15 @@ def test_convert_bag_writes_a_manifest_that_loads_the_same(ros2_bag, tmp_path, c
     err = capsys.readouterr().err
     assert "no topic '/nope'" in err and "/camera/image_raw" in err
     assert not (tmp_path / "x").exists()
+
+
+def test_row_padding_and_big_endian_pixels(ros2_bag, truth):
+    kw = {"pose_topic": "/odom", "camera_frame": OPTICAL, "camera_info_topic": "/camera/camera_info"}
+    padded = po.load_rosbag(ros2_bag, image_topic="/camera/padded", **kw)
+    np.testing.assert_array_equal(padded.images, truth.images)
+    be = po.load_rosbag(ros2_bag, image_topic="/camera/be16", **kw)
+    assert be.images.dtype == np.uint16
+    np.testing.assert_array_equal(be.images[..., 0], truth.images[..., 1].astype(np.uint16) * 250)
 
 
 @pytest.mark.parametrize(

@@ -369,16 +369,17 @@ def _raw_image(msg, where: str) -> np.ndarray:
         depth, fmt, typestr, nchan = image.to_cvtype(msg.encoding)
     except image.ImageError:
         raise RecordingError(f"{where}: unsupported image encoding '{msg.encoding}'") from None
+    F = image.Format
     h, w = int(msg.height), int(msg.width)
+    planes = h * 3 // 2 if fmt in (F.YUV_NV12, F.YUV_NV21) else h  # semi-planar: Y rows, then UV rows
     dtype = np.dtype(typestr).newbyteorder(">" if msg.is_bigendian else "<")
     row = w * nchan * dtype.itemsize
     data = np.asarray(msg.data, np.uint8)
-    if h == 0 or w == 0 or msg.step < row or data.size < h * msg.step:
+    if h == 0 or w == 0 or msg.step < row or data.size < planes * msg.step:
         raise RecordingError(f"{where}: {data.size} bytes for {w}x{h} '{msg.encoding}' pixels with row step "
-                             f"{msg.step} (expected at least {h * row})")
-    rows = data[: h * msg.step].reshape(h, msg.step)[:, :row]
-    img = np.ascontiguousarray(rows).view(dtype).reshape((h, w, nchan)).astype(dtype.newbyteorder("="))
-    F = image.Format
+                             f"{msg.step} (expected at least {planes * row})")
+    rows = data[: planes * msg.step].reshape(planes, msg.step)[:, :row]
+    img = np.ascontiguousarray(rows).view(dtype).reshape((planes, w, nchan)).astype(dtype.newbyteorder("="))
     if fmt in (F.GRAY, F.GENERIC):
         return img[..., 0] if nchan == 1 else img
     alpha = fmt in (F.RGBA, F.BGRA)
