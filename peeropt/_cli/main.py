@@ -41,6 +41,7 @@ _COMMAND_MODULES = (
     "peeropt._cli.plan",
     "peeropt._cli.figures",
     "peeropt._cli.convert",
+    "peeropt._cli.rosbag",
 )
 
 PNG_HELP = (

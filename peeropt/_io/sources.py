@@ -15,8 +15,9 @@ from typing import NamedTuple
 from .._errors import RecordingError
 from .colmap import is_colmap, load_colmap
 from .nerfstudio import is_transforms_json, load_transforms_json
+from .rosbag import load_rosbag
 
-__all__ = ["Source", "SOURCES", "find_source", "load_source"]
+__all__ = ["Source", "SOURCES", "find_source", "load_source", "is_rosbag"]
 
 
 class Source(NamedTuple):
@@ -27,9 +28,31 @@ class Source(NamedTuple):
     load: Callable[..., object]
 
 
+def is_rosbag(path: Path) -> bool:
+    """A ROS 1 bag or MCAP file (by suffix), or a ROS 2 bag folder (with its metadata.yaml)."""
+    path = Path(path)
+    if path.is_file():
+        return path.suffix.lower() in (".bag", ".mcap")
+    return path.is_dir() and (path / "metadata.yaml").is_file()
+
+
+def load_rosbag_source(path: Path, *, images=None, masks=None, progress: bool = False, **options):
+    """`load_rosbag` for `load_recording`: the bag's topics are options (`image_topic=` at least); an image
+    folder or mask folder does not apply to a bag."""
+    if images is not None or masks is not None:
+        raise RecordingError(f"{path}: a ROS bag carries its own images; --images / --masks do not apply")
+    if "image_topic" not in options:
+        raise RecordingError(
+            f"{path}: a ROS bag needs its image topic and pose source; convert it once with `peeropt convert-bag "
+            f"{path} --out DIR --image-topic TOPIC (--pose-topic TOPIC | --world-frame FRAME)` and use DIR "
+            "(or call peeropt.load_rosbag)")
+    return load_rosbag(path, progress=progress, **options)
+
+
 SOURCES: tuple[Source, ...] = (
     Source("colmap", is_colmap, load_colmap),
     Source("nerfstudio", is_transforms_json, load_transforms_json),
+    Source("rosbag", is_rosbag, load_rosbag_source),
 )
 
 
