@@ -63,6 +63,7 @@ from ._io.files import atomic_path as atomic_path
 from ._io.files import read_image as read_image
 from ._io.files import write_image as write_image
 from ._io.masks import depth_alpha as depth_alpha
+from ._io.masks import image_fixed_mask as image_fixed_mask
 from ._io.masks import ramp as ramp
 from ._io.masks import vdvi as vdvi
 from ._io.masks import vdvi_alpha as vdvi_alpha

@@ -109,6 +109,7 @@ class AutofocusOptions:
     polish_pixels: int = 128 * 128  # pixels of the polish's centred crop
     polish_px: float = 2.0  # half-width of the polish's search (full-resolution px), >= 0
     progress: bool = False  # show a progress bar on the sweep
+    fixed_content: bool = True  # leave image-fixed content (stamps, dead pixels, lens dirt) out of every score
 
     def __post_init__(self):
         checked = {
@@ -129,7 +130,8 @@ class AutofocusOptions:
             "polish_pixels": _integer("polish_pixels", self.polish_pixels, 1),
             "polish_px": _number("polish_px", self.polish_px, 0.0),
         }
-        checked.update({k: _flag(k, getattr(self, k)) for k in ("relative", "shape_detrend", "polish", "progress")})
+        checked.update({k: _flag(k, getattr(self, k)) for k in ("relative", "shape_detrend", "polish", "progress",
+                                                                 "fixed_content")})
         if self.measure is not None and self.measure not in MEASURES and self.measure != "tenengrad":
             raise AutofocusError(f"unknown focus measure {self.measure!r} (option measure); known: "
                                  f"{', '.join(sorted(MEASURES))}, tenengrad")

@@ -108,6 +108,8 @@ class AutofocusResult:
             `distance`, `surface` and `score` are the polished ones; `peaks` keep the evaluation-resolution
             refinement.
         relative: whether the sweep, peak and polish scores are relative (`S(u) / s(u)`, see `autofocus`).
+        fixed_fraction: the fraction of the image's pixels left out of every score as image-fixed content
+            (`peeropt.image_fixed_mask`; 0 when none was found or `fixed_content` was off).
     """
 
     surface: Surface
@@ -133,6 +135,7 @@ class AutofocusResult:
     polish: dict | None = None
     measure: str = ""
     relative: bool = False
+    fixed_fraction: float = 0.0
 
     @property
     def parameters(self) -> dict:
@@ -165,6 +168,7 @@ class AutofocusResult:
             "relative": self.relative,
             "sweep_plain_scores": plain,
             "polish": self.polish,
+            "fixed_fraction": self.fixed_fraction,
         }
 
     @classmethod
@@ -183,7 +187,7 @@ class AutofocusResult:
             step_inverse_distance=float(sweep["step_inverse_distance"]), view_noise=float(d["view_noise"]),
             sweep_plain_scores=None if plain is None else _scores_array(plain),
             detrend_px=float(d.get("detrend_px", 0.0)), polish=d.get("polish"), measure=d.get("measure", ""),
-            relative=bool(d.get("relative", False)))
+            relative=bool(d.get("relative", False)), fixed_fraction=float(d.get("fixed_fraction", 0.0)))
 
 
 def result_to_dict(result: AutofocusResult) -> dict:

@@ -2,6 +2,12 @@
 
 Method (docs/conventions.md for the frames):
 
+0. Image-fixed content. A `static_mask` is applied to every image; then, unless `fixed_content=False`, pixels
+   whose content stays at one place while the scene moves (a burnt-in date stamp, dead pixels, lens dirt:
+   `peeropt.image_fixed_mask`) are dropped from every image. Such content does not move between views, so it
+   is sharp on the plane at infinity and pulls a sweep's far end up (a stamp made the default call return
+   2343 m for a target at 7.9 m on the independent evaluation set). More than half of the image found fixed
+   means there is no motion to tell it from the scene: then nothing is dropped.
 1. Evaluation view. The view is cropped to the ROI (if any) and both the view and the recorded images are
    downsampled by an integer factor `s` (INTER_AREA, intrinsics rescaled with the pixel-centre convention) so
    that the evaluation view has at most `max_pixels` pixels. Every score below is measured on that view.
@@ -77,6 +83,7 @@ import numpy as np
 from .._errors import SurfaceError
 from .._geometry.cameras import Camera
 from .._integrate.api import resolve_view
+from .._io.masks import image_fixed_mask
 from .._io.recordings import Recording
 from .errors import AutofocusError
 from .evaluation import Evaluation, evaluation_setup, raw_view_noise
@@ -92,7 +99,8 @@ from .sweep import SweepRange, sweep, sweep_range
 __all__ = ["AutofocusResult", "AutofocusOptions", "AutofocusError", "Peak", "autofocus", "KINDS", "RULES",
            "sweep_geometry", "surface_depth", "find_peaks", "choose_peak", "result_to_dict",
            # the pipeline's stages
-           "resolve_options", "resolve_target", "view_aux", "Prepared", "prepare", "refine", "choose"]
+           "resolve_options", "resolve_target", "view_aux", "Prepared", "prepare", "refine", "choose",
+           "without_fixed_content"]
 
 
 def resolve_options(options: AutofocusOptions | None, overrides: dict) -> AutofocusOptions:
@@ -216,8 +224,22 @@ def choose(peaks: list[Peak], planes, options: AutofocusOptions) -> tuple[int, s
     return chosen, reason
 
 
+def without_fixed_content(recording: Recording, static_mask, detect: bool) -> tuple[Recording, float]:
+    """The recording with the `static_mask` (H, W alpha, or None) and, when `detect`, the image-fixed content
+    (`image_fixed_mask`) dropped from every image; also the fraction of pixels found image-fixed."""
+    if static_mask is not None:
+        recording = recording.with_static_mask(static_mask)
+    if not detect or len(recording) < 3:
+        return recording, 0.0
+    fixed = image_fixed_mask(recording.images)
+    fraction = float(fixed.mean())
+    if fraction == 0.0 or fraction > 0.5:  # more than half the image not moving: no motion to tell content from
+        return recording, 0.0 if fraction == 0.0 else fraction
+    return recording.with_static_mask(~fixed, what="image-fixed content"), fraction
+
+
 def autofocus(recording: Recording, view: Camera | int | None = None, *, surface: str = "plane", roi=None,
-              options: AutofocusOptions | None = None, **kwargs) -> AutofocusResult:
+              static_mask=None, options: AutofocusOptions | None = None, **kwargs) -> AutofocusResult:
     """Find the focal surface that makes the view sharpest (see the module docstring for the method).
 
     Args:
@@ -226,6 +248,9 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
         surface: "plane" (fronto-parallel), "tilted-plane", "world-plane" (Z = z, e.g. airborne ground),
             "cylinder" or "half-sphere".
         roi: optional (x, y, w, h) in view pixels (x = column, at least 8 x 8) scored instead of the whole view.
+        static_mask: optional (H, W) alpha (1 keep, 0 drop) applied to every image before scoring (a lens
+            mount, a stamp at a known place; `peeropt autofocus --mask FILE`). Image-fixed content is also found
+            and dropped on its own unless `fixed_content=False`.
         options: how to search (`AutofocusOptions`; default its defaults).
         **kwargs: any field of `AutofocusOptions` (measure, near, far, peaks, rule, ratio, step_px, max_sweep,
             max_pixels, downsample, min_coverage, view_noise, batch, max_tilt_deg, radius, max_steps, tol,
@@ -246,6 +271,7 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
     opts = resolve_options(options, kwargs)
     opts.check_for(surface)
     view_index, cam_view, roi = resolve_target(recording, view, roi)
+    recording, fixed_fraction = without_fixed_content(recording, static_mask, opts.fixed_content)
     prep = prepare(recording, cam_view, view_index, roi, surface, opts)
     ev, planes, s = prep.ev, prep.planes, prep.downsample
     t_prepared = time.perf_counter()
@@ -274,4 +300,5 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
         timings=timings, downsample=s, aperture=prep.aperture, focal_px=prep.focal_px / s,
         step_inverse_distance=planes.step_u, view_noise=prep.view_noise, sweep_plain_scores=swept.plain,
         detrend_px=opts.detrend_px if delta > 0 else 0.0, measure=ev.measure,
-        polish=None if polished is None else polished.info, relative=opts.relative)
+        polish=None if polished is None else polished.info, relative=opts.relative,
+        fixed_fraction=fixed_fraction)

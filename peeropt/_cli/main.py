@@ -69,6 +69,9 @@ def add_recording_args(p: argparse.ArgumentParser, masks: bool = True) -> None:
         g.add_argument("--vdvi", metavar="T,LB,UB",
                        help="drop vegetation: VDVI masks with the ramp T,LB,UB in [-1, 1] (RGB recordings)")
         g.add_argument("--masks", metavar="DIR", help="mask files matched by image stem (alpha: 1 keep, 0 drop)")
+        p.add_argument("--mask", metavar="FILE", dest="static_mask",
+                       help="one mask image applied to every image (alpha: 1 keep, 0 drop; the size of the images), "
+                       "with --vdvi / --masks multiplied in")
 
 
 def add_normalize_arg(p: argparse.ArgumentParser) -> None:
@@ -116,6 +119,11 @@ def load_from_args(args):
     if ramp is not None:
         alpha = np.asarray(vdvi_alpha(rec.images, *ramp), np.float32)
         rec = rec.with_masks(alpha)
+    static = getattr(args, "static_mask", None)
+    if static:
+        from .._io.recordings import read_mask
+
+        rec = rec.with_static_mask(read_mask(Path(static)), what=f"--mask {static}")
     return rec
 
 

@@ -12,7 +12,8 @@ from jaxtyping import Array, Float
 
 from .._errors import MaskError
 
-__all__ = ["vdvi", "ramp", "depth_score", "vdvi_alpha", "depth_alpha", "check_masks", "parse_ramp"]
+__all__ = ["vdvi", "ramp", "depth_score", "vdvi_alpha", "depth_alpha", "check_masks", "parse_ramp", "image_fixed_mask",
+           "apply_static_mask"]
 
 
 def vdvi(rgb: Float[Array, "... c"]) -> Float[Array, ...]:
@@ -95,3 +96,84 @@ def parse_ramp(text: str) -> tuple[float, float, float]:
     if not LB <= T <= UB:
         raise MaskError(f"ramp thresholds must satisfy LB <= T <= UB, got T={T}, LB={LB}, UB={UB}")
     return T, LB, UB
+
+
+def image_fixed_mask(images: np.ndarray, *, noise: float | None = None, min_contrast: float = 4.0,
+                     max_motion: float = 0.15, dilate: int = 1) -> np.ndarray:
+    """(H, W) bool: pixels whose content does not move between the views (image-fixed content).
+
+    A burnt-in date stamp, a watermark's edges, dead or hot pixels and dirt on the lens stay at one pixel
+    while the scene moves across the image. Such content is sharp in the plain mean of the images and nearly
+    constant across them; the scene's own texture moves, so it is blurred in the mean and varies across the
+    views roughly as its gradient times its displacement. A pixel is image-fixed when the mean image's gradient
+    magnitude `g` (Sobel / 8, per pixel) exceeds `min_contrast` noise levels and the standard deviation across
+    the views is below `max_motion * g + noise` (content moving less than about `max_motion` pixels r.m.s.).
+    The result is dilated by `dilate` pixels (the edges' neighbours).
+
+    Content at infinity seen by cameras that only translate does not move either: it is flagged too, and it is
+    also where no focal distance can be told apart from another.
+
+    Args:
+        images: (N, H, W) or (N, H, W, C) pixels of any real type (N >= 3; channels are averaged).
+        noise: per-view noise standard deviation in the images' units; None: from the images (the median
+            absolute deviation of the finest diagonal Haar coefficients of the first image).
+        min_contrast, max_motion, dilate: as above.
+
+    Raises:
+        MaskError: fewer than 3 images.
+    """
+    import cv2
+
+    x = np.asarray(images)
+    if x.ndim not in (3, 4) or x.shape[0] < 3:
+        raise MaskError(f"image-fixed content needs at least 3 images of shape (N, H, W[, C]), got {x.shape}")
+    n = x.shape[0]
+    total = np.zeros(x.shape[1:3], np.float64)
+    squares = np.zeros_like(total)
+    for i in range(n):  # one image at a time: no float copy of the whole recording
+        im = x[i].astype(np.float64)
+        im = im.mean(-1) if im.ndim == 3 else im
+        total += im
+        squares += im * im
+    mean = total / n
+    std = np.sqrt(np.maximum(squares / n - mean * mean, 0.0))
+    if noise is None:
+        noise = _haar_noise(np.asarray(x[0], np.float64).mean(-1) if x.ndim == 4 else np.asarray(x[0], np.float64))
+    noise = max(float(noise), 1e-6 * max(float(np.max(np.abs(mean))), 1.0))
+    m32 = mean.astype(np.float32)
+    g = np.hypot(cv2.Sobel(m32, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(m32, cv2.CV_32F, 0, 1, ksize=3)) / 8.0
+    fixed = (g > min_contrast * noise) & (std < max_motion * g + noise)
+    if dilate > 0 and fixed.any():
+        k = np.ones((2 * dilate + 1, 2 * dilate + 1), np.uint8)
+        fixed = cv2.dilate(fixed.astype(np.uint8), k) > 0
+    return fixed
+
+
+def _haar_noise(img: np.ndarray) -> float:
+    """Noise standard deviation of one image: Donoho's MAD of its finest diagonal Haar coefficients."""
+    h, w = (img.shape[0] // 2) * 2, (img.shape[1] // 2) * 2
+    a = img[:h:2, :w:2] - img[1:h:2, :w:2] - img[:h:2, 1:w:2] + img[1:h:2, 1:w:2]
+    return float(np.median(np.abs(a / 2.0)) / 0.6745) if a.size else 0.0
+
+
+def apply_static_mask(masks: np.ndarray | None, static: np.ndarray, n: int, shape: tuple[int, int],
+                      what: str = "static mask") -> np.ndarray:
+    """Per-image alpha (N, H, W) float32: the recording's `masks` (None: all 1) times one (H, W) alpha applied to
+    every image (1 keep, 0 drop; a bool array: True keeps).
+
+    Raises:
+        MaskError: the static mask's size differs from the images', it is not finite, or it drops every pixel.
+    """
+    s = np.asarray(static)
+    if s.ndim == 3 and s.shape[-1] == 1:
+        s = s[..., 0]
+    if s.shape != tuple(shape):
+        raise MaskError(f"{what}: size {s.shape[1] if s.ndim > 1 else '?'} x {s.shape[0]} (W x H) does not match "
+                        f"the images' {shape[1]} x {shape[0]}")
+    s = s.astype(np.float32)
+    if not np.all(np.isfinite(s)):
+        raise MaskError(f"{what}: holds non-finite values")
+    if not np.any(s > 0):
+        raise MaskError(f"{what}: drops every pixel (all zero)")
+    base = np.ones((n, *shape), np.float32) if masks is None else np.asarray(masks, np.float32)
+    return base * np.clip(s, 0.0, 1.0)[None]

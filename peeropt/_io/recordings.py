@@ -148,6 +148,17 @@ class Recording:
     def with_masks(self, masks: np.ndarray | None) -> Recording:
         return dataclasses.replace(self, masks=masks)
 
+    def with_static_mask(self, mask: np.ndarray, what: str = "static mask") -> Recording:
+        """The recording with one (H, W) alpha (1 keep, 0 drop) applied to every image, multiplied into its
+        masks (as the AOS renderer's mask.png: a lens mount, a hood, a stamp in every frame).
+
+        Raises:
+            MaskError: the mask's size is not the images', it is not finite, or it drops every pixel.
+        """
+        from .masks import apply_static_mask
+
+        return self.with_masks(apply_static_mask(self.masks, mask, len(self), (self.height, self.width), what))
+
 
 # ------------------------------------------------------------------------------------------- validation
 
