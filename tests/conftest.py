@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,41 @@ os.environ.setdefault("JAX_NUMPY_RANK_PROMOTION", "raise")
 import jax  # noqa: E402  (a plugin may have imported it before the variable was set: set the flag too)
 
 jax.config.update("jax_numpy_rank_promotion", os.environ["JAX_NUMPY_RANK_PROMOTION"])
+
+# Strict annotations at test time: every function and class of peeropt checks its annotations (jaxtyping's
+# dtypes and shapes, with axis names consistent across one call's arguments; the other types as PEP 484 reads
+# them, an int where a float is annotated) with beartype when it is called. The numba and Triton kernel modules
+# are left out: those compilers take the functions themselves. The hook instruments only modules imported
+# after it, and pytest has imported peeropt already (to resolve the `error::peeropt.PeeroptWarning` filter in
+# pyproject.toml), so peeropt is imported again under the hook: every module but `peeropt._errors`, which
+# keeps the warning class that pytest's filter holds. tests/test_api.py checks that the hook is active.
+# Subprocesses the tests start are not checked.
+import jaxtyping  # noqa: E402
+
+_PACKAGE = Path(__file__).resolve().parents[1] / "peeropt"
+_UNCHECKED = {"peeropt._errors", "peeropt._integrate.cpu", "peeropt._integrate.pallas"}
+_CHECKED = sorted(
+    name
+    for name in (".".join(("peeropt",) + p.relative_to(_PACKAGE).with_suffix("").parts) for p in _PACKAGE.rglob("*.py"))
+    if not name.endswith("__init__") and name not in _UNCHECKED
+)
+for _name in [n for n in sys.modules if (n == "peeropt" or n.startswith("peeropt.")) and n != "peeropt._errors"]:
+    del sys.modules[_name]
+jaxtyping.install_import_hook(_CHECKED, "beartype.beartype(conf=beartype.BeartypeConf(is_pep484_tower=True))")
+
+
+
+@pytest.fixture
+def unchecked_annotations():
+    """The annotation checks off for one test: for tests that pass deliberately mistyped arguments (a string
+    where a bool is annotated) to check the PeeroptError a user gets, who runs without the checks."""
+    before = jaxtyping.config.jaxtyping_disable
+    jaxtyping.config.update("jaxtyping_disable", True)
+    try:
+        yield
+    finally:
+        jaxtyping.config.update("jaxtyping_disable", before)
+
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 F0 = SHARED / "data" / "aos_f0"

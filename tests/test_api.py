@@ -131,3 +131,21 @@ def test_the_suite_runs_with_strict_rank_promotion():
     assert jax.config.jax_numpy_rank_promotion == "raise"
     with pytest.raises(ValueError, match="rank_promotion"):
         jnp.ones((4, 3)) + jnp.ones(3)
+
+
+def test_the_suite_checks_jaxtyping_annotations():
+    """tests/conftest.py installs jaxtyping's import hook over peeropt (beartype as the checker): a public
+    function called with an array of the wrong shape raises a TypeCheckError, an eqx.Module built with one too,
+    and PeeroptWarning is still the class pytest's `error::peeropt.PeeroptWarning` filter turns into an error."""
+    import warnings
+
+    import jax.numpy as jnp
+    import jaxtyping
+    import pytest
+
+    with pytest.raises(jaxtyping.TypeCheckError, match="depth"):
+        po.depth_alpha(jnp.ones((4, 5)), 0.5, 0.5, 0.5)  # depth_score is annotated (n, h, w)
+    with pytest.raises(jaxtyping.TypeCheckError):
+        po.Pose(jnp.eye(3), jnp.zeros(4))  # translation (*batch, 3)
+    with pytest.raises(po.PeeroptWarning):
+        warnings.warn("strict", po.PeeroptWarning, stacklevel=1)

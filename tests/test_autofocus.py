@@ -123,6 +123,7 @@ def test_world_plane_reports_view_axis_distance(plane_scene):
         ({"shape_detrend": 1}, ValueError, "shape_detrend must be True or False"),
     ],
 )
+@pytest.mark.usefixtures("unchecked_annotations")  # deliberately mistyped arguments
 def test_bad_arguments_raise_clear_errors(plane_scene, kwargs, error, match):
     with pytest.raises(error, match=match):
         autofocus(plane_scene[0], **kwargs)
@@ -299,6 +300,7 @@ def plane_stages(plane_scene):
         ({"near": "far"}, "near"),
     ],
 )
+@pytest.mark.usefixtures("unchecked_annotations")  # deliberately mistyped arguments
 def test_options_reject_bad_values_naming_the_option(kwargs, name):
     with pytest.raises(AutofocusError, match=name) as info:
         AutofocusOptions(**kwargs)
@@ -306,6 +308,7 @@ def test_options_reject_bad_values_naming_the_option(kwargs, name):
     assert repr(kwargs[name]) in str(info.value) or str(kwargs[name]) in str(info.value)
 
 
+@pytest.mark.usefixtures("unchecked_annotations")  # deliberately mistyped arguments
 def test_options_are_frozen_checked_on_replace_and_sweep_range_errors():
     import dataclasses
 

@@ -193,6 +193,7 @@ def test_empty_roi_raises(roi):
         focus_measure(jnp.ones((H, W)), jnp.ones((H, W)), roi=roi)
 
 
+@pytest.mark.usefixtures("unchecked_annotations")  # deliberately mistyped arguments
 def test_bad_arguments_raise():
     ones = jnp.ones((H, W))
     with pytest.raises(ValueError, match="four integers"):

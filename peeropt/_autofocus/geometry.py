@@ -8,6 +8,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import ArrayLike, Float
 
 from .._geometry.cameras import Camera
 from .._geometry.surfaces import Surface
@@ -55,7 +56,7 @@ def centre_ray(view: Camera, roi) -> np.ndarray:
     return np.array([(u - float(intr.cx)) / float(intr.fx), (v - float(intr.cy)) / float(intr.fy), 1.0])
 
 
-def surface_depth(surface: Surface, view: Camera, direction_view: np.ndarray) -> float:
+def surface_depth(surface: Surface, view: Camera, direction_view: Float[ArrayLike, " 3"]) -> float:
     """View-frame depth where the view ray along `direction_view` (z = 1) meets `surface`; NaN on a miss."""
     d = jnp.asarray(direction_view, jnp.float32)
     if surface.frame == "view":
@@ -66,7 +67,7 @@ def surface_depth(surface: Surface, view: Camera, direction_view: np.ndarray) ->
     return float(t) if bool(hit) else float("nan")
 
 
-def view_distance(surface: Surface, view: Camera, roi_ray: np.ndarray) -> float:
+def view_distance(surface: Surface, view: Camera, roi_ray: Float[ArrayLike, " 3"]) -> float:
     """`AutofocusResult.distance` of a surface: the depth at the image centre, or along `roi_ray` (the ROI
     centre ray) when the centre ray misses it; NaN when both miss."""
     depth = surface_depth(surface, view, centre_ray(view, None))

@@ -62,7 +62,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .roi import Roi, check_roi
 
@@ -377,10 +377,10 @@ def _noise(p: _Prepared, noise_correction: bool, view_noise) -> _Noise | None:
 
 
 def valid_mask(
-    weight: Float[Array, "h w"],
+    weight: Float[ArrayLike, "h w"],
     *,
     measure: str = "tenengrad",
-    min_weight: float = 1.0,
+    min_weight: float | Float[ArrayLike, ""] = 1.0,
     min_coverage: float | None = None,
     num_views: int | None = None,
     roi: Roi | None = None,
@@ -406,10 +406,10 @@ def valid_mask(
 
 
 def estimate_view_noise(
-    image: Float[Array, "h w c"] | Float[Array, "h w"],
-    weight: Float[Array, "h w"],
+    image: Float[ArrayLike, "h w c"] | Float[ArrayLike, "h w"],
+    weight: Float[ArrayLike, "h w"],
     *,
-    min_weight: float = 1.0,
+    min_weight: float | Float[ArrayLike, ""] = 1.0,
     roi: Roi | None = None,
 ) -> Float[Array, ""]:
     """Per-view noise standard deviation, as a fraction of the mean brightness, from one integral image.
@@ -428,16 +428,16 @@ def estimate_view_noise(
 
 
 def focus_measure(
-    image: Float[Array, "h w c"] | Float[Array, "h w"],
-    weight: Float[Array, "h w"],
+    image: Float[ArrayLike, "h w c"] | Float[ArrayLike, "h w"],
+    weight: Float[ArrayLike, "h w"],
     *,
     measure: str = "tenengrad",
-    min_weight: float = 1.0,
+    min_weight: float | Float[ArrayLike, ""] = 1.0,
     min_coverage: float | None = None,
     num_views: int | None = None,
     roi: Roi | None = None,
     noise_correction: bool = True,
-    view_noise: float | Float[Array, ""] | None = None,
+    view_noise: float | Float[ArrayLike, ""] | None = None,
 ) -> Float[Array, ""]:
     """Sharpness of an integral image over its well-covered pixels (higher = sharper).
 
@@ -467,16 +467,16 @@ def focus_measure(
 
 
 def focus_map(
-    image: Float[Array, "h w c"] | Float[Array, "h w"],
-    weight: Float[Array, "h w"],
+    image: Float[ArrayLike, "h w c"] | Float[ArrayLike, "h w"],
+    weight: Float[ArrayLike, "h w"],
     *,
     measure: str = "tenengrad",
     window: int = 15,
-    min_weight: float = 1.0,
+    min_weight: float | Float[ArrayLike, ""] = 1.0,
     min_coverage: float | None = None,
     num_views: int | None = None,
     noise_correction: bool = True,
-    view_noise: float | Float[Array, ""] | None = None,
+    view_noise: float | Float[ArrayLike, ""] | None = None,
 ) -> Float[Array, "h w"]:
     """Local sharpness: the measure averaged over a `window x window` box around each pixel.
 

@@ -12,7 +12,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 # Geometry runs at full float32 precision on every backend: accelerators default to reduced-precision (TF32)
 # float32 products, which moves a projection 1000 pixels out by about a pixel.
@@ -46,8 +46,8 @@ class Pose(eqx.Module):
         translation: (..., 3) translation.
     """
 
-    rotation: Float[Array, "*batch 3 3"]
-    translation: Float[Array, "*batch 3"]
+    rotation: Float[ArrayLike, "*batch 3 3"]
+    translation: Float[ArrayLike, "*batch 3"]
 
     @staticmethod
     def identity(dtype=jnp.float32) -> Pose:
@@ -77,7 +77,7 @@ class Pose(eqx.Module):
         t = jnp.einsum("...ij,...j->...i", self.rotation, other.translation, precision=HIGHEST) + self.translation
         return Pose(r, t)
 
-    def apply(self, points: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
+    def apply(self, points: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
         """Transform points (..., 3) from the source to the destination frame (pose unbatched)."""
         rotated = matmul(points, self.rotation.T)
         return rotated + jnp.broadcast_to(self.translation, rotated.shape)
@@ -96,10 +96,10 @@ class Intrinsics(eqx.Module):
     fx, fy, cx, cy are arrays of shape () or (N,) (one camera per image). width and height are static.
     """
 
-    fx: Float[Array, "*batch"]
-    fy: Float[Array, "*batch"]
-    cx: Float[Array, "*batch"]
-    cy: Float[Array, "*batch"]
+    fx: Float[ArrayLike, "*batch"]
+    fy: Float[ArrayLike, "*batch"]
+    cx: Float[ArrayLike, "*batch"]
+    cy: Float[ArrayLike, "*batch"]
     width: int = eqx.field(static=True)
     height: int = eqx.field(static=True)
 
@@ -115,7 +115,7 @@ class Intrinsics(eqx.Module):
             [jnp.stack([fx, z, cx], -1), jnp.stack([z, fy, cy], -1), jnp.stack([z, z, o], -1)], -2
         )
 
-    def project(self, points_camera: Float[Array, "... 3"]):
+    def project(self, points_camera: Float[ArrayLike, "... 3"]):
         """Project camera-frame points (..., 3) to pixels; returns (uv (..., 2), in_front (...))."""
         z = points_camera[..., 2]
         in_front = z > MIN_DEPTH
@@ -172,7 +172,7 @@ class Camera(eqx.Module):
     intrinsics: Intrinsics
     T_world_camera: Pose
 
-    def project_world(self, points_world: Float[Array, "... 3"]):
+    def project_world(self, points_world: Float[ArrayLike, "... 3"]):
         """World points (..., 3) -> (uv (..., 2), in_front (...)) for an unbatched camera."""
         T_camera_world = self.T_world_camera.inverse()
         return self.intrinsics.project(T_camera_world.apply(points_world))

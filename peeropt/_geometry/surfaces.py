@@ -14,7 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .._errors import SurfaceError
 from .cameras import matmul, rotation_xyz
@@ -58,7 +58,7 @@ class Surface(eqx.Module):
     """Base class: a focal surface in the `frame` ("view" or "world")."""
 
     def intersect(
-        self, origin: Float[Array, "... 3"], direction: Float[Array, "... 3"]
+        self, origin: Float[ArrayLike, "... 3"], direction: Float[ArrayLike, "... 3"]
     ) -> tuple[Float[Array, ...], Bool[Array, ...]]:
         """Nearest t > 0 with `origin + t direction` on the surface, and whether there is one."""
         raise NotImplementedError
@@ -91,8 +91,8 @@ class Surface(eqx.Module):
 class Plane(Surface):
     """The plane `normal . X = offset` (the normal need not be unit length)."""
 
-    normal: Float[Array, 3]
-    offset: Float[Array, ""]
+    normal: Float[ArrayLike, "*batch 3"]
+    offset: Float[ArrayLike, "*batch"]
     frame: str = eqx.field(static=True, default="view")
 
     def __check_init__(self):
@@ -127,8 +127,8 @@ class Plane(Surface):
 class Sphere(Surface):
     """The sphere |X - center| = radius."""
 
-    center: Float[Array, 3]
-    radius: Float[Array, ""]
+    center: Float[ArrayLike, "*batch 3"]
+    radius: Float[ArrayLike, "*batch"]
     frame: str = eqx.field(static=True, default="view")
 
     def __check_init__(self):
@@ -149,9 +149,9 @@ class Sphere(Surface):
 class Cylinder(Surface):
     """The infinite circular cylinder of `radius` around the line through `point` along `axis`."""
 
-    point: Float[Array, 3]
-    axis: Float[Array, 3]
-    radius: Float[Array, ""]
+    point: Float[ArrayLike, "*batch 3"]
+    axis: Float[ArrayLike, "*batch 3"]
+    radius: Float[ArrayLike, "*batch"]
     frame: str = eqx.field(static=True, default="view")
 
     def __check_init__(self):
@@ -182,15 +182,15 @@ class HalfSphere(Surface):
     lies at (tx, ty, z). Large sx, sy approximate the plane at depth z. Angles in radians.
     """
 
-    sx: Float[Array, ""]
-    sy: Float[Array, ""]
-    sz: Float[Array, ""]
-    rx: Float[Array, ""]
-    ry: Float[Array, ""]
-    rz: Float[Array, ""]
-    tx: Float[Array, ""]
-    ty: Float[Array, ""]
-    z: Float[Array, ""]
+    sx: Float[ArrayLike, "*batch"]
+    sy: Float[ArrayLike, "*batch"]
+    sz: Float[ArrayLike, "*batch"]
+    rx: Float[ArrayLike, "*batch"]
+    ry: Float[ArrayLike, "*batch"]
+    rz: Float[ArrayLike, "*batch"]
+    tx: Float[ArrayLike, "*batch"]
+    ty: Float[ArrayLike, "*batch"]
+    z: Float[ArrayLike, "*batch"]
     frame: str = eqx.field(static=True, default="view")
 
     def __check_init__(self):

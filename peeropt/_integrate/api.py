@@ -21,7 +21,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Shaped
+from jaxtyping import Array, ArrayLike, Bool, Float, Real
 
 from .._errors import MaskError, OptionError, SurfaceError
 from .._geometry.cameras import MIN_DEPTH, Camera, Intrinsics, Pose
@@ -404,11 +404,11 @@ def _integrate_reference(images, cameras, view, surface, alpha, chunk: int) -> I
 
 
 def integrate_arrays(
-    images: Shaped[Array, "n h w c"],
+    images: Real[ArrayLike, "n h w c"],
     cameras: Camera,
     view: Camera,
     surface: Surface,
-    alpha: Float[Array, "n h w"] | None = None,
+    alpha: Float[ArrayLike, "n h w"] | None = None,
     *,
     chunk: int = 1,
     method: str | Method = "xla",

@@ -17,6 +17,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from jax import lax
+from jaxtyping import ArrayLike, Float
 
 from .xla import sample_image
 
@@ -26,7 +27,7 @@ REDUCTIONS = ("mean", "median", "trimmed")
 MIN_ALPHA = 0.5  # a sample counts when its blended alpha reaches this
 
 
-def reduce_sorted(values, valid, reduce: str, trim: float):
+def reduce_sorted(values, valid, reduce: str, trim: float | Float[ArrayLike, ""]):
     """Median or trimmed mean over axis 0 of `values` (N, ...) where `valid` (N, ...) holds.
 
     Returns (reduced (...), count (...)): 0 where no sample is valid.
@@ -63,7 +64,7 @@ def _samples(src, packed_channels, maps, pts, hit, width, height, alpha, dtype):
 
 
 def robust_sums(src, packed_channels: int, width: int, height: int, maps, pts, hit, alpha, *, reduce: str,
-                trim: float = 0.2, tile_rows: int = 16, dtype=jnp.float32):
+                trim: float | Float[ArrayLike, ""] = 0.2, tile_rows: int = 16, dtype=jnp.float32):
     """(image (Hv, Wv, C), weight (Hv, Wv)) of the `reduce` ("median" | "trimmed") of every view pixel's samples.
 
     Args:

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float, Real
 
 from .._errors import MaskError
 
 __all__ = ["vdvi", "ramp", "depth_score", "vdvi_alpha", "depth_alpha", "check_masks", "parse_ramp"]
 
 
-def vdvi(rgb: Float[Array, "... c"]) -> Float[Array, ...]:
+def vdvi(rgb: Real[ArrayLike, "... c"]) -> Float[Array, ...]:
     """Visible-band difference vegetation index (2G - R - B) / (2G + R + B) of RGB pixels (..., >= 3).
 
     Values lie in [-1, 1]; vegetation is high. Black pixels (R = G = B = 0) score 0.
@@ -31,7 +31,7 @@ def vdvi(rgb: Float[Array, "... c"]) -> Float[Array, ...]:
     return jnp.where(ok, (2 * g - r - b) / jnp.where(ok, den, 1.0), 0.0)
 
 
-def ramp(score: Float[Array, ...], T: float, LB: float, UB: float) -> Float[Array, ...]:
+def ramp(score: Real[ArrayLike, ...], T: float, LB: float, UB: float) -> Float[Array, ...]:
     """Alpha from an occluder score: 1 at or below LB, 0.5 at T, 0 at or above UB, linear in between."""
     if not (LB <= T <= UB):
         raise MaskError(f"ramp thresholds must satisfy LB <= T <= UB, got T={T}, LB={LB}, UB={UB}")
@@ -45,7 +45,7 @@ def ramp(score: Float[Array, ...], T: float, LB: float, UB: float) -> Float[Arra
     return jnp.clip(a, 0.0, 1.0)
 
 
-def depth_score(depth: Float[Array, "n h w"]) -> Float[Array, "n h w"]:
+def depth_score(depth: Real[ArrayLike, "n h w"]) -> Float[Array, "n h w"]:
     """Occluder score from depth maps (N, H, W): each image normalised to [-1, 1], nearest = +1.
 
     Non-finite or non-positive depths (no measurement) score -1 (kept).

@@ -17,6 +17,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from .._errors import IndexOutOfRangeError, RecordingError
 from .._geometry.cameras import Camera, Intrinsics, Pose, check_rotation
@@ -33,6 +34,9 @@ MANIFEST_VERSION = 1
 class Recording:
     """Posed images of one camera path.
 
+    The constructor takes anything numpy can read as an array for the array fields (a scalar for an
+    intrinsic shared by every image), checks it and stores numpy arrays of the shapes and types below.
+
     Attributes:
         images: (N, H, W, C) pixels in their stored type (uint8, uint16 or float32); C = 1, 3 (RGB) or more.
         rotation: (N, 3, 3) float64, `R_world_camera`.
@@ -43,15 +47,15 @@ class Recording:
         source: where the recording came from (for messages), or None.
     """
 
-    images: np.ndarray
-    rotation: np.ndarray
-    translation: np.ndarray
-    fx: np.ndarray
-    fy: np.ndarray
-    cx: np.ndarray
-    cy: np.ndarray
-    masks: np.ndarray | None = None
-    names: tuple[str, ...] = ()
+    images: ArrayLike
+    rotation: ArrayLike
+    translation: ArrayLike
+    fx: ArrayLike
+    fy: ArrayLike
+    cx: ArrayLike
+    cy: ArrayLike
+    masks: ArrayLike | None = None
+    names: Sequence[str] = ()
     source: str | None = None
 
     def __post_init__(self):

@@ -503,7 +503,7 @@ class ReachModel:
         return self._apertures[samples]
 
 
-def sd_at(sd: Float[Array, "a b c"], span: Float[Array, 3], q: Float[Array, "n 3"]):
+def sd_at(sd: Float[Array, "a b c"], span: Float[Array, " 3"], q: Float[Array, "n 3"]):
     """Trilinear value of a grid `sd` over (x, y, pan) half-widths `span` at params q (N, 3). Jit-able."""
     coords = [(q[:, i] + span[i]) / (2 * span[i]) * (sd.shape[i] - 1) for i in range(3)]
     return jax.scipy.ndimage.map_coordinates(sd, coords, order=1, mode="nearest")

@@ -66,7 +66,7 @@ class SurfaceTexture(eqx.Module):
     """
 
     texels: Packed
-    origin: Float[Array, 2]
+    origin: Float[Array, " 2"]
     texel: Float[Array, ""]
 
 
