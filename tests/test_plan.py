@@ -187,6 +187,7 @@ def test_integral_of_a_scattered_motion_is_registered_to_the_reference():
     ("crop", 0.0), ("crop", 1.5), ("mean_floor", "best"), ("mean_floor", 1.5), ("min_separation", -0.01),
     ("progress", 1),
 ])
+@pytest.mark.usefixtures("unchecked_annotations")  # deliberately mistyped arguments
 def test_plan_options_name_the_bad_option(name, bad):
     with pytest.raises(_plan.PlanError, match=rf"PlanOptions\.{name} must be .*got {re.escape(repr(bad))}"):
         _plan.PlanOptions(**{name: bad})
@@ -194,6 +195,7 @@ def test_plan_options_name_the_bad_option(name, bad):
         _plan.plan(_scene(), REACH, **{name: bad})
 
 
+@pytest.mark.usefixtures("unchecked_annotations")  # deliberately mistyped arguments
 def test_plan_options_defaults_are_frozen_and_normalised():
     import dataclasses
 

@@ -15,7 +15,7 @@ import math
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import ArrayLike, Float
 
 from .cameras import Pose
 
@@ -46,9 +46,9 @@ class Motion(eqx.Module):
     """
 
     name: str = eqx.field(static=True)
-    times: Float[Array, " n"]
+    times: Float[ArrayLike, " n"]
     T_start_camera: Pose
-    offsets: Float[Array, "n 2"]
+    offsets: Float[ArrayLike, "n 2"]
 
     @property
     def samples(self) -> int:

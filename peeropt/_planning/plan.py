@@ -39,7 +39,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float, Real
 
 from .._geometry.cameras import Pose, pinhole_from_fov
 from .._geometry.motions import Motion
@@ -233,8 +233,8 @@ def _options(options: PlanOptions | None, kwargs: dict) -> PlanOptions:
 
 
 @jax.jit(static_argnames=("objective",))
-def _score(V, F, w, prior, prior_framed, objective: str, spread_weight: float, floor: float = -math.inf,
-           prior_views: float = 0.0):
+def _score(V, F, w, prior, prior_framed, objective: str, spread_weight: float | Real[ArrayLike, ""],
+           floor: float | Real[ArrayLike, ""] = -math.inf, prior_views: float | Real[ArrayLike, ""] = 0.0):
     """Exact objective value and its parts for a (N, P) visibility matrix V and framing matrix F.
 
     A point's visibility is its count of seeing views over the views that frame it (F), as the integral
@@ -266,10 +266,12 @@ def _host(d: dict) -> dict:
 
 
 @jax.jit(static_argnames=("n", "objective"))
-def greedy_selection(V: Float[Array, "c p"], w: Float[Array, " p"], prior: Float[Array, " p"], n: int,
-                     objective: str = "coverage", spread_weight: float = 1.0, prior_views: int = 0,
-                     framed: Float[Array, "c p"] | None = None, prior_framed: Float[Array, " p"] | None = None,
-                     valid: Bool[Array, " c"] | None = None, near: Bool[Array, "c c"] | None = None):
+def greedy_selection(V: Bool[ArrayLike, "c p"] | Float[ArrayLike, "c p"], w: Float[ArrayLike, " p"],
+                     prior: Float[ArrayLike, " p"], n: int, objective: str = "coverage",
+                     spread_weight: float | Real[ArrayLike, ""] = 1.0, prior_views: int | Real[ArrayLike, ""] = 0,
+                     framed: Bool[ArrayLike, "c p"] | Float[ArrayLike, "c p"] | None = None,
+                     prior_framed: Float[ArrayLike, " p"] | None = None,
+                     valid: Bool[ArrayLike, " c"] | None = None, near: Bool[ArrayLike, "c c"] | None = None):
     """Greedy next-best-view: indices (n,) into the candidates, each maximising the objective's gain.
 
     Coverage gain of a candidate: sum over the points it sees of w * 0.3^count (count < 3) plus a tie-break
@@ -312,9 +314,11 @@ def greedy_selection(V: Float[Array, "c p"], w: Float[Array, " p"], prior: Float
 
 
 @jax.jit(static_argnames=("passes",))
-def exchange_improve(V: Float[Array, "c p"], F: Float[Array, "c p"], w: Float[Array, " p"],
-                     prior: Float[Array, " p"], prior_framed: Float[Array, " p"], idx, valid: Bool[Array, " c"],
-                     floor, near: Bool[Array, "c c"] | None = None, passes: int = 4):
+def exchange_improve(V: Bool[ArrayLike, "c p"] | Float[ArrayLike, "c p"],
+                     F: Bool[ArrayLike, "c p"] | Float[ArrayLike, "c p"], w: Float[ArrayLike, " p"],
+                     prior: Float[ArrayLike, " p"], prior_framed: Float[ArrayLike, " p"], idx,
+                     valid: Bool[ArrayLike, " c"], floor, near: Bool[ArrayLike, "c c"] | None = None,
+                     passes: int = 4):
     """Exchange local search for the coverage objective: each selected view in turn is replaced by the candidate
     that maximises the exact objective with the others fixed (never lowers it).
 

@@ -30,7 +30,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .._geometry.cameras import Camera, Intrinsics, Pose, matmul
 
@@ -156,10 +156,11 @@ def visibility_matrix(model, points_world, T_world_camera: Pose, intrinsics: Int
     return jnp.asarray(vis)
 
 
-def visibility_stats(visible: Float[Array, "n p"], weight: Float[Array, " p"] | None = None, *, k: int = 1,
-                     prior_counts: Float[Array, " p"] | None = None, prior_views: int = 0,
-                     framed: Float[Array, "n p"] | None = None,
-                     prior_framed: Float[Array, " p"] | None = None) -> VisibilityStats:
+def visibility_stats(visible: Bool[ArrayLike, "n p"] | Float[ArrayLike, "n p"],
+                     weight: Float[ArrayLike, " p"] | None = None, *, k: int = 1,
+                     prior_counts: Float[ArrayLike, " p"] | None = None, prior_views: int = 0,
+                     framed: Bool[ArrayLike, "n p"] | Float[ArrayLike, "n p"] | None = None,
+                     prior_framed: Float[ArrayLike, " p"] | None = None) -> VisibilityStats:
     """Measures of an (N, P) visibility matrix (bool or soft in [0, 1]) over points weighted by `weight`.
 
     Without `framed`, a point's visibility is its count of seeing views over all N views (a view that does

@@ -423,7 +423,8 @@ def polygon_margin(polygon: Float[Array, "k 2"], xy: Float[Array, "*b 2"]) -> Fl
 
 
 class IKResult(eqx.Module):
-    """Inverse kinematics of a batch (B,) of base poses with the feet at their footholds.
+    """Inverse kinematics of a batch (B,) of base poses with the feet at their footholds (no B axis for the
+    one pose that each step of a vmap solves).
 
     Attributes:
         joints: (B, J) solved joint angles (rad), in `Robot.joint_names` order.
@@ -437,14 +438,14 @@ class IKResult(eqx.Module):
         reasons: (B,) bit flags REASON_FOOT | REASON_JOINT | REASON_BALANCE of the failed checks.
     """
 
-    joints: Float[Array, "b j"]
+    joints: Float[Array, "*b j"]
     T_world_base: Pose
     T_world_camera: Pose
-    foot_error: Float[Array, "b f"]
-    joint_violation: Float[Array, "b j"]
-    com: Float[Array, "b 3"]
-    com_margin: Float[Array, " b"]
-    feasible: Bool[Array, " b"]
+    foot_error: Float[Array, "*b f"]
+    joint_violation: Float[Array, "*b j"]
+    com: Float[Array, "*b 3"]
+    com_margin: Float[Array, " *b"]
+    feasible: Bool[Array, " *b"]
     reasons: Array
 
     def __getitem__(self, index) -> IKResult:

@@ -25,7 +25,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .._errors import PeeroptError
 from .._geometry.cameras import Pose, rotation_xyz
@@ -341,7 +341,7 @@ def write_json(path, data: dict, *, force: bool = False) -> Path:
 
 
 @jax.jit
-def poses_from_params(q: Float[Array, "b 3"], pivot: float) -> Pose:
+def poses_from_params(q: Float[ArrayLike, "b 3"], pivot: float | Float[ArrayLike, ""]) -> Pose:
     """`T_start_camera` (B,) of params q = (x, y, pan): turn by pan about the vertical axis through a pivot
     `pivot` m behind the camera, then shift by (x, y) in the turned camera's image plane. Jit-able."""
     q = jnp.asarray(q)
