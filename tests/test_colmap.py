@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import shutil
 import sys
+from pathlib import Path
 
 import numpy as np
 import pycolmap
@@ -92,7 +93,7 @@ def test_camera_models_match_pycolmaps_projection(model):
     shift between COLMAP's pixel convention and peeropt's)."""
     rng = np.random.default_rng(len(model))
     camera = pycolmap.Camera(model=model, width=72, height=48, params=_random_params(model, rng), camera_id=3)
-    lens = _lens("model", 3, camera)
+    lens = _lens(Path("model"), 3, camera)
     X = np.stack([rng.uniform(-0.4, 0.4, 50), rng.uniform(-0.3, 0.3, 50), np.ones(50)], -1)
     uv_colmap = np.asarray(camera.img_from_cam(X))
     xy_d = lens.distortion.distort(X[:, :2])

@@ -58,7 +58,7 @@ class _Options:
     world_frame: str | None = None
     camera_frame: str | None = None
     body_frame: str | None = None
-    T_body_camera: np.ndarray | None = None
+    T_body_camera: object = None  # (4, 4) matrix or 7 numbers; a (4, 4) float64 array after __post_init__
     camera_info_topic: str | None = None
     intrinsics: tuple[float, float, float, float] | None = None
     fov_deg: float | None = None
