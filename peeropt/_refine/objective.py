@@ -1,0 +1,215 @@
+"""The data of one level (downsampled, blurred grey images seen through the fixed view) and the per-view samples
+and residuals the solvers minimise.
+
+Geometry: the view is the recorded camera of image `view` at its original pose (it does not move while poses
+are corrected); the focal surface is intersected with the view's pixel rays once per level, giving view-frame
+points X. Image i sees X at `x_i = E_i^T (A_i X + b_i - t_i)` with `A_i = R_i^T R_v` and
+`b_i = R_i^T (c_v - c_i)` computed on the host in float64 (relative to the view, so float32 keeps its precision
+far from the world origin), `(t_i, E_i = exp([r_i]))` its correction (see `corrections`), and the pixel
+`K_i x_i`. Sampling is the integrator's own bilinear sampler (`_integrate.xla.sample_image`), so a correction
+that aligns the samples aligns the integral.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._geometry.cameras import Intrinsics, matmul
+from .._geometry.surfaces import Surface
+from .._integrate import xla
+from .._io.recordings import Recording
+from .corrections import rodrigues, to_corrections
+
+__all__ = ["Level", "make_level", "view_points", "sample_views", "residuals", "template", "consistency", "Fit", "robust"]
+
+
+class Level(NamedTuple):
+    """One level's arrays (device, float32).
+
+    Attributes:
+        images: (N, h * w, 1) grey images divided by their mean brightness, box-averaged by `factor` and blurred.
+        alpha: (N, h * w) masks or None.
+        A, b: (N, 3, 3), (N, 3) the images' rotations and centres relative to the view (see the module).
+        K: (N, 4) fx, fy, cx, cy of each image at this level (pixels).
+        view: (4,) the view's fx, fy, cx, cy at this level; width, height: the level's image size (static).
+    """
+
+    images: jax.Array
+    alpha: jax.Array | None
+    A: jax.Array
+    b: jax.Array
+    K: jax.Array
+    view: jax.Array
+    width: int
+    height: int
+
+
+def _box(a: np.ndarray, f: int) -> np.ndarray:
+    """Box average of (N, H, W) by an integer factor (the last H % f rows and W % f columns dropped)."""
+    n, h, w = a.shape
+    h2, w2 = h // f, w // f
+    return a[:, : h2 * f, : w2 * f].reshape(n, h2, f, w2, f).mean(axis=(2, 4))
+
+
+@jax.jit
+def _blur(images, sigma):
+    """Separable Gaussian blur of (N, H, W) by `sigma` pixels (static radius of 3 sigma, at most 8 pixels);
+    borders by edge replication."""
+    r = 8
+    x = jnp.arange(-r, r + 1, dtype=images.dtype)
+    k = jnp.exp(-0.5 * (x / jnp.maximum(sigma, 1e-3)) ** 2)
+    k = k / jnp.sum(k)
+    pad = jnp.pad(images, ((0, 0), (r, r), (r, r)), mode="edge")
+    rows = sum(k[j] * pad[:, j:j + images.shape[1], :] for j in range(2 * r + 1))
+    return sum(k[j] * rows[:, :, j:j + images.shape[2]] for j in range(2 * r + 1))
+
+
+def _grey(recording: Recording) -> np.ndarray:
+    """(N, H, W) float32 channel means divided by the (masked) mean brightness of the whole recording."""
+    g = recording.images.astype(np.float32).mean(axis=-1)
+    w = recording.masks if recording.masks is not None else None
+    mean = float(np.average(g, weights=w)) if w is not None and float(w.sum()) > 0 else float(g.mean())
+    return g / (mean if mean > 0 else 1.0)
+
+
+def make_level(recording: Recording, grey: np.ndarray, view: int, factor: int, blur_px: float) -> Level:
+    """The arrays of one level of downsampling `factor` (see `Level`).
+
+    With masks, images are filtered as normalised convolutions, `filter(g a) / filter(a)`, so an occluder's
+    (alpha 0) values never leak into the kept pixels beside it; the level's alpha is `filter(a)`."""
+    a = recording.masks
+    if a is None:
+        images = _box(grey, factor) if factor > 1 else grey
+        if blur_px > 0:
+            images = np.asarray(_blur(jnp.asarray(images), jnp.float32(blur_px)))
+        alpha = None
+    else:
+        ga, al = (grey * a, a) if factor == 1 else (_box(grey * a, factor), _box(a, factor))
+        if blur_px > 0:
+            ga, al = (np.asarray(_blur(jnp.asarray(x, jnp.float32), jnp.float32(blur_px))) for x in (ga, al))
+        images = np.where(al > 1e-3, ga / np.maximum(al, 1e-3), 0.0)
+        alpha = np.where(al > 1e-3, np.clip(al, 0.0, 1.0), 0.0)
+    n, h, w = images.shape
+    R, c = recording.rotation, recording.translation
+    Rt = np.swapaxes(R, -1, -2)
+    A = Rt @ R[view]
+    b = np.einsum("nij,nj->ni", Rt, c[view][None, :] - c)
+    s = 1.0 / factor
+    K = np.stack([recording.fx * s, recording.fy * s, (recording.cx + 0.5) * s - 0.5,
+                  (recording.cy + 0.5) * s - 0.5], axis=1)
+    return Level(jnp.asarray(images.reshape(n, h * w, 1), jnp.float32),
+                 None if alpha is None else jnp.asarray(alpha.reshape(n, h * w), jnp.float32),
+                 jnp.asarray(A, jnp.float32), jnp.asarray(b, jnp.float32), jnp.asarray(K, jnp.float32),
+                 jnp.asarray(K[view], jnp.float32), int(w), int(h))
+
+
+def view_points(surface: Surface, level: Level, R_world_view, c_world_view, layers: bool = False):
+    """View-frame points ((h, w) arrays X, Y, Z) where the view's rays meet `surface`, and the hit mask (h, w);
+    with `layers`, `surface` is a stack of K surfaces and each array gains a leading axis K.
+
+    `R_world_view`, `c_world_view` place a world-frame surface; they are not used for a view-frame one."""
+    if layers:
+        return jax.vmap(lambda s: view_points(s, level, R_world_view, c_world_view))(surface)
+    fx, fy, cx, cy = (level.view[k] for k in range(4))
+    rays = Intrinsics(fx, fy, cx, cy, level.width, level.height).rays(dtype=jnp.float32)
+    if surface.frame == "view":
+        t, hit = surface.intersect(jnp.zeros(3, jnp.float32), rays)
+    else:
+        R = jnp.asarray(R_world_view, jnp.float32)
+        t, hit = surface.intersect(jnp.asarray(c_world_view, jnp.float32), matmul(rays, R.T))
+    pts = rays * t[..., None]
+    return (pts[..., 0], pts[..., 1], pts[..., 2]), hit
+
+
+def _sample_one(z, bound, src, alpha, A, b, K, pts, hit, width: int, height: int):
+    """Image i's value and weight (each (h, w), alpha-weighted) at the points, under the correction of z (6,)."""
+    corr = to_corrections(z, bound)
+    Et = rodrigues(corr[3:]).T
+    M = jnp.concatenate([matmul(Et, A), matmul(Et, b - corr[:3])[:, None]], axis=1)  # (3, 4)
+    zero, one = jnp.zeros((), K.dtype), jnp.ones((), K.dtype)
+    Kmat = jnp.stack([jnp.stack([K[0], zero, K[2]]), jnp.stack([zero, K[1], K[3]]), jnp.stack([zero, zero, one])])
+    values, weight, _ = xla.sample_image(src, 0, matmul(Kmat, M), pts, hit, width, height, alpha, jnp.float32,
+                                         False)
+    return values[0], weight
+
+
+def sample_views(z, bound, level: Level, pts, hit):
+    """Every image's (value, weight), each (N, h, w), under the corrections of z (N, 6)."""
+    one = lambda z_i, src, a, A, b, K: _sample_one(z_i, bound, src, a, A, b, K, pts, hit, level.width,  # noqa: E731
+                                                   level.height)
+    if level.alpha is None:
+        return jax.vmap(lambda z_i, src, A, b, K: one(z_i, src, None, A, b, K))(z, level.images, level.A, level.b,
+                                                                               level.K)
+    return jax.vmap(one)(z, level.images, level.alpha, level.A, level.b, level.K)
+
+
+class Template(NamedTuple):
+    """For each image, the mean of the other views (N, h, w) and where it counts (N, h, w)."""
+
+    mean: jax.Array
+    valid: jax.Array
+
+
+def template(values, weights, min_other_weight, kind: str = "mean") -> Template:
+    """For image i, the leave-one-out mean (sum of the others' values) / (sum of their weights) ("mean"), or the
+    median of every view's sample with weight >= 0.5 ("median": robust to occluders seen in a minority of the
+    views, i's own sample included); valid where the others' weight reaches `min_other_weight`."""
+    S, W = jnp.sum(values, axis=0), jnp.sum(weights, axis=0)
+    other_w = W[None] - weights
+    valid = other_w >= min_other_weight - 1e-4
+    if kind == "median":
+        seen = weights >= 0.5
+        samples = jnp.where(seen, values / jnp.where(seen, weights, 1.0), jnp.nan)
+        med = jnp.nanmedian(samples, axis=0)
+        mean = jnp.broadcast_to(jnp.where(jnp.isnan(med), 0.0, med)[None], values.shape)
+    else:
+        mean = (S[None] - values) / jnp.where(valid, other_w, 1.0)
+    return Template(jnp.where(valid, mean, 0.0), valid.astype(values.dtype))
+
+
+def robust(e, scale, loss: str = "charbonnier"):
+    """The robust residual whose square is the loss: "charbonnier", e / (1 + (e / c)^2)^(1/4) (squared: e^2 for
+    |e| << c, about c |e| beyond), or "geman-mcclure", e / (1 + (e / c)^2)^(1/2) (squared: bounded by c^2, so an
+    outlier pulls no more than c however large)."""
+    power = -0.5 if loss == "geman-mcclure" else -0.25
+    return e * (1.0 + (e / scale) ** 2) ** power
+
+
+class Fit(NamedTuple):
+    """How samples are compared (static under jit): `min_other_weight`, the robust `scale` and `loss`, the
+    `template` kind (see `RefinePosesOptions`)."""
+
+    min_other_weight: float
+    scale: float
+    loss: str
+    template: str
+
+
+def residuals(value, weight, mean, valid, fit: Fit):
+    """Residuals (P,) of one image (P = its surface pixels, over every layer of a stack) against its template:
+    weight * robust(sample - template) where the template is valid."""
+    ok = weight > 1e-6
+    s = value / jnp.where(ok, weight, 1.0)
+    r = jnp.where(ok, weight * valid * robust(s - mean, fit.scale, fit.loss), 0.0)
+    return r.reshape(-1)
+
+
+def consistency(z, bound, level: Level, pts, hit, fit: Fit):
+    """The consistency objective: the sum of squared residuals of every image against its template, divided by
+    the summed weight of the samples that count (a mean robust squared disagreement, in units of the squared
+    mean brightness)."""
+    v, w = sample_views(z, bound, level, pts, hit)
+    t = template(v, w, fit.min_other_weight, fit.template)
+    r = jax.vmap(residuals, in_axes=(0, 0, 0, 0, None))(v, w, t.mean, t.valid, fit)
+    return jnp.sum(r * r) / jnp.maximum(jnp.sum(w * t.valid), 1e-6)
+
+
+def level_factors(recording: Recording, levels) -> list[int]:
+    """The levels' factors, each capped so that the level keeps at least 8 x 8 pixels."""
+    cap = max(1, int(math.floor(min(recording.width, recording.height) / 8)))
+    return [min(int(f), cap) for f in levels]

@@ -1,0 +1,178 @@
+"""`refine_poses`: correct each image's pose so that the views agree on the focal surface.
+
+Pipeline: resolve the view, the surface (autofocus when none is given) and the options; then per level, coarse
+to fine: the level's images (`objective.make_level`), the surface points, the solver rounds with the gauge
+imposed after each, the objective before and after; finally the corrected recording and the report.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import OptionError, RecordingError, SurfaceError
+from .._geometry.surfaces import Plane, Surface
+from .._io.recordings import Recording
+from .corrections import apply_corrections, bounds
+from .objective import Fit, Level, consistency, level_factors, make_level, sample_views, view_points, _grey
+from .options import RefinePosesOptions
+from .report import RefineReport
+from .solve import apply_gauge, consistency_round, refine_offset, sharpness, sharpness_solve
+
+__all__ = ["refine_poses"]
+
+
+def refine_poses(recording: Recording, surface: Surface | None = None, *,
+                 options: RefinePosesOptions | None = None, progress: bool = False) -> tuple[Recording, RefineReport]:
+    """Refine the camera poses of `recording` by focusing on `surface`.
+
+    Args:
+        recording: posed images (at least 3; masks, when present, keep occluders out of the objective).
+        surface: the focal surface the views should agree on (view- or world-frame), or a stack of surfaces
+            (`peeropt.stack_surfaces`: every layer counts, e.g. the target and an occluder layer, whose parallax
+            tells a camera's rotation from its translation); None runs `peeropt.autofocus(recording,
+            options.view)` for a fronto-parallel plane first.
+        options: `RefinePosesOptions` (default: its defaults).
+        progress: show a progress bar over the levels.
+
+    Returns:
+        (recording with corrected `T_world_camera`, RefineReport). Images, intrinsics, masks and names are kept.
+
+    Raises:
+        OptionError: a bad option; RecordingError: too few images; SurfaceError: a batched surface, or one the
+        view does not see.
+    """
+    t0 = time.perf_counter()
+    opts = options if options is not None else RefinePosesOptions()
+    if not isinstance(opts, RefinePosesOptions):
+        raise OptionError(f"options must be a RefinePosesOptions, got {type(opts).__name__}")
+    view = _check_inputs(recording, opts)
+    surface = _resolve_surface(recording, surface, view, opts)
+    bound = bounds(opts.max_translation, opts.max_rotation, opts.components)
+    free = np.ones(len(recording), bool)
+    if opts.gauge == "view":
+        free[view] = False
+    z = np.zeros((len(recording), 6))
+    grey = _grey(recording)
+    before, after, converged, steps = [], [], np.ones(len(recording), bool), 0
+    factors = level_factors(recording, opts.levels)
+    for factor in _progress(factors, progress):
+        level = make_level(recording, grey, view, factor, opts.blur_px)
+        z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts)
+        before.append(stats[0])
+        after.append(stats[1])
+        converged, steps = stats[2], steps + stats[3]
+    corr = bound * np.tanh(z)
+    R, t = apply_corrections(recording.rotation, recording.translation, corr)
+    out = dataclasses.replace(recording, rotation=R, translation=t)
+    report = _report(recording, opts, view, factors, before, after, corr, t - recording.translation, bound,
+                     converged, steps, surface, time.perf_counter() - t0)
+    return out, report
+
+
+def _check_inputs(recording: Recording, opts: RefinePosesOptions) -> int:
+    """The view index, after checking the recording is one that can be refined."""
+    if not isinstance(recording, Recording):
+        raise RecordingError(f"refine_poses needs a Recording, got {type(recording).__name__}")
+    if len(recording) < 3:
+        raise RecordingError(f"{recording.source or 'recording'}: pose refinement needs at least 3 images, "
+                             f"got {len(recording)}")
+    return recording._index(len(recording) // 2 if opts.view is None else opts.view)
+
+
+def _resolve_surface(recording: Recording, surface, view: int, opts: RefinePosesOptions) -> Surface:
+    if surface is None:
+        from .._autofocus.search import autofocus
+
+        surface = autofocus(recording, view, surface="plane").surface
+    if not isinstance(surface, Surface):
+        raise SurfaceError(f"surface must be a focal Surface (Plane, Cylinder, ...), got {type(surface).__name__}")
+    from .._integrate.api import _surface_batch
+
+    if opts.refine_surface and (not isinstance(surface, Plane) or _surface_batch(surface) is not None):
+        raise OptionError(f"refine_surface refines one plane only, not a {type(surface).__name__}"
+                          + (" stack" if _surface_batch(surface) is not None else ""))
+    return surface
+
+
+def _run_level(z, bound, free, level: Level, recording: Recording, view: int, surface: Surface, opts):
+    """One level: (z, surface, (objective before, after, converged (N,), steps))."""
+    from .._integrate.api import _surface_batch
+
+    R_v, c_v = recording.rotation[view], recording.translation[view]
+    layers = _surface_batch(surface) is not None
+    pts, hit = view_points(surface, level, R_v, c_v, layers)
+    if not bool(np.asarray(hit).any()):
+        raise SurfaceError(f"the view (image {view}) does not see the focal surface {surface!r}")
+    b = jnp.asarray(bound, jnp.float32)
+    free_j = jnp.asarray(free)
+    objective = lambda zz, p, h: _objective(zz, b, level, p, h, opts)  # noqa: E731
+    before = objective(z, pts, hit)
+    steps = 0
+    if opts.objective == "sharpness":
+        res = sharpness_solve(z, b, free_j, level, pts, hit, opts.rtol, opts.atol, opts.max_steps)
+        z = apply_gauge(np.asarray(res.z, np.float64), bound, opts.gauge, view)
+        converged, steps = np.asarray(res.converged), int(np.asarray(res.steps)[0])
+    else:
+        for _ in range(opts.rounds):
+            res = consistency_round(jnp.asarray(z, jnp.float32), b, free_j, level, pts, hit, _fit(opts),
+                                    float(opts.rtol), float(opts.atol), int(opts.max_steps), float(opts.prior),
+                                    opts.solver)
+            z = apply_gauge(np.asarray(res.z, np.float64), bound, opts.gauge, view)
+            converged, steps = np.asarray(res.converged), steps + int(np.asarray(res.steps).sum())
+            if opts.refine_surface:
+                distance = abs(float(np.asarray(surface.normal) @ (c_v if surface.frame == "world" else 0 * c_v))
+                               - float(surface.offset))
+                surface = refine_offset(z, b, level, surface, R_v, c_v, max(distance, 1e-3), _fit(opts))
+                pts, hit = view_points(surface, level, R_v, c_v)
+    return z, surface, (before, objective(z, pts, hit), converged, steps)
+
+
+def _objective(z, bound, level: Level, pts, hit, opts) -> float:
+    """The options' objective at corrections z (lower is better)."""
+    zz = jnp.asarray(z, jnp.float32)
+    if opts.objective == "consistency":
+        return float(_consistency(zz, bound, level, pts, hit, _fit(opts)))
+    return float(_negative_sharpness(zz, bound, level, pts, hit))
+
+
+_consistency = eqx.filter_jit(consistency)
+
+
+def _fit(opts: RefinePosesOptions) -> Fit:
+    return Fit(float(opts.min_other_weight), float(opts.robust_scale), opts.loss, opts.template)
+
+
+@eqx.filter_jit
+def _negative_sharpness(z, bound, level: Level, pts, hit):
+    v, w = sample_views(z, bound, level, pts, hit)
+    W = jnp.sum(w, axis=0)
+    return -sharpness(jnp.sum(v, axis=0) / jnp.where(W > 1e-6, W, 1.0), W)
+
+
+def _progress(factors, progress: bool):
+    if not progress:
+        return factors
+    from tqdm import tqdm
+
+    return tqdm(factors, desc="refining poses", unit="level")
+
+
+def _report(recording, opts, view, factors, before, after, corr, moved, bound, converged, steps, surface,
+            seconds) -> RefineReport:
+    safe = np.where(bound > 0, bound, np.inf)
+    at_bound = np.any(np.abs(corr) > opts.bound_fraction * safe[None, :], axis=1)
+    not_conv = tuple(int(i) for i in np.flatnonzero(~np.asarray(converged)))
+    return RefineReport(
+        objective=opts.objective, dof=opts.dof, gauge=opts.gauge, view=view, levels=tuple(factors),
+        objective_before=tuple(float(v) for v in before), objective_after=tuple(float(v) for v in after),
+        corrections=corr, translation_m=np.asarray(moved, np.float64),
+        rotation=np.linalg.norm(corr[:, 3:], axis=1), at_bound=tuple(int(i) for i in np.flatnonzero(at_bound)),
+        not_converged=not_conv,
+        solver="successful" if not not_conv else f"{len(not_conv)} of {len(recording)} images did not converge",
+        steps=int(steps), surface=surface, names=recording.names, seconds=float(seconds),
+    )
