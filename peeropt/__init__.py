@@ -65,6 +65,7 @@ from ._io.masks import ramp as ramp
 from ._io.masks import vdvi as vdvi
 from ._io.masks import vdvi_alpha as vdvi_alpha
 from ._io.motion_files import load_motion_file as load_motion_file
+from ._io.pose_files import save_poses as save_poses
 from ._io.recordings import Recording as Recording
 from ._io.recordings import load_recording as load_recording
 from ._io.recordings import save_recording as save_recording
@@ -93,6 +94,9 @@ from ._planning.visibility import visibility_variance as visibility_variance
 from ._planning.visibility import visibility_variance_boolean as visibility_variance_boolean
 from ._plots import plan_figure as plan_figure
 from ._plots import reach_figure as reach_figure
+from ._refine.options import RefinePosesOptions as RefinePosesOptions
+from ._refine.refine import refine_poses as refine_poses
+from ._refine.report import RefineReport as RefineReport
 from ._robot.model import CameraMount as CameraMount
 from ._robot.model import IKResult as IKResult
 from ._robot.model import LimitsConfig as LimitsConfig

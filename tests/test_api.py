@@ -23,6 +23,7 @@ POSITIONAL_DATA = {
     "ordered_points": {"order"},
     "pinhole_view": {"view", "surface"},
     "recording_visibility": {"view"},
+    "refine_poses": {"surface"},
     "simulate": {"motion"},
     "view_camera": {"fov_deg", "intrinsics"},
     "visibility_matrix": {"intrinsics"},

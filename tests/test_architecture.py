@@ -1,7 +1,8 @@
 """The package's layers: every import inside peeropt points down (or sideways within a subpackage), never up.
 
 Layers, lowest first (docs/architecture.md draws them):
-    _errors -> _geometry -> _io -> _integrate -> _autofocus, _scenes -> _robot -> _planning -> _plots -> _demo -> _cli
+    _errors -> _geometry -> _io -> _integrate -> _autofocus, _scenes -> _robot, _refine -> _planning -> _plots
+    -> _demo -> _cli
 `_sweeps` (device sharding) sits beside _integrate; `_plots` (matplotlib, lazily imported) below _demo, which
 draws its figures with it.
 """
@@ -13,7 +14,7 @@ from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "peeropt"
 LAYER = {"_errors": 0, "_geometry": 1, "_io": 2, "_integrate": 3, "_sweeps": 3, "_autofocus": 4, "_scenes": 4,
-         "_robot": 5, "_planning": 6, "_plots": 7, "_demo": 8, "_cli": 9, "__init__": 10}
+         "_robot": 5, "_refine": 5, "_planning": 6, "_plots": 7, "_demo": 8, "_cli": 9, "__init__": 10}
 
 
 def _unit(path: Path) -> str:

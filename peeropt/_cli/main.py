@@ -37,6 +37,7 @@ from .options import (
 _COMMAND_MODULES = (
     "peeropt._cli.simulate",
     "peeropt._cli.autofocus",
+    "peeropt._cli.refine",
     "peeropt._cli.reach",
     "peeropt._cli.plan",
     "peeropt._cli.figures",

@@ -25,7 +25,8 @@ from .._integrate import xla
 from .._io.recordings import Recording
 from .corrections import rodrigues, to_corrections
 
-__all__ = ["Level", "make_level", "view_points", "sample_views", "residuals", "template", "consistency", "Fit", "robust"]
+__all__ = ["Level", "Fit", "grey_images", "make_level", "view_points", "sample_views", "template", "robust",
+           "residuals", "consistency", "level_factors"]
 
 
 class Level(NamedTuple):
@@ -69,7 +70,7 @@ def _blur(images, sigma):
     return sum(k[j] * rows[:, :, j:j + images.shape[2]] for j in range(2 * r + 1))
 
 
-def _grey(recording: Recording) -> np.ndarray:
+def grey_images(recording: Recording) -> np.ndarray:
     """(N, H, W) float32 channel means divided by the (masked) mean brightness of the whole recording."""
     g = recording.images.astype(np.float32).mean(axis=-1)
     w = recording.masks if recording.masks is not None else None

@@ -18,7 +18,7 @@ from .._errors import OptionError, RecordingError, SurfaceError
 from .._geometry.surfaces import Plane, Surface
 from .._io.recordings import Recording
 from .corrections import apply_corrections, bounds
-from .objective import Fit, Level, consistency, level_factors, make_level, sample_views, view_points, _grey
+from .objective import Fit, Level, consistency, grey_images, level_factors, make_level, sample_views, view_points
 from .options import RefinePosesOptions
 from .report import RefineReport
 from .solve import apply_gauge, consistency_round, refine_offset, sharpness, sharpness_solve
@@ -57,7 +57,7 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
     if opts.gauge == "view":
         free[view] = False
     z = np.zeros((len(recording), 6))
-    grey = _grey(recording)
+    grey = grey_images(recording)
     before, after, converged, steps = [], [], np.ones(len(recording), bool), 0
     factors = level_factors(recording, opts.levels)
     for factor in _progress(factors, progress):

@@ -1,4 +1,5 @@
-"""The solvers of one level: per-image damped Gauss-Newton (or optimistix Levenberg-Marquardt) against the other views (consistency), or BFGS on the
+"""The solvers of one level: per-image damped Gauss-Newton (or optimistix Levenberg-Marquardt) against the
+other views (consistency), or BFGS on the
 integral's sharpness over every correction at once; the gauge; the optional plane offset refinement.
 
 Consistency alternates two steps, each lowering `objective.consistency`: the template (for each image, the mean
@@ -42,8 +43,8 @@ def consistency_round(z, bound, free_images, level: Level, pts, hit, fit: Fit, r
                       max_steps: int, prior: float, solver: str) -> RoundResult:
     """One template update and one per-image least-squares solve; images not in `free_images` (N,) keep their z.
 
-    `prior` adds the residuals `prior * sqrt(P) * z` (P the image's surface pixels): a weak pull of each
-    correction towards 0, relative to its bound, which picks the smallest correction along directions the
+    `prior` adds the residuals `prior * sqrt(P) * tanh(z)` (P the image's surface pixels): a weak pull of each
+    correction towards 0, in units of its bound, which picks the smallest correction along directions the
     data do not determine (on one plane, a shift of the camera and a turn that move the image alike).
     `solver`: "gauss-newton" (`damped_gauss_newton`) or "levenberg-marquardt" (`optx.LevenbergMarquardt`)."""
     v, w = sample_views(z, bound, level, pts, hit)
@@ -53,7 +54,7 @@ def consistency_round(z, bound, free_images, level: Level, pts, hit, fit: Fit, r
         src, alpha, A, b, K, mean, valid = args
         value, weight = _sample_one(z_i, bound, src, alpha, A, b, K, pts, hit, level.width, level.height)
         r = residuals(value, weight, mean, valid, fit)
-        return jnp.concatenate([r, (prior * jnp.sqrt(jnp.float32(r.shape[0]))) * z_i])
+        return jnp.concatenate([r, (prior * jnp.sqrt(jnp.float32(r.shape[0]))) * jnp.tanh(z_i)])
 
     def solve(z0, args):
         if solver == "gauss-newton":

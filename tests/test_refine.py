@@ -1,0 +1,171 @@
+"""Pose refinement by focusing: a perturbed synthetic recording is recovered, the gauge holds, dof restricts the
+corrections, bounds are reported, written poses round-trip through the loader (AOS JSON and manifest), and the
+command line refuses existing outputs and bad options."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+import peeropt as po
+from peeropt._cli.main import main
+from peeropt._refine.corrections import rodrigues_np
+
+DISTANCE = 2.0
+LEVELS = (2, 1)
+
+
+@pytest.fixture(scope="module")
+def truth():
+    rec, _ = po.plane_recording(width=64, height=48, samples=8, aperture=0.25, distance=DISTANCE,
+                                texture=po.random_texture(3, cell=0.08))
+    return rec
+
+
+def _perturbed(rec, t_sigma=0.02, r_sigma_deg=0.2, seed=0, axes=3):
+    """The recording with seeded pose noise (translation in m, rotation in degrees); the view image untouched."""
+    rng = np.random.default_rng(seed)
+    n = len(rec)
+    dt = np.zeros((n, 3))
+    dt[:, :axes] = rng.normal(0.0, t_sigma, (n, axes))
+    dr = rng.normal(0.0, np.radians(r_sigma_deg), (n, 3))
+    dt[n // 2] = 0.0
+    dr[n // 2] = 0.0
+    return dataclasses.replace(rec, rotation=rec.rotation @ rodrigues_np(dr), translation=rec.translation + dt)
+
+
+def _rms(a, b):
+    return float(np.sqrt(np.mean(np.sum((a.translation - b.translation) ** 2, axis=1))))
+
+
+def _angles_deg(a, b):
+    cos = (np.trace(np.swapaxes(a.rotation, 1, 2) @ b.rotation, axis1=1, axis2=2) - 1) / 2
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def test_refinement_recovers_perturbed_poses_with_the_view_fixed(truth):
+    noisy = _perturbed(truth)
+    out, rep = po.refine_poses(noisy, po.Plane.at_distance(DISTANCE), options=po.RefinePosesOptions(levels=LEVELS))
+    before, after = _rms(noisy, truth), _rms(out, truth)
+    # A wrong sign of the objective or of a correction would make these worse, not better.
+    assert after < 0.6 * before, (before, after)
+    # On one plane a turn and a shift move the image alike (to 0.2 px here): the rotation is barely observable.
+    assert _angles_deg(out, truth).mean() < _angles_deg(noisy, truth).mean()
+    assert all(a < b for a, b in zip(rep.objective_after, rep.objective_before, strict=True))
+    v = len(truth) // 2
+    np.testing.assert_array_equal(out.rotation[v], noisy.rotation[v])
+    np.testing.assert_array_equal(out.translation[v], noisy.translation[v])
+    np.testing.assert_array_equal(out.images, noisy.images)
+    assert rep.view == v and rep.levels == LEVELS and rep.at_bound == ()
+    np.testing.assert_allclose(rep.translation_m, out.translation - noisy.translation, atol=1e-12)
+    back = po.RefineReport.from_dict(json.loads(json.dumps(rep.to_dict())))
+    assert back.to_dict() == rep.to_dict()
+
+
+def test_in_plane_dof_and_mean_gauge(truth):
+    noisy = _perturbed(truth, r_sigma_deg=0.0, axes=2, seed=1)
+    opts = po.RefinePosesOptions(levels=LEVELS, dof="in-plane", gauge="mean")
+    out, rep = po.refine_poses(noisy, po.Plane.at_distance(DISTANCE), options=opts)
+    assert np.all(rep.corrections[:, 2:] == 0.0)  # only tx, ty move
+    np.testing.assert_allclose(rep.corrections.mean(axis=0), 0.0, atol=1e-9)
+    np.testing.assert_allclose(out.rotation, noisy.rotation, atol=1e-12)
+    assert rep.corrections[len(truth) // 2].any()  # the mean gauge moves the view image too
+    # The mean gauge keeps the mean error: compare after removing each set's mean translation.
+    err = lambda r: r.translation - truth.translation - (r.translation - truth.translation).mean(0)  # noqa: E731
+    assert np.sqrt(np.mean(err(out) ** 2)) < 0.5 * np.sqrt(np.mean(err(noisy) ** 2))
+
+
+def test_bounds_hold_and_are_reported(truth):
+    noisy = _perturbed(truth, seed=2)
+    opts = po.RefinePosesOptions(levels=LEVELS, dof="translation", max_translation=0.002)
+    _, rep = po.refine_poses(noisy, po.Plane.at_distance(DISTANCE), options=opts)
+    assert np.all(np.abs(rep.corrections[:, :3]) <= 0.002) and np.all(rep.corrections[:, 3:] == 0.0)
+    assert len(rep.at_bound) >= len(truth) // 2
+    assert len(truth) // 2 not in rep.at_bound
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"dof": "rotation"}, "dof must be one of"),
+    ({"levels": (4, 0)}, "levels"),
+    ({"max_rotation": 2.0}, "max_rotation"),
+    ({"max_translation": -1.0}, "max_translation"),
+    ({"gauge": "none"}, "gauge"),
+    ({"rounds": 0}, "rounds"),
+])
+def test_bad_options_are_named(bad, match):
+    with pytest.raises(po.OptionError, match=match):
+        po.RefinePosesOptions(**bad)
+
+
+def _aos(rec, folder):
+    """Write `rec` as an AOS recording (poses/poses.json + images/) and load it back."""
+    (folder / "images").mkdir(parents=True)
+    (folder / "poses").mkdir()
+    entries = []
+    for i in range(len(rec)):
+        po.write_image(folder / "images" / f"img{i}.png", rec.images[i])
+        R, c = rec.rotation[i].T, -rec.rotation[i].T @ rec.translation[i]
+        entries.append({"imagefile": f"img{i}.tiff", "M3x4": [[str(v) for v in R[r]] + [str(c[r])] for r in range(3)],
+                        "extra": i})
+    (folder / "poses" / "poses.json").write_text(json.dumps({"images": entries, "note": "kept"}))
+    return po.load_recording(folder, fov_deg=50.0)
+
+
+def _moved(rec):
+    corr = np.zeros((len(rec), 6))
+    corr[:, 0] = np.linspace(-0.01, 0.01, len(rec))
+    corr[:, 4] = 0.003
+    from peeropt._refine.corrections import apply_corrections
+
+    R, t = apply_corrections(rec.rotation, rec.translation, corr)
+    return dataclasses.replace(rec, rotation=R, translation=t)
+
+
+def test_written_poses_round_trip_aos_and_manifest(truth, tmp_path):
+    u8 = dataclasses.replace(truth, images=(truth.images * 255).astype(np.uint8))
+    aos = _aos(u8, tmp_path / "aos")
+    moved = _moved(aos)
+    out = po.save_poses(moved, tmp_path / "aos" / "poses" / "refined.json")
+    back = po.load_recording(out, fov_deg=50.0)
+    np.testing.assert_allclose(back.rotation, moved.rotation, atol=1e-12)
+    np.testing.assert_allclose(back.translation, moved.translation, atol=1e-12)
+    doc = json.loads(out.read_text())
+    assert doc["note"] == "kept" and doc["images"][3]["extra"] == 3
+    with pytest.raises(po.OutputExistsError):
+        po.save_poses(moved, out)
+    with pytest.raises(po.OutputPathError, match=r"\.json"):
+        po.save_poses(moved, tmp_path / "x.toml")
+
+    manifest = po.load_recording(po.save_recording(u8, tmp_path / "rec"))
+    moved = _moved(manifest)
+    out = po.save_poses(moved, tmp_path / "elsewhere" / "refined.toml")
+    back = po.load_recording(out)
+    np.testing.assert_allclose(back.rotation, moved.rotation, atol=1e-12)
+    np.testing.assert_allclose(back.translation, moved.translation, atol=1e-12)
+    np.testing.assert_array_equal(back.images, manifest.images)
+    po.save_poses(moved, out, force=True)
+
+
+def test_cli_refines_refuses_existing_output_and_bad_options(truth, tmp_path, capsys):
+    rec_dir = tmp_path / "rec"
+    po.save_recording(_perturbed(truth), rec_dir)
+    out, report = tmp_path / "refined.toml", tmp_path / "report.json"
+    args = ["refine-poses", str(rec_dir), "--distance", str(DISTANCE), "--levels", "2,1", "--out", str(out)]
+    assert main(args + ["--report", str(report)]) == 0
+    refined = po.load_recording(out)
+    assert _rms(refined, truth) < _rms(po.load_recording(rec_dir), truth)
+    assert json.loads(report.read_text())["levels"] == [2, 1]
+    capsys.readouterr()
+    assert main(args) == 2
+    assert "exists already" in capsys.readouterr().err
+    assert main(args[:-1] + [str(tmp_path / "refined.json")]) == 2
+    assert "must end in .toml" in capsys.readouterr().err
+    assert main(args[:-1] + [str(tmp_path / "o.toml"), "--max-rotation-deg", "100"]) == 2
+    assert "max_rotation" in capsys.readouterr().err
+    assert main(args[:-1] + [str(tmp_path / "o.toml"), "--levels", "2,x"]) == 2
+    assert main(args[:-1] + [str(tmp_path / "o.toml"), "--view", "8"]) == 2
+    assert "--view 8" in capsys.readouterr().err
+    assert not (tmp_path / "o.toml").exists()
