@@ -94,6 +94,7 @@ from ._planning.visibility import visibility_variance as visibility_variance
 from ._planning.visibility import visibility_variance_boolean as visibility_variance_boolean
 from ._plots import plan_figure as plan_figure
 from ._plots import reach_figure as reach_figure
+from ._plots import refine_figure as refine_figure
 from ._refine.options import RefinePosesOptions as RefinePosesOptions
 from ._refine.refine import refine_poses as refine_poses
 from ._refine.report import RefineReport as RefineReport

@@ -13,7 +13,7 @@ from ._geometry.motions import motion_by_name
 from ._io.files import atomic_path
 from ._robot.reach import motion_offsets
 
-__all__ = ["plan_figure", "reach_figure"]
+__all__ = ["plan_figure", "reach_figure", "refine_figure"]
 
 
 def _pyplot():
@@ -155,3 +155,36 @@ def reach_figure(robot, description: dict, path, *, force: bool = False, plan_of
     _top_view_panel(ax2, robot, description, plan_xyz, plan_label)
     fig.tight_layout()
     return _save(fig, path, force=force, dpi=120)
+
+
+def _grey_panel(ax, image, title: str, value_max: float) -> None:
+    img = np.asarray(image, np.float64)
+    img = img.mean(axis=-1) if img.ndim == 3 else img
+    ax.imshow(np.clip(img / value_max, 0, 1), cmap="gray", vmin=0, vmax=1)
+    ax.set_title(title, fontsize=9)
+    ax.axis("off")
+
+
+def refine_figure(integrals: dict, errors: dict, path, *, value_max: float = 1.0, force: bool = False,
+                  title: str | None = None) -> Path:
+    """Pose refinement: integrals (label -> (H, W[, C]) image, e.g. "before", "after", "true poses") side by
+    side, and per-image pose errors (label -> (N,) translation errors in metres, e.g. "before", "after") as bars
+    in centimetres. Images are divided by `value_max` for display."""
+    plt = _pyplot()
+    k = len(integrals)
+    fig, axes = plt.subplots(1, k + 1, figsize=(3.2 * (k + 1.4), 3.2), gridspec_kw={"width_ratios": [1] * k + [1.4]})
+    for ax, (label, image) in zip(axes[:k], integrals.items(), strict=True):
+        _grey_panel(ax, image, label, value_max)
+    bx = axes[k]
+    width = 0.8 / max(len(errors), 1)
+    for j, (label, err) in enumerate(errors.items()):
+        e = np.asarray(err, np.float64) * 100.0
+        bx.bar(np.arange(len(e)) + (j - (len(errors) - 1) / 2) * width, e, width, label=label)
+    bx.set_xlabel("image")
+    bx.set_ylabel("translation error (cm)")
+    bx.legend(fontsize=8)
+    bx.set_title("pose error per image", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path, force=force, dpi=110)

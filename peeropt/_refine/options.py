@@ -26,7 +26,7 @@ class RefinePosesOptions:
             (3) or "in-plane" (the translation along the camera's own x and y axes, 2: the aperture plane of a
             fronto-parallel recording).
         levels: downsampling factors from coarse to fine (integers >= 1); each level starts from the last one's
-            corrections. The images are box-averaged by the factor and blurred by `blur_px` at that scale.
+            corrections. The images are box-averaged by the factor (and blurred, see `blur_px`).
         max_translation: bound on each translation component of a correction (metres, camera frame).
         max_rotation: bound on each rotation component of a correction (radians, axis-angle in the camera frame).
             Bounds are enforced by the reparameterisation `bound * tanh(z)`.
@@ -48,7 +48,8 @@ class RefinePosesOptions:
             `objective.robust`.
         template: what each view is compared with: "mean" (the mean of the other views) or "median" (the median
             of every view: robust to occluders that masks do not remove).
-        blur_px: Gaussian blur (standard deviation, pixels of the level) applied to every level's images.
+        blur_px: Gaussian blur (standard deviation, pixels of the level) applied to the images of every level but
+            the finest (which keeps its detail for precision).
         min_other_weight: a surface pixel counts for image i only where the other views' weights sum to at least
             this much (views without masks count 1 each).
         prior: consistency: weight of the pull of each correction towards 0 (relative to its bound, per surface

@@ -53,15 +53,16 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
     view = _check_inputs(recording, opts)
     surface = _resolve_surface(recording, surface, view, opts)
     bound = bounds(opts.max_translation, opts.max_rotation, opts.components)
-    free = np.ones(len(recording), bool)
-    if opts.gauge == "view":
+    free = np.ones(len(recording), bool)  # the consistency solves every image; the gauge fixes the common part
+    if opts.gauge == "view" and opts.objective == "sharpness":
         free[view] = False
     z = np.zeros((len(recording), 6))
     grey = grey_images(recording)
     before, after, converged, steps = [], [], np.ones(len(recording), bool), 0
     factors = level_factors(recording, opts.levels)
-    for factor in _progress(factors, progress):
-        level = make_level(recording, grey, view, factor, opts.blur_px)
+    for k, factor in enumerate(_progress(factors, progress)):
+        # The finest level is not blurred: its detail sets the precision.
+        level = make_level(recording, grey, view, factor, opts.blur_px if k < len(factors) - 1 else 0.0)
         z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts)
         before.append(stats[0])
         after.append(stats[1])

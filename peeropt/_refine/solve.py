@@ -102,13 +102,17 @@ def damped_gauss_newton(fn, z0, args, max_steps: int, rtol: float, atol: float):
 
 
 def apply_gauge(z: np.ndarray, bound: np.ndarray, gauge: str, view: int) -> np.ndarray:
-    """z with the gauge imposed on its corrections: the view's zero ("view") or their mean zero ("mean")."""
-    z = np.asarray(z, np.float64).copy()
+    """z with the gauge imposed on its corrections: the view's subtracted from every image's ("view": the view
+    image keeps its pose) or their mean ("mean"). A common correction of every camera moves every image alike
+    on the surface (exactly for shifts parallel to a plane, to first order otherwise), so the consistency
+    solves all images and the gauge removes the common part: aligning each image to the others alone would
+    remove a common error only slowly (by about 1 / (N - 1) of it per round)."""
+    corr = np.asarray(bound) * np.tanh(np.asarray(z, np.float64))
+    common = corr[view] if gauge == "view" else corr.mean(axis=0)
+    out = from_corrections(corr - common[None, :], bound)
     if gauge == "view":
-        z[view] = 0.0
-        return z
-    corr = np.asarray(bound) * np.tanh(z)
-    return from_corrections(corr - corr.mean(axis=0, keepdims=True), bound)
+        out[view] = 0.0
+    return out
 
 
 def sharpness(image, weight):
