@@ -94,9 +94,10 @@ def _sim_run(config: dict, k: int) -> tuple[list[dict], dict]:
                         view)
     plane = po.Plane.at_distance(float(gt.target_distance))
     full = gt.scene.sensor.full_scale
-    true_img, weight = _integral(rec, plane, view)
+    # The integrals that are scored have no masks: the plain mean of the views, as a user without masks sees it.
+    true_img, weight = _integral(rec.with_masks(None), plane, view)
     region = (gt.reference_labels == po.LABELS["target"]) & (weight >= len(rec) - 1e-3)
-    before_img, _ = _integral(noisy, plane, view)
+    before_img, _ = _integral(noisy.with_masks(None), plane, view)
     rows, shown = [], {"true poses": true_img, "before": before_img}
     e0 = _errors(noisy, rec, view)
     for mode in config["masks"]:
@@ -203,6 +204,10 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     for k in range(int(config["runs"])):
         got, images = _sim_run(config, k)
         rows.extend(got)
+        print(f"refine_poses run {k}: " + "; ".join(
+            f"{r['masks']} masks: {r['rms_translation_before_m'] * 100:.2f} -> {r['rms_translation_after_m'] * 100:.2f}"
+            f" cm, SSIM {r['ssim_before']:.3f} -> {r['ssim_after']:.3f} (true poses {r['ssim_true']:.3f})"
+            for r in got), flush=True)
         if shown is None or got[0]["density"] >= shown_row["density"]:
             shown, shown_row = images, got[0]
     sim_s = time.perf_counter() - t0

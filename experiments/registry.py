@@ -40,4 +40,7 @@ FIGURES: dict[str, tuple[str, str, str]] = {
                   "Real data (F0): one input image and integrals of all 382 images on world planes."),
     "autofocus_f0": ("experiments.autofocus_f0", "autofocus_f0",
                      "Autofocus on the real F0 recording: score curve and the focused integral."),
+    "refine_poses": ("experiments.refine_poses", "refine_poses",
+                     "Pose refinement by focusing: perturbed poses of 20 simulated scenes refined on the target "
+                     "plane (integral before / after / with true poses, errors per image), and F0."),
 }
