@@ -40,4 +40,9 @@ FIGURES: dict[str, tuple[str, str, str]] = {
                   "Real data (F0): one input image and integrals of all 382 images on world planes."),
     "autofocus_f0": ("experiments.autofocus_f0", "autofocus_f0",
                      "Autofocus on the real F0 recording: score curve and the focused integral."),
+    "autofocus_eval": ("experiments.autofocus_eval.run", "autofocus_eval",
+                       "Autofocus on 100 scenes of the independent evaluation generator (the tuning seed): the "
+                       "fraction within the one-pixel depth of field against density and occluder distance."),
+    "autofocus_eval_heldout": ("experiments.autofocus_eval.run", "autofocus_eval_heldout",
+                               "The same on the held-out seed, never tuned on."),
 }

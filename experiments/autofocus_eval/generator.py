@@ -36,6 +36,7 @@ from .params import SceneParams, draw_params
 __all__ = ["make_scene", "scene_params", "SceneParams"]
 
 SUPERSAMPLE = 2
+MIN_DETAIL_SNR = 2.0  # the camera noise is at most half the target's fine detail (standard deviations)
 
 
 def scene_params(seed: int, index: int, **overrides) -> SceneParams:
@@ -266,7 +267,8 @@ def _fixed_content(p: SceneParams, rng) -> dict:
     return out
 
 
-def _finish_view(p: SceneParams, rng, img: np.ndarray, fixed: dict, levels: tuple[float, float]) -> np.ndarray:
+def _finish_view(p: SceneParams, rng, img: np.ndarray, fixed: dict, levels: tuple[float, float],
+                 noise: float) -> np.ndarray:
     """Exposure, vignetting, watermark, noise, stamp and dead pixels on one view's radiance, in place."""
     lo, hi = levels
     span = hi - lo
@@ -282,7 +284,7 @@ def _finish_view(p: SceneParams, rng, img: np.ndarray, fixed: dict, levels: tupl
     if "watermark" in fixed:
         m = fixed["watermark"]["mask"][..., None] * fixed["watermark"]["alpha"]
         img = img * (1.0 - m) + hi * m
-    img = img + rng.normal(0.0, p.noise, img.shape).astype(np.float32)
+    img = img + rng.normal(0.0, noise, img.shape).astype(np.float32)
     if "stamp" in fixed:
         s = fixed["stamp"]
         img = img * (1.0 - s["outline"][..., None]) + lo * s["outline"][..., None]
@@ -330,6 +332,8 @@ def make_scene(seed: int, index: int, **overrides) -> tuple[Recording, dict]:
     planes = [o["plane"] for o in occ] + [target]
     dots = [tuple(a.astype(np.float32) for a in pl.dots(rays)) for pl in planes]
     fixed = _fixed_content(p, rng)
+    detail = _target_detail(target, dots[-1])
+    noise = min(p.noise, detail / MIN_DETAIL_SNR)  # the target's detail stays observable through the noise
     views, ref_alphas = [], None
     for i, c in enumerate(centres):
         img, alphas = _render_view(planes, c, dots)
@@ -340,10 +344,20 @@ def make_scene(seed: int, index: int, **overrides) -> tuple[Recording, dict]:
     levels = (float(stack.min()), float(stack.max())) if p.band == "thermal" else (0.0, 1.0)
     if p.band == "thermal":
         levels = (levels[0] - 2.0, levels[1] + 2.0)
-    stack = np.stack([_finish_view(p, rng, v, fixed, levels) for v in stack])
+    stack = np.stack([_finish_view(p, rng, v, fixed, levels, noise) for v in stack])
     rec, T_world_ref = _recording(p, rng, _store(p, stack), f, centres, seed, index)
     truth = _truth(p, f, aperture, occ, ref_alphas, fixed, T_world_ref, target, seed, index)
+    truth.update(noise=noise, target_detail=detail, target_detail_snr=detail / max(noise, 1e-12))
     return rec, truth
+
+
+def _target_detail(target: Plane, rays_dot) -> float:
+    """How observable focus on the target is: the standard deviation of the unoccluded target's fine detail in
+    the reference view (its luminance minus a Gaussian blur of 1.5 px), in radiance units."""
+    c, _ = _sample(target, np.zeros(3), rays_dot)
+    img = _down(c, SUPERSAMPLE).mean(-1).astype(np.float32)
+    fine = img - cv2.GaussianBlur(img, (0, 0), 1.5)
+    return float(fine[4:-4, 4:-4].std())
 
 
 def _recording(p: SceneParams, rng, images, f, centres, seed, index) -> tuple[Recording, np.ndarray]:

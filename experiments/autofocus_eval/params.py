@@ -24,7 +24,7 @@ IMAGE_FIXED = ("stamp", "watermark", "dead_pixels", "vignetting")
 SIZES = ((96, 64), (128, 96), (160, 120), (192, 128), (256, 192), (256, 256), (320, 240), (384, 256),
          (512, 384), (512, 512))
 SIZE_WEIGHTS = (3, 3, 2, 2, 2, 1.5, 1.5, 1, 1, 1)
-VIEW_COUNTS = (10, 15, 20, 30, 40, 60)
+VIEW_COUNTS = (10, 20, 30, 60)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,7 +59,8 @@ class SceneParams:
     layer_texture: tuple = ("noise", "noise", "noise")  # occluder surface texture kinds
     shading: float = 0.2  # shading gradient amplitude on each plane (fraction)
     exposure_jitter: float = 0.0  # per-view exposure change (relative standard deviation)
-    noise: float = 0.01  # camera noise (fraction of the white level; kelvin for thermal)
+    noise: float = 0.01  # camera noise (fraction of the white level; kelvin for thermal), at most the target's
+    # fine detail over generator.MIN_DETAIL_SNR
     image_fixed: tuple = ()  # IMAGE_FIXED kinds burnt into every view
 
     @property
@@ -70,7 +71,7 @@ class SceneParams:
 def _size(rng) -> tuple[int, int]:
     w = np.asarray(SIZE_WEIGHTS) / np.sum(SIZE_WEIGHTS)
     width, height = SIZES[int(rng.choice(len(SIZES), p=w))]
-    if rng.uniform() < 0.25:
+    if rng.uniform() < 0.2:
         width, height = height, width  # portrait
     return int(width), int(height)
 

@@ -72,8 +72,12 @@ def _rects(rng, shape, cell: float) -> np.ndarray:
 
 
 def _noise(rng, shape, cell: float) -> np.ndarray:
-    x = lowpass_noise(rng, shape, cell) + 0.5 * lowpass_noise(rng, shape, cell * 3.0)
-    return np.clip(0.5 + 0.18 * x, 0.0, 1.0)
+    """Three octaves of low-pass noise, the finest a quarter of `cell` (no hard edges, detail down to a few
+    texels so that focus is observable)."""
+    fine = max(0.7, 0.25 * cell)
+    x = lowpass_noise(rng, shape, fine) + 0.8 * lowpass_noise(rng, shape, fine * 3) \
+        + 0.6 * lowpass_noise(rng, shape, fine * 9)
+    return np.clip(0.5 + 0.15 * x, 0.0, 1.0)
 
 
 def _gradient(rng, shape, cell: float) -> np.ndarray:
@@ -82,7 +86,8 @@ def _gradient(rng, shape, cell: float) -> np.ndarray:
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     ramp = (xx * math.cos(a) + yy * math.sin(a)) / max(h, w)
     ramp = (ramp - ramp.min()) / max(float(np.ptp(ramp)), 1e-6)
-    x = 0.2 + 0.6 * ramp + 0.08 * lowpass_noise(rng, shape, cell) + 0.05 * lowpass_noise(rng, shape, cell * 4)
+    fine = max(0.7, 0.25 * cell)
+    x = 0.2 + 0.6 * ramp + 0.07 * lowpass_noise(rng, shape, fine) + 0.05 * lowpass_noise(rng, shape, fine * 4)
     return np.clip(x, 0.0, 1.0).astype(np.float32)
 
 
