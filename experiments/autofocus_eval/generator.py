@@ -16,7 +16,9 @@ that the requested fraction of its pixels is covered; the realised coverage is m
 
 Truth (frames in `geometry.py`): distances are depths along the axis of the reference camera, image N // 2,
 which is `peeropt.default_view(rec)`; `focal_px` is its focal length and `aperture` the largest distance between
-two camera centres (in its image plane), the `A` of the depth-of-field criterion in `metrics.py`.
+two camera centres (in its image plane), the `A` of the depth-of-field criterion in `metrics.py`. `alpha`
+(N, H, W) is each view's ground-truth visibility of the target (1 = seen, 0 = behind an occluder), usable as
+the recording's masks for an upper bound.
 """
 
 from __future__ import annotations
@@ -334,12 +336,14 @@ def make_scene(seed: int, index: int, **overrides) -> tuple[Recording, dict]:
     fixed = _fixed_content(p, rng)
     detail = _target_detail(target, dots[-1])
     noise = min(p.noise, detail / MIN_DETAIL_SNR)  # the target's detail stays observable through the noise
-    views, ref_alphas = [], None
+    views, ref_alphas, seen = [], None, []
     for i, c in enumerate(centres):
         img, alphas = _render_view(planes, c, dots)
         if i == p.views // 2:
             ref_alphas = alphas[:-1]
         views.append(img)
+        seen.append(np.prod([1.0 - a for a in alphas[:-1]], axis=0) if len(alphas) > 1
+                    else np.ones((p.height, p.width)))
     stack = np.stack(views)
     levels = (float(stack.min()), float(stack.max())) if p.band == "thermal" else (0.0, 1.0)
     if p.band == "thermal":
@@ -347,7 +351,8 @@ def make_scene(seed: int, index: int, **overrides) -> tuple[Recording, dict]:
     stack = np.stack([_finish_view(p, rng, v, fixed, levels, noise) for v in stack])
     rec, T_world_ref = _recording(p, rng, _store(p, stack), f, centres, seed, index)
     truth = _truth(p, f, aperture, occ, ref_alphas, fixed, T_world_ref, target, seed, index)
-    truth.update(noise=noise, target_detail=detail, target_detail_snr=detail / max(noise, 1e-12))
+    truth.update(noise=noise, target_detail=detail, target_detail_snr=detail / max(noise, 1e-12),
+                 alpha=np.stack(seen).astype(np.float32))
     return rec, truth
 
 
@@ -401,6 +406,7 @@ def _truth(p, f, aperture, occ, ref_alphas, fixed, T_world_ref, target: Plane, s
         "stamp": "stamp" in fixed, "image_fixed": list(p.image_fixed),
         "stamp_text": fixed["stamp"]["text"] if "stamp" in fixed else None,
         "stamp_org": list(fixed["stamp"]["org"]) if "stamp" in fixed else None,
+        "stamp_scale": float(fixed["stamp"]["scale"]) if "stamp" in fixed else None,
         "target_plane_world": {"normal": n_w.tolist(),
                                "offset": float(n_w @ (T_world_ref[:3, :3] @ target.p0 + T_world_ref[:3, 3]))},
         "T_world_ref": T_world_ref.tolist(),

@@ -41,8 +41,12 @@ CATEGORIES = ("band", "texture", "texture_kind", "stamp", "image_fixed_any", "n_
 
 def variants_of(config: dict) -> list[dict]:
     """The option sets to evaluate: the config's `variants`, or the plain default call."""
-    out = [{"name": str(v["name"]), "options": dict(v.get("options", {}))} for v in config.get("variants", [])]
-    return out or [{"name": "default", "options": {}}]
+    out = [{"name": str(v["name"]), "options": dict(v.get("options", {})), "masks": v.get("masks")}
+           for v in config.get("variants", [])]
+    for v in out:
+        if v["masks"] not in (None, "truth"):
+            raise ValueError(f"variant {v['name']!r}: masks must be \"truth\" or absent, not {v['masks']!r}")
+    return out or [{"name": "default", "options": {}, "masks": None}]
 
 
 def scene_row(truth: dict) -> dict:
@@ -91,10 +95,13 @@ def _layers_of(result):
     return [lay.to_dict() if hasattr(lay, "to_dict") else lay for lay in layers]
 
 
-def evaluate(rec, truth: dict, options: dict) -> dict:
-    """`peeropt.autofocus(rec, **options)` scored against the truth."""
+def evaluate(rec, truth: dict, options: dict, masks: str | None = None) -> dict:
+    """`peeropt.autofocus(rec, **options)` scored against the truth; `masks="truth"` gives the recording the
+    ground-truth occluder masks first (an upper bound, not a method)."""
     from peeropt import autofocus
 
+    if masks == "truth":
+        rec = rec.with_masks(truth["alpha"])
     t0 = time.perf_counter()
     try:
         r = autofocus(rec, **options)
@@ -175,11 +182,12 @@ def _figure(rows: list[dict], summary: dict, variants: list[dict], path: Path) -
         vals = [by[g].get(k, {}).get("within_dof") or 0.0 for g, k in groups]
         ax.bar(np.arange(len(groups)) + j * width, vals, width, label=v["name"])
     ax.set_xticks(np.arange(len(groups)) + 0.4 - width / 2)
-    ax.set_xticklabels([{"True": "fixed content", "False": "none fixed"}.get(k, k) for _, k in groups], fontsize=8)
+    ax.set_xticklabels([{"True": "fixed content", "False": "none fixed"}.get(k, k) for _, k in groups], fontsize=8,
+                       rotation=30, ha="right")
     ax.set_ylim(0, 1.03)
     ax.set_title("by band, texture and image-fixed content", fontsize=9)
     ax.legend(fontsize=8)
-    fig.suptitle(f"autofocus on {len(rows)} independent scenes (seed {rows[0]['seed']})", fontsize=10)
+    fig.suptitle(f"autofocus on {len(rows)} independent scenes (seed {rows[0]['seed']})", fontsize=10, y=1.04)
     save_figure(fig, path)
     plt.close(fig)
 
@@ -216,7 +224,7 @@ def run(config: dict, out_dir: Path = FIGURES, progress: bool = True) -> dict:
         rec, truth = make_scene(seed, i, **overrides)
         row = {**scene_row(truth), "render_seconds": time.perf_counter() - t0, "results": {}}
         for v in variants:
-            row["results"][v["name"]] = evaluate(rec, truth, v["options"])
+            row["results"][v["name"]] = evaluate(rec, truth, v["options"], v["masks"])
         rows.append(row)
     summary = summarize(rows, variants)
     out_dir, name = Path(out_dir), config["output"]
