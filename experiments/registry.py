@@ -43,4 +43,9 @@ FIGURES: dict[str, tuple[str, str, str]] = {
     "refine_poses": ("experiments.refine_poses", "refine_poses",
                      "Pose refinement by focusing: perturbed poses of 20 simulated scenes refined on the target "
                      "plane (integral before / after / with true poses, errors per image), and F0."),
+    "autofocus_eval": ("experiments.autofocus_eval.run", "autofocus_eval",
+                       "Autofocus on 100 scenes of the independent evaluation generator (the tuning seed): the "
+                       "fraction within the one-pixel depth of field against density and occluder distance."),
+    "autofocus_eval_heldout": ("experiments.autofocus_eval.run", "autofocus_eval_heldout",
+                               "The same on the held-out seed, never tuned on."),
 }
