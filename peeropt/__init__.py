@@ -29,6 +29,7 @@ from ._geometry.cameras import Pose as Pose
 from ._geometry.cameras import look_at as look_at
 from ._geometry.cameras import pinhole_from_fov as pinhole_from_fov
 from ._geometry.cameras import rotation_xyz as rotation_xyz
+from ._geometry.heightfield import HeightField as HeightField
 from ._geometry.motions import MOTION_NAMES as MOTION_NAMES
 from ._geometry.motions import Motion as Motion
 from ._geometry.motions import axial_rotation as axial_rotation
@@ -56,6 +57,8 @@ from ._integrate.api import stack_surfaces as stack_surfaces
 from ._integrate.api import surface_points as surface_points
 from ._integrate.api import view_camera as view_camera
 from ._integrate.dispatch import Method as Method
+from ._io.dem import DemError as DemError
+from ._io.dem import load_dem as load_dem
 from ._io.files import atomic_dir as atomic_dir
 from ._io.files import atomic_path as atomic_path
 from ._io.files import read_image as read_image

@@ -20,25 +20,26 @@ jax.config.update("jax_numpy_rank_promotion", os.environ["JAX_NUMPY_RANK_PROMOTI
 
 # Strict annotations at test time: every function and class of peeropt checks its annotations (jaxtyping's
 # dtypes and shapes, with axis names consistent across one call's arguments; the other types as PEP 484 reads
-# them, an int where a float is annotated) with beartype when it is called. The numba and Triton kernel modules
-# are left out: those compilers take the functions themselves. The hook instruments only modules imported
-# after it, and pytest has imported peeropt already (to resolve the `error::peeropt.PeeroptWarning` filter in
-# pyproject.toml), so peeropt is imported again under the hook: every module but `peeropt._errors`, which
-# keeps the warning class that pytest's filter holds. tests/test_api.py checks that the hook is active.
-# Subprocesses the tests start are not checked.
+# them, an int where a float is annotated) with beartype when it is called. Left out: the numba and Triton
+# kernel modules (those compilers take the functions themselves), and the robot and planner packages, whose
+# many small eager calls made their tests about 15 % slower checked (their annotations passed the checks).
+# The hook instruments only modules imported after it, and pytest has imported peeropt already (to resolve the
+# `error::peeropt.PeeroptWarning` filter in pyproject.toml), so peeropt is imported again under the hook:
+# every module but `peeropt._errors`, which keeps the warning class that pytest's filter holds.
+# tests/test_api.py checks that the hook is active. Subprocesses the tests start are not checked.
 import jaxtyping  # noqa: E402
 
 _PACKAGE = Path(__file__).resolve().parents[1] / "peeropt"
 _UNCHECKED = {"peeropt._errors", "peeropt._integrate.cpu", "peeropt._integrate.pallas"}
+_UNCHECKED_PACKAGES = ("peeropt._planning", "peeropt._robot")
 _CHECKED = sorted(
     name
     for name in (".".join(("peeropt",) + p.relative_to(_PACKAGE).with_suffix("").parts) for p in _PACKAGE.rglob("*.py"))
-    if not name.endswith("__init__") and name not in _UNCHECKED
+    if not name.endswith("__init__") and name not in _UNCHECKED and not name.startswith(_UNCHECKED_PACKAGES)
 )
 for _name in [n for n in sys.modules if (n == "peeropt" or n.startswith("peeropt.")) and n != "peeropt._errors"]:
     del sys.modules[_name]
 jaxtyping.install_import_hook(_CHECKED, "beartype.beartype(conf=beartype.BeartypeConf(is_pep484_tower=True))")
-
 
 
 @pytest.fixture

@@ -8,12 +8,13 @@ import math
 import numpy as np
 
 from .._errors import SurfaceError
+from .._geometry.heightfield import HeightField
 from .errors import AutofocusError
 from .measures import MEASURES
 
 __all__ = ["AutofocusOptions", "KINDS", "RULES", "check_kind", "check_sweep_range"]
 
-KINDS = ("plane", "tilted-plane", "world-plane", "cylinder", "half-sphere")
+KINDS = ("plane", "tilted-plane", "world-plane", "cylinder", "half-sphere", "dem")
 RULES = ("farthest", "best", "nearest")
 # Kinds scored by the detrended score (a target's score is even in u only under fronto-parallel planes).
 PLANE_KINDS = ("plane", "world-plane")
@@ -109,6 +110,8 @@ class AutofocusOptions:
     polish_pixels: int = 128 * 128  # pixels of the polish's centred crop
     polish_px: float = 2.0  # half-width of the polish's search (full-resolution px), >= 0
     progress: bool = False  # show a progress bar on the sweep
+    # "dem": the height field whose vertical offset is fitted (`load_dem`); its grid is not compared by ==.
+    dem: HeightField | None = dataclasses.field(default=None, compare=False)
 
     def __post_init__(self):
         checked = {
@@ -138,6 +141,10 @@ class AutofocusOptions:
         ends = {k: _distance(k, getattr(self, k)) for k in ("near", "far")}
         check_sweep_range(ends["near"], ends["far"])
         checked.update(ends)
+        if self.dem is not None:
+            if not isinstance(self.dem, HeightField):
+                raise AutofocusError(f"dem must be a HeightField (load_dem) or None, got {type(self.dem).__name__}")
+            self.dem.validate()
         if checked["relative"] and checked["detrend_px"] == 0:
             raise AutofocusError("relative=True needs detrend_px > 0 (the detrended score), got detrend_px 0")
         for name, value in checked.items():
@@ -146,6 +153,9 @@ class AutofocusOptions:
     def check_for(self, surface: str) -> None:
         """Raise AutofocusError if the options do not suit the surface kind (`relative` needs a plane kind)."""
         check_kind(surface)
+        if (surface == "dem") != (self.dem is not None):
+            raise AutofocusError("surface 'dem' needs the option dem (a HeightField), and only it takes one; got "
+                                 f"surface {surface!r} with dem={'a HeightField' if self.dem is not None else None}")
         if self.relative and surface not in PLANE_KINDS:
             raise AutofocusError(f"relative=True needs surface 'plane' or 'world-plane', got surface {surface!r}")
 

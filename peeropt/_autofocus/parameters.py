@@ -7,9 +7,12 @@ Inverse distance u (1 / m, along the view axis at the ROI centre) is searched in
 - "tilted-plane": (t, tilt_x, tilt_y), u = lo + sigmoid(t)(hi - lo), tilt = max_tilt tanh(.).
 - "cylinder": (t, log radius, axis angle), angle = (pi / 2) tanh(.) from the view's y axis.
 - "half-sphere": (t, log sx, log sy, log sz).
+- "dem": (t,), u = lo + sigmoid(t)(hi - lo): the height field `aux["dem"]` moved vertically so that its median
+  height lies on the world plane Z = cz + g / u ("world-plane" at that u); only its offset is fitted.
 
 `aux` holds the per-call constants: "ray" (3,) the view-frame ROI centre direction (z = 1), "g" and "cz" the
-world-plane gain and the view's camera z, "r0" the radius / scale start (m), "max_tilt" (radians).
+world-plane gain and the view's camera z, "r0" the radius / scale start (m), "max_tilt" (radians); for "dem"
+also "dem" (the `HeightField`, offset 0) and "dem_level" (its median height), from `dem_aux`.
 """
 
 from __future__ import annotations
@@ -18,18 +21,20 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._errors import SurfaceError
+from .._geometry.heightfield import HeightField
 from .._geometry.surfaces import Cylinder, HalfSphere, Plane
 
-__all__ = ["N_PARAMS", "EVALS_PER_STEP", "inverse_distance", "build_surface", "initial_starts"]
+__all__ = ["N_PARAMS", "EVALS_PER_STEP", "inverse_distance", "build_surface", "initial_starts", "dem_aux"]
 
 # Number of parameters each kind refines.
-N_PARAMS = {"plane": 1, "world-plane": 1, "tilted-plane": 3, "cylinder": 3, "half-sphere": 4}
+N_PARAMS = {"plane": 1, "world-plane": 1, "tilted-plane": 3, "cylinder": 3, "half-sphere": 4, "dem": 1}
 # Integrals a vmapped solver step computes per start: GoldenSearch evaluates one point; NelderMead evaluates
 # the reflection and one of expansion / contraction, and under vmap its shrink branch (n + 1 vertices) runs as
 # a select on every step.
-EVALS_PER_STEP = {"plane": 1, "world-plane": 1, "tilted-plane": 6, "cylinder": 6, "half-sphere": 7}
+EVALS_PER_STEP = {"plane": 1, "world-plane": 1, "tilted-plane": 6, "cylinder": 6, "half-sphere": 7, "dem": 4}
 
 
 def _sigmoid_u(t, lo, hi):
@@ -55,6 +60,8 @@ def build_surface(kind: str, y, bracket, aux, du=0.0):
         if kind == "plane":
             return Plane.at_distance(1.0 / u)
         return Plane.world_z(cz + g / u)
+    if kind == "dem":
+        return aux["dem"].with_offset(cz + g / u - aux["dem_level"])
     d = 1.0 / u
     if kind == "tilted-plane":
         return Plane.at_distance(d, max_tilt * jnp.tanh(y[1]), max_tilt * jnp.tanh(y[2]))
@@ -80,5 +87,20 @@ def initial_starts(kind: str, n_starts: int):
     # Steps: the whole bracket in t (sigmoid(+-1) = 0.27 / 0.73), ~15 degrees of tilt or axis, a factor 2 in
     # radius / scale.
     steps = {"tilted-plane": [1.0, 0.3, 0.3], "cylinder": [1.0, math.log(2.0), 0.35],
-             "half-sphere": [1.0, math.log(2.0), math.log(2.0), math.log(2.0)]}[kind]
+             "half-sphere": [1.0, math.log(2.0), math.log(2.0), math.log(2.0)], "dem": [1.0]}[kind]
     return jnp.zeros((n_starts, n)), jnp.asarray(steps, jnp.float32)
+
+
+def dem_aux(kind: str, dem: HeightField | None, aux0: dict) -> dict:
+    """The constants "dem" (the field at offset 0) and "dem_level" (its median height, m) of kind "dem", else {}.
+
+    Raises:
+        SurfaceError: a view axis parallel to the world planes Z = const (no offset moves the field along it).
+    """
+    if kind != "dem":
+        return {}
+    if abs(float(aux0["g"])) < 1e-3:
+        raise SurfaceError("the view axis is parallel to the world planes Z = const: moving the DEM vertically "
+                           "does not move it along the view")
+    level = float(np.median(np.asarray(dem.heights)))
+    return {"dem": dem.with_offset(0.0), "dem_level": jnp.asarray(level, jnp.float32)}

@@ -82,6 +82,7 @@ from .errors import AutofocusError
 from .evaluation import Evaluation, evaluation_setup, raw_view_noise
 from .geometry import centre_ray, surface_depth, sweep_geometry
 from .options import KINDS, PLANE_KINDS, RULES, AutofocusOptions
+from .parameters import dem_aux
 from .peaks import choose_peak, find_peaks, peak_starts
 from .polish import polish_peak
 from .refine import refine_aux, refine_peaks, refit_cylinder
@@ -176,6 +177,7 @@ def prepare(recording: Recording, view: Camera, view_index, roi, surface: str, o
     planes = sweep_range(options.near, options.far, focal_px=f_full / s, aperture=aperture,
                          view_width=view_s.intrinsics.width, step_px=options.step_px, max_sweep=options.max_sweep)
     aux0 = view_aux(view, roi, surface)
+    aux0.update(dem_aux(surface, options.dem, aux0))  # kind "dem": the height field (parameters.dem_aux)
     noise = options.view_noise
     if noise is None:
         noise = raw_view_noise(recording, view_index, images, alpha)

@@ -47,7 +47,7 @@ def cmd_autofocus(args) -> int:
     from .._integrate.api import integrate
     from .._io.files import atomic_path
     from .._io.masks import check_masks
-    from .main import load_from_args, view_from_args, write_output
+    from .main import dem_from_args, load_from_args, view_from_args, write_output
     from .options import check_outputs
 
     check_outputs({"--json": args.json, "--image": args.image}, args.force)
@@ -55,6 +55,8 @@ def cmd_autofocus(args) -> int:
         raise OptionError("give both --near and --far, or neither")
     if args.near is not None and not args.near < args.far:
         raise OptionError(f"--near {args.near} must be less than --far {args.far}")
+    if (args.surface == "dem") != (args.dem is not None):
+        raise OptionError("--surface dem needs --dem FILE, and --dem needs --surface dem")
     roi = None if args.roi is None else _parse_roi(args.roi)
     rec = load_from_args(args)
     if rec.masks is not None:
@@ -66,10 +68,11 @@ def cmd_autofocus(args) -> int:
     if roi is not None:
         _check_roi(roi, rec.width, rec.height)
     view = view_from_args(rec, args)
+    dem = {} if args.dem is None else {"dem": dem_from_args(args)}
     # Bad options raise AutofocusError / SurfaceError (PeeroptErrors): anything else is a bug.
     result = autofocus(rec, view, surface=args.surface, roi=roi, measure=args.measure, near=args.near,
                        far=args.far, peaks=args.peaks, rule=args.rule, ratio=args.ratio,
-                       detrend_px=args.detrend_px, relative=args.relative, progress=True)
+                       detrend_px=args.detrend_px, relative=args.relative, progress=True, **dem)
     doc = result.to_dict()
     doc["recording"] = str(args.recording)
     doc["view"] = view
@@ -91,7 +94,7 @@ def cmd_autofocus(args) -> int:
 def register(subparsers) -> None:
     from .._autofocus.measures import MEASURES
     from .._autofocus.search import KINDS, RULES
-    from .main import PNG_HELP, add_normalize_arg, add_recording_args, add_view_arg
+    from .main import PNG_HELP, add_dem_args, add_normalize_arg, add_recording_args, add_view_arg
     from .options import IMAGE_OUTPUTS, distance, fraction, nonneg_float, output_path, positive_int
 
     p = subparsers.add_parser(
@@ -105,6 +108,9 @@ def register(subparsers) -> None:
     add_recording_args(p)
     add_view_arg(p, "index of the image whose camera is the view (default: the middle one)")
     p.add_argument("--surface", default="plane", choices=KINDS, help="surface kind to fit (default: plane)")
+    p.add_argument("--dem", metavar="FILE", help="--surface dem: the digital elevation model whose vertical offset "
+                   "is fitted (a GeoTIFF, or a PNG with a JSON sidecar: docs/dem.md)")
+    add_dem_args(p, offset=False)
     p.add_argument("--roi", metavar="X,Y,W,H", help="score only this view region (pixels; X = column)")
     p.add_argument("--measure", default=None, choices=sorted([*MEASURES, "tenengrad"]),
                    help="focus measure (default: tenv for plane and world-plane, tenengrad for the shape fits)")

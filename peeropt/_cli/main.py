@@ -25,6 +25,7 @@ from .options import (
     distance,
     field_of_view,
     finite_float,
+    float_list,
     fraction,
     nonneg_int,
     output_path,
@@ -79,8 +80,30 @@ def add_surface_args(p: argparse.ArgumentParser, required: bool = True) -> None:
     g.add_argument("--world-z", type=finite_float,
                    help="the world plane Z = this value (m), e.g. the ground in AOS data")
     g.add_argument("--surface", metavar="FILE", help="a TOML/JSON surface (see docs/conventions.md)")
+    g.add_argument("--dem", metavar="FILE",
+                   help="a digital elevation model as the surface: a GeoTIFF, or a PNG with a JSON sidecar "
+                        "(docs/dem.md); its values are world z (m)")
+    add_dem_args(p)
     p.add_argument("--tilt-x", type=tilt_angle, default=0.0, help="with --distance: tilt about the view x axis (deg)")
     p.add_argument("--tilt-y", type=tilt_angle, default=0.0, help="with --distance: tilt about the view y axis (deg)")
+
+
+def add_dem_args(p: argparse.ArgumentParser, offset: bool = True) -> None:
+    """--dem-offset (with `offset`) and --dem-negate, the options of a --dem surface."""
+    if offset:
+        p.add_argument("--dem-offset", type=finite_float, default=0.0,
+                       help="with --dem: metres added to every height (default: 0)")
+    p.add_argument("--dem-negate", action="store_true",
+                   help="with --dem: the file holds elevations (up) and the world z points down (AOS recordings): "
+                        "use minus them")
+
+
+def dem_from_args(args, offset: float | None = None):
+    """The HeightField of --dem (with --dem-offset, or `offset`, and --dem-negate)."""
+    from .._io.dem import load_dem
+
+    offset = getattr(args, "dem_offset", 0.0) if offset is None else offset
+    return load_dem(args.dem, offset=offset, negate=args.dem_negate)
 
 
 def add_view_arg(p: argparse.ArgumentParser, help: str) -> None:
@@ -123,6 +146,8 @@ def surface_from_args(args):
         return Plane.at_distance(args.distance, math.radians(args.tilt_x), math.radians(args.tilt_y))
     if args.world_z is not None:
         return Plane.world_z(args.world_z)
+    if getattr(args, "dem", None) is not None:
+        return dem_from_args(args)
     from .._errors import SurfaceError
 
     path = Path(args.surface)
@@ -233,33 +258,59 @@ def cmd_focal_stack(args) -> int:
     from .._integrate.api import focal_stack
     from .._io.files import atomic_dir
 
-    if not args.near < args.far:
-        raise OptionError(f"--near {args.near} must be less than --far {args.far}")
+    _check_stack_options(args)
     out_dir = Path(args.out)
     check_outputs({"--out": out_dir}, args.force)
     rec = load_from_args(args)
-    check_memory(f"--layers {args.layers} of {rec.width}x{rec.height} pixels x {rec.channels} bands",
-                 8.0 * args.layers * rec.width * rec.height * (rec.channels + 1))
-    if args.spacing == "inverse":
-        dists = 1.0 / np.linspace(1.0 / args.near, 1.0 / args.far, args.layers)
+    k_layers = len(args.offsets) if args.dem else args.layers
+    check_memory(f"{k_layers} layers of {rec.width}x{rec.height} pixels x {rec.channels} bands",
+                 8.0 * k_layers * rec.width * rec.height * (rec.channels + 1))
+    if args.dem:  # the DEM at each offset
+        values = np.asarray(args.offsets, np.float64)
+        field = dem_from_args(args)
+        layers_in = [field.with_offset(o) for o in values]
+        key, label = "offset_m", lambda o: f"offset{o:+.3f}m"  # noqa: E731
     else:
-        dists = np.linspace(args.near, args.far, args.layers)
+        if args.spacing == "inverse":
+            values = 1.0 / np.linspace(1.0 / args.near, 1.0 / args.far, args.layers)
+        else:
+            values = np.linspace(args.near, args.far, args.layers)
+        layers_in = values.tolist()
+        key, label = "distance_m", lambda d: f"{d:.3f}m"  # noqa: E731
     t0 = time.perf_counter()
-    out = focal_stack(rec, dists.tolist(), view_from_args(rec, args))
+    out = focal_stack(rec, layers_in, view_from_args(rec, args))
     images = np.asarray(out.image)
     weights = np.asarray(out.weight)
     dt = time.perf_counter() - t0
     layers = []
     with atomic_dir(out_dir, force=args.force) as tmp:
-        for k, d in enumerate(dists):
-            name = f"layer_{k:02d}_{d:.3f}m.{args.format}"
+        for k, v in enumerate(values):
+            name = f"layer_{k:02d}_{label(v)}.{args.format}"
             write_output(tmp / name, images[k], weights[k], rec.value_max, normalize=args.normalize)
-            layers.append({"index": k, "distance_m": float(d), "file": name,
+            layers.append({"index": k, key: float(v), "file": name,
                            "covered_fraction": float((weights[k] > 0).mean())})
-        (tmp / "stack.json").write_text(json.dumps({"recording": str(args.recording), "layers": layers,
-                                                     "spacing": args.spacing, "seconds": dt}, indent=2))
-    print(f"{args.layers} layers from {args.near} m to {args.far} m in {dt:.2f} s; wrote {out_dir}")
+        doc = {"recording": str(args.recording), "layers": layers, "seconds": dt}
+        doc.update({"dem": str(args.dem)} if args.dem else {"spacing": args.spacing})
+        (tmp / "stack.json").write_text(json.dumps(doc, indent=2))
+    what = f"the DEM {args.dem} at {len(values)} offsets" if args.dem else f"{args.near} m to {args.far} m"
+    print(f"{len(values)} layers: {what} in {dt:.2f} s; wrote {out_dir}")
     return 0
+
+
+def _check_stack_options(args) -> None:
+    """--near, --far and --layers for planes, or --dem with --offsets."""
+    if args.dem is not None:
+        given = [o for o in ("near", "far", "layers") if getattr(args, o) is not None]
+        if given or args.offsets is None:
+            raise OptionError("--dem takes the layers' offsets from --offsets (not --near, --far, --layers)")
+        return
+    if args.offsets is not None:
+        raise OptionError("--offsets are the offsets of a --dem")
+    missing = [f"--{o}" for o in ("near", "far", "layers") if getattr(args, o) is None]
+    if missing:
+        raise OptionError(f"a stack of planes needs {', '.join(missing)} (or --dem with --offsets)")
+    if not args.near < args.far:
+        raise OptionError(f"--near {args.near} must be less than --far {args.far}")
 
 
 def cmd_view(args) -> int:
@@ -267,7 +318,7 @@ def cmd_view(args) -> int:
 
     check_outputs({"--out": args.out}, args.force)
     surface = None
-    if args.distance is not None or args.world_z is not None or args.surface is not None:
+    if any(x is not None for x in (args.distance, args.world_z, args.surface, args.dem)):
         surface = surface_from_args(args)
     rec = load_from_args(args)
     index = _index_option(rec, args.index, "--index")
@@ -310,14 +361,20 @@ def _register_integrate(sub) -> None:
 
 
 def _register_focal_stack(sub) -> None:
-    p = sub.add_parser("focal-stack", help="integrals on K planes from near to far",
+    p = sub.add_parser("focal-stack", help="integrals on K planes from near to far, or on a DEM at K offsets",
                        description="A focal stack: K fronto-parallel planes from --near to --far (metres), "
-                       "spaced uniformly in inverse distance by default. " + PNG_HELP)
+                       "spaced uniformly in inverse distance by default; or, with --dem, a digital elevation "
+                       "model at each of the --offsets. " + PNG_HELP)
     add_recording_args(p)
     add_view_arg(p, "index of the image whose camera is the view")
-    p.add_argument("--near", type=distance, required=True, help="nearest layer distance (m)")
-    p.add_argument("--far", type=distance, required=True, help="farthest layer distance (m)")
-    p.add_argument("--layers", type=positive_int, required=True, help="number of layers K")
+    p.add_argument("--near", type=distance, help="nearest layer distance (m)")
+    p.add_argument("--far", type=distance, help="farthest layer distance (m)")
+    p.add_argument("--layers", type=positive_int, help="number of layers K")
+    p.add_argument("--dem", metavar="FILE", help="layers on this digital elevation model (docs/dem.md) instead "
+                   "of planes, one at each of --offsets")
+    p.add_argument("--offsets", type=float_list, metavar="M,M,...",
+                   help="with --dem: the layers' vertical offsets (m, comma-separated), added to every height")
+    add_dem_args(p, offset=False)
     p.add_argument("--spacing", default="inverse", choices=["inverse", "linear"],
                    help="layer spacing: uniform in 1/distance (even disparity steps) or in distance")
     p.add_argument("--format", default="png", choices=["png", "tiff", "npy"], help="layer file format")

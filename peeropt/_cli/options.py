@@ -18,6 +18,7 @@ __all__ = [
     "positive_int",
     "nonneg_int",
     "finite_float",
+    "float_list",
     "positive_float",
     "nonneg_float",
     "distance",
@@ -75,6 +76,14 @@ def nonneg_int(text: str) -> int:
 def finite_float(text: str) -> float:
     """Any finite number (not nan or inf)."""
     return _float(text)
+
+
+def float_list(text: str) -> list[float]:
+    """Comma-separated finite numbers, at least one ("-2,0,1.5")."""
+    parts = [p.strip() for p in text.split(",")]
+    if not text.strip() or any(not p for p in parts):
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
+    return [_float(p) for p in parts]
 
 
 def positive_float(text: str) -> float:

@@ -19,7 +19,8 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 from .._errors import SurfaceError
 from .cameras import matmul, rotation_xyz
 
-__all__ = ["Surface", "Plane", "Sphere", "Cylinder", "HalfSphere", "surface_from_dict", "surface_to_dict"]
+__all__ = ["Surface", "Plane", "Sphere", "Cylinder", "HalfSphere", "surface_from_dict", "surface_to_dict",
+           "register_surface_kind"]
 
 _FRAMES = ("view", "world")
 _EPS = 1e-9
@@ -225,6 +226,11 @@ class HalfSphere(Surface):
 _KINDS = {"plane": Plane, "sphere": Sphere, "cylinder": Cylinder, "half-sphere": HalfSphere}
 
 
+def register_surface_kind(kind: str, cls: type) -> None:
+    """Let `surface_to_dict` / `surface_from_dict` know a Surface subclass of another module by `kind`."""
+    _KINDS[kind] = cls
+
+
 def surface_to_dict(surface: Surface) -> dict:
     """A JSON/TOML-ready description: {"kind", "frame", parameters...} (lists of floats)."""
     kind = {v: k for k, v in _KINDS.items()}[type(surface)]
@@ -245,7 +251,7 @@ def surface_from_dict(d: dict) -> Surface:
     kind = d.pop("kind", None)
     if kind not in _KINDS:
         raise SurfaceError(f"surface kind must be one of {sorted(_KINDS)}, got {kind!r}")
-    frame = d.pop("frame", "view")
+    frame = d.pop("frame", _KINDS[kind].__dataclass_fields__["frame"].default)
     if kind == "plane" and "distance" in d:
         p = Plane.at_distance(float(d.pop("distance")), math.radians(float(d.pop("tilt_x_deg", 0.0))),
                               math.radians(float(d.pop("tilt_y_deg", 0.0))))

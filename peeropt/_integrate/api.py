@@ -561,10 +561,12 @@ def _surface_batch(surface: Surface) -> int | None:
 
 
 def _single_ranks(surface: Surface) -> list[int]:
-    """The ranks of a single surface's leaves (vectors such as a normal are rank 1)."""
+    """The ranks of a single surface's leaves (vectors such as a normal are rank 1; a surface class may list
+    them in `PARAMETER_RANKS`, as the height field does for its grid)."""
     vector_fields = {"normal", "center", "point", "axis"}
     names = [f for f in surface.__dataclass_fields__ if f != "frame"]
-    return [1 if n in vector_fields else 0 for n in names]
+    ranks = getattr(type(surface), "PARAMETER_RANKS", {})
+    return [ranks.get(n, 1 if n in vector_fields else 0) for n in names]
 
 
 def stack_surfaces(surfaces: Sequence[Surface]) -> Surface:
