@@ -263,7 +263,8 @@ def cmd_focal_stack(args) -> int:
     check_outputs({"--out": out_dir}, args.force)
     rec = load_from_args(args)
     k_layers = len(args.offsets) if args.dem else args.layers
-    check_memory(f"{k_layers} layers of {rec.width}x{rec.height} pixels x {rec.channels} bands",
+    what = f"--offsets of {k_layers} layers" if args.dem else f"--layers {k_layers}"
+    check_memory(f"{what} of {rec.width}x{rec.height} pixels x {rec.channels} bands",
                  8.0 * k_layers * rec.width * rec.height * (rec.channels + 1))
     if args.dem:  # the DEM at each offset
         values = np.asarray(args.offsets, np.float64)
