@@ -54,8 +54,8 @@ def test_fixed_mask_finds_the_stamp_and_dead_pixels_not_the_scene(stamped):
 def test_autofocus_ignores_the_stamp_and_reports_it(stamped):
     clean, rec, stamp, truth = stamped
     dof = lambda d: abs(1 / d - 1 / 4.0) * truth["focal_px"] * truth["aperture"]  # noqa: E731
-    kept = po.autofocus(rec, fixed_content=False)
-    found = po.autofocus(rec)
+    kept = po.autofocus(rec)  # off by default
+    found = po.autofocus(rec, fixed_content=True)
     assert dof(found.distance) <= 1.0
     assert 0.01 < found.fixed_fraction < 0.2
     assert kept.fixed_fraction == 0.0
@@ -98,6 +98,6 @@ def test_cli_mask_option(stamped, tmp_path, capsys):
                  str(tmp_path / "j.png")]) == 2
     assert "--mask" in capsys.readouterr().err and not (tmp_path / "j.png").exists()
     js = tmp_path / "af.json"
-    assert main(["autofocus", str(rec_dir), "--json", str(js)]) == 0
+    assert main(["autofocus", str(rec_dir), "--fixed-content", "--json", str(js)]) == 0
     assert json.loads(js.read_text())["fixed_fraction"] > 0.01
     assert "image-fixed" in capsys.readouterr().out

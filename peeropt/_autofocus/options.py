@@ -110,7 +110,7 @@ class AutofocusOptions:
     polish_pixels: int = 128 * 128  # pixels of the polish's centred crop
     polish_px: float = 2.0  # half-width of the polish's search (full-resolution px), >= 0
     progress: bool = False  # show a progress bar on the sweep
-    fixed_content: bool = True  # leave image-fixed content (stamps, dead pixels, lens dirt) out of every score
+    fixed_content: bool = False  # leave image-fixed content (stamps, dead pixels, lens dirt) out of every score
     # "dem": the height field whose vertical offset is fitted (`load_dem`); its grid is not compared by ==.
     dem: HeightField | None = dataclasses.field(default=None, compare=False)
 

@@ -2,12 +2,15 @@
 
 Method (docs/conventions.md for the frames):
 
-0. Image-fixed content. A `static_mask` is applied to every image; then, unless `fixed_content=False`, pixels
+0. Image-fixed content. A `static_mask` is applied to every image; then, with `fixed_content=True`, pixels
    whose content stays at one place while the scene moves (a burnt-in date stamp, dead pixels, lens dirt:
    `peeropt.image_fixed_mask`) are dropped from every image. Such content does not move between views, so it
    is sharp on the plane at infinity and pulls a sweep's far end up (a stamp made the default call return
    2343 m for a target at 7.9 m on the independent evaluation set). More than half of the image found fixed
-   means there is no motion to tell it from the scene: then nothing is dropped.
+   means there is no motion to tell it from the scene: then nothing is dropped. Off by default: on the
+   independent evaluation sets it removed most far results of stamped scenes (7 -> 3 and 5 -> 3 beyond 1.5 x
+   the target) but not the misses (15 % and 16 % within the depth of field either way), and edges parallel to
+   a line of cameras do not move either, so they are taken for fixed content (10 % of one scene's pixels).
 1. Evaluation view. The view is cropped to the ROI (if any) and both the view and the recorded images are
    downsampled by an integer factor `s` (INTER_AREA, intrinsics rescaled with the pixel-centre convention) so
    that the evaluation view has at most `max_pixels` pixels. Every score below is measured on that view.
@@ -251,8 +254,8 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
             "cylinder" or "half-sphere".
         roi: optional (x, y, w, h) in view pixels (x = column, at least 8 x 8) scored instead of the whole view.
         static_mask: optional (H, W) alpha (1 keep, 0 drop) applied to every image before scoring (a lens
-            mount, a stamp at a known place; `peeropt autofocus --mask FILE`). Image-fixed content is also found
-            and dropped on its own unless `fixed_content=False`.
+            mount, a stamp at a known place; `peeropt autofocus --mask FILE`). With `fixed_content=True`
+            image-fixed content is also found and dropped (`peeropt autofocus --fixed-content`).
         options: how to search (`AutofocusOptions`; default its defaults).
         **kwargs: any field of `AutofocusOptions` (measure, near, far, peaks, rule, ratio, step_px, max_sweep,
             max_pixels, downsample, min_coverage, view_noise, batch, max_tilt_deg, radius, max_steps, tol,

@@ -72,7 +72,7 @@ def cmd_autofocus(args) -> int:
     # Bad options raise AutofocusError / SurfaceError (PeeroptErrors): anything else is a bug.
     result = autofocus(rec, view, surface=args.surface, roi=roi, measure=args.measure, near=args.near,
                        far=args.far, peaks=args.peaks, rule=args.rule, ratio=args.ratio,
-                       detrend_px=args.detrend_px, relative=args.relative, fixed_content=not args.keep_fixed,
+                       detrend_px=args.detrend_px, relative=args.relative, fixed_content=args.fixed_content,
                        progress=True, **dem)
     doc = result.to_dict()
     doc["recording"] = str(args.recording)
@@ -87,7 +87,7 @@ def cmd_autofocus(args) -> int:
         tmp.write_text(text)
     peaks = ", ".join(f"{p.distance:.3f} m ({p.score:.3g})" for p in result.peaks)
     if result.fixed_fraction > 0:
-        print(f"left {result.fixed_fraction:.2%} of the pixels out as image-fixed content (--keep-fixed keeps them)")
+        print(f"left {result.fixed_fraction:.2%} of the pixels out as image-fixed content")
     print(f"autofocus ({result.kind}): {result.distance:.3f} m, score {result.score:.4g}, "
           f"{result.evaluations} integrals in {result.timings['total']:.2f} s; peaks: {peaks}; "
           f"chose {result.chosen_peak}: {result.reason}; wrote {args.json}")
@@ -129,9 +129,10 @@ def register(subparsers) -> None:
                    help="planes: divide the detrended score by the plain one (how much sharper a plane is than its "
                    "neighbours; lets a weak target behind a strong occluder layer win, e.g. a forest floor under "
                    "a canopy); use with a measure whose score stays positive, e.g. --measure teng")
-    p.add_argument("--keep-fixed", action="store_true",
-                   help="score image-fixed content too (stamps, dead pixels, lens dirt that stay at one pixel while "
-                   "the scene moves; left out by default)")
+    p.add_argument("--fixed-content", action="store_true",
+                   help="leave image-fixed content out of the scores (a stamp, dead pixels, lens dirt: pixels sharp in "
+                   "the mean image and constant across the views; edges parallel to a line of cameras are taken "
+                   "for it too)")
     p.add_argument("--json", required=True, type=output_path(".json"), help="output JSON file")
     p.add_argument("--image", type=output_path(*IMAGE_OUTPUTS),
                    help="also write the focused integral here (.png, .tiff, .npy)")
