@@ -18,6 +18,18 @@ import jax  # noqa: E402  (a plugin may have imported it before the variable was
 
 jax.config.update("jax_numpy_rank_promotion", os.environ["JAX_NUMPY_RANK_PROMOTION"])
 
+# One on-disk compilation cache for the test processes (both xdist workers, the command-line subprocesses,
+# which inherit the variable): a kernel at a shape another process compiled already is loaded, not compiled.
+# The in-process jit cache is untouched (tests/test_traces.py counts its compilations).
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    import tempfile
+
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(Path(tempfile.gettempdir()) / f"peeropt-tests-jax-{os.getuid()}")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+
 # Strict annotations at test time: every function and class of peeropt checks its annotations (jaxtyping's
 # dtypes and shapes, with axis names consistent across one call's arguments; the other types as PEP 484 reads
 # them, an int where a float is annotated) with beartype when it is called. Left out: the numba and Triton
