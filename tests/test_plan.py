@@ -142,11 +142,20 @@ def test_adaptive_plan_adds_views_where_the_scan_left_gaps():
 
 
 def test_cli_plan(tmp_path, monkeypatch):
+    import jax
+
     from peeropt._cli.main import main
     from peeropt._cli.plan import enable_compile_cache
 
-    monkeypatch.setenv("PEEROPT_COMPILE_CACHE", "off")  # the test session's compilations stay off the disk
-    assert enable_compile_cache() is None
+    monkeypatch.setenv("PEEROPT_COMPILE_CACHE", "off")
+    suite_cache = jax.config.jax_compilation_cache_dir  # the suite's own (tests/conftest.py)
+    assert enable_compile_cache() == suite_cache  # a cache JAX already has is kept
+    jax.config.update("jax_compilation_cache_dir", "")
+    try:
+        assert enable_compile_cache() is None  # none configured and "off": none enabled
+        assert jax.config.jax_compilation_cache_dir == ""
+    finally:
+        jax.config.update("jax_compilation_cache_dir", suite_cache)
 
     reach = tmp_path / "reach.json"
     reach.write_text(json.dumps({"motion_plane": {"boundary": REACH.boundary.tolist()},
