@@ -32,6 +32,7 @@ import numpy as np
 
 from .._errors import PeeroptWarning, RecordingError
 from .._geometry.cameras import check_rotation
+from .distortion import Distortion, undistort_images
 from .recordings import Recording
 
 __all__ = ["load_rosbag", "read_rosbag", "BagRecording", "DEFAULT_MAX_GAP_S"]
@@ -741,33 +742,11 @@ def _camera_info(msg, size: tuple[int, int], where: str) -> tuple[np.ndarray, tu
 
 
 def _undistort_all(pixels: np.ndarray, K: np.ndarray, info: _Info) -> np.ndarray:
-    """Undistort each image with its K and D (same K kept), bilinear, 0 where no source pixel."""
-    out = np.empty_like(pixels)
-    maps: dict = {}
-    h, w = pixels.shape[1:3]
-    for i, img in enumerate(pixels):
-        key = (K[i].tobytes(), info.per_image_D[i])
-        if key not in maps:
-            maps[key] = _undistort_maps(K[i], np.asarray(info.per_image_D[i]), info.model, (w, h))
-        mx, my = maps[key]
-        out[i] = _remap(img, mx, my)
-    return out
-
-
-def _undistort_maps(K: np.ndarray, D: np.ndarray, model: str, size: tuple[int, int]):
-    if not np.any(D):
-        u, v = np.meshgrid(np.arange(size[0], dtype=np.float32), np.arange(size[1], dtype=np.float32))
-        return u, v
-    if model in FISHEYE_MODELS:
-        return cv2.fisheye.initUndistortRectifyMap(K, D[:4], np.eye(3), K, size, cv2.CV_32FC1)
-    return cv2.initUndistortRectifyMap(K, D, np.eye(3), K, size, cv2.CV_32FC1)
-
-
-def _remap(img: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
-    """Bilinear resampling of (H, W, C) pixels, channel groups of at most 4 for OpenCV."""
-    parts = []
-    for c in range(0, img.shape[2], 4):
-        band = np.ascontiguousarray(img[..., c:c + 4])
-        r = cv2.remap(band, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        parts.append(r.reshape(img.shape[:2] + (band.shape[2],)))
-    return np.concatenate(parts, axis=2)
+    """Undistort each image with its K and D (`distortion.undistort_images`: same K kept, bilinear, 0 where no
+    source pixel)."""
+    if info.model in FISHEYE_MODELS:
+        dists = [Distortion("fisheye", tuple(D[:4]) if any(D) else (0.0,) * 4) for D in info.per_image_D]
+    else:
+        dists = [Distortion("radtan", tuple(D) if any(D) else (0.0,) * 4) for D in info.per_image_D]
+    intrinsics = np.stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]], axis=1)
+    return undistort_images(pixels, None, intrinsics, dists)[0]
