@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.common import FIGURES, load_config, save_figure, save_json, shared_data  # noqa: E402
 
 # Options passed to `autofocus` when the config has them (older configs lack the newer ones).
-_OPTIONS = ("near", "far", "measure", "min_coverage", "max_pixels", "detrend_px", "relative", "rule", "ratio",
+_OPTIONS = ("search", "near", "far", "measure", "min_coverage", "max_pixels", "detrend_px", "relative", "rule", "ratio",
             "peaks", "max_sweep", "polish")
 
 

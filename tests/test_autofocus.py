@@ -1,6 +1,8 @@
 """Autofocus recovers the surfaces it was given: planes, occluded planes, tilted planes, cylinders.
 
-All recordings are 96 x 64 pixels with 9 views, so the sweep and each refinement compile once.
+All recordings are 96 x 64 pixels with 9 views, so the sweep and each refinement compile once. The tests of the
+sharpness search's stages pass `search="sharpness"` (`SHARP`); the layers search has its own tests in
+tests/test_layers.py, and the shape kinds here run on it by default.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.autofocus_scenes import SceneSpec, render  # noqa: E402
 
 VIEWS = 9
+SHARP = {"search": "sharpness"}
 # Tolerances of the issue: the one-pixel synthetic depth of field, 2 degrees of tilt, 10 % of a radius.
 DOF_PX = 1.0
 TILT_DEG = 2.0
@@ -47,7 +50,7 @@ def plane_scene():
 
 def test_plane_recovered_within_depth_of_field(plane_scene):
     rec, truth = plane_scene
-    r = autofocus(rec, near=1.0, far=20.0)
+    r = autofocus(rec, near=1.0, far=20.0, **SHARP)
     assert _dof_px(r.distance, 4.0, truth["focal_px"], truth["aperture"]) <= DOF_PX
     assert r.kind == "plane" and r.surface.frame == "view"
     assert r.peaks[r.chosen_peak].converged
@@ -62,7 +65,7 @@ def test_two_layers_report_both_peaks_and_pick_the_target_behind():
     f = 48 / math.tan(math.radians(25))
     rec, _ = plane_recording(samples=VIEWS, aperture=0.3, distance=4.0, texture=random_texture(0, cell=0.1),
                              occluder=(2.0, bars_occluder(0.03, 0.1), 0.2))
-    r = autofocus(rec, near=1.0, far=20.0)
+    r = autofocus(rec, near=1.0, far=20.0, **SHARP)
     near_ok = [p for p in r.peaks if _dof_px(p.distance, 2.0, f, 0.3) <= DOF_PX]
     far_ok = [p for p in r.peaks if _dof_px(p.distance, 4.0, f, 0.3) <= DOF_PX]
     assert near_ok and far_ok, [(p.distance, p.score) for p in r.peaks]
@@ -70,7 +73,7 @@ def test_two_layers_report_both_peaks_and_pick_the_target_behind():
     assert "farthest" in r.reason
     # The other rule takes the occluder when it scores best.
     best = max(r.peaks, key=lambda p: p.score)
-    r_best = autofocus(rec, near=1.0, far=20.0, rule="best")
+    r_best = autofocus(rec, near=1.0, far=20.0, rule="best", **SHARP)
     assert r_best.peaks[r_best.chosen_peak].distance == pytest.approx(best.distance)
 
 
@@ -203,7 +206,7 @@ def test_polish_at_full_resolution():
     # A downsampled evaluation (factor 2) is polished at full resolution on a centre crop.
     rec, _ = plane_recording(samples=VIEWS, aperture=0.3, distance=4.0, texture=random_texture(0, cell=0.05))
     f = float(rec.fx[0])
-    r = autofocus(rec, near=1.0, far=20.0, downsample=2, polish_pixels=48 * 32)
+    r = autofocus(rec, near=1.0, far=20.0, downsample=2, polish_pixels=48 * 32, **SHARP)
     assert r.downsample == 2 and r.polish is not None
     assert r.polish["crop"][2] * r.polish["crop"][3] <= 48 * 32
     assert _dof_px(r.distance, 4.0, f, 0.3) <= DOF_PX
@@ -224,7 +227,7 @@ def test_relative_detrended_score_is_scale_free():
 
 def test_relative_score_recovers_a_plane(plane_scene):
     rec, truth = plane_scene
-    r = autofocus(rec, near=1.0, far=20.0, measure="teng", relative=True)
+    r = autofocus(rec, near=1.0, far=20.0, measure="teng", relative=True, **SHARP)
     assert r.relative and "relative" in r.reason
     assert _dof_px(r.distance, 4.0, truth["focal_px"], truth["aperture"]) <= DOF_PX
     assert 0.0 < r.peaks[r.chosen_peak].score
@@ -250,7 +253,7 @@ def test_f0_world_plane_finds_the_forest_floor(f0_recording):
 # The stage tests reuse the 96 x 64, 9-view plane scene and the options of the tests above (near 1 m, far
 # 20 m, 3 peaks), so they hit the kernels those tests compiled.
 
-RANGE = {"near": 1.0, "far": 20.0}
+RANGE = {"near": 1.0, "far": 20.0, "search": "sharpness"}
 
 
 def _same(a, b):

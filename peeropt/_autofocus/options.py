@@ -12,10 +12,13 @@ from .._geometry.heightfield import HeightField
 from .errors import AutofocusError
 from .measures import MEASURES
 
-__all__ = ["AutofocusOptions", "KINDS", "RULES", "check_kind", "check_sweep_range"]
+__all__ = ["AutofocusOptions", "KINDS", "RULES", "SEARCHES", "LAYER_KINDS", "check_kind", "check_sweep_range"]
 
 KINDS = ("plane", "tilted-plane", "world-plane", "cylinder", "half-sphere", "dem")
 RULES = ("farthest", "best", "nearest")
+SEARCHES = ("layers", "sharpness")
+# Kinds the layers search locates by itself; the others start their shape fit at its layer.
+LAYER_KINDS = ("plane", "world-plane")
 # Kinds scored by the detrended score (a target's score is even in u only under fronto-parallel planes).
 PLANE_KINDS = ("plane", "world-plane")
 
@@ -86,6 +89,7 @@ class AutofocusOptions:
     aperture at the resolution being scored (see `peeropt._autofocus.search` for the method).
     """
 
+    search: str = "layers"  # "layers" (cross-view consistency layers) or "sharpness" (the sharpness sweep's peaks)
     measure: str | None = None  # focus measure (`MEASURES` or "tenengrad"); None: "tenv" for planes, else "tenengrad"
     near: float | None = None  # nearest sweep distance (m); None: half a view width of disparity
     far: float | None = None  # farthest sweep distance (m); None: `step_px` of disparity
@@ -138,6 +142,8 @@ class AutofocusOptions:
         if self.measure is not None and self.measure not in MEASURES and self.measure != "tenengrad":
             raise AutofocusError(f"unknown focus measure {self.measure!r} (option measure); known: "
                                  f"{', '.join(sorted(MEASURES))}, tenengrad")
+        if self.search not in SEARCHES:
+            raise AutofocusError(f"unknown search {self.search!r} (option search); known: {', '.join(SEARCHES)}")
         if self.rule not in RULES:
             raise AutofocusError(f"unknown peak rule {self.rule!r} (option rule); known: {', '.join(RULES)}")
         ends = {k: _distance(k, getattr(self, k)) for k in ("near", "far")}

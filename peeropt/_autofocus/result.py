@@ -12,6 +12,7 @@ import numpy as np
 from .._geometry.cameras import Camera
 from .._geometry.surfaces import Surface, surface_from_dict, surface_to_dict
 from .geometry import concrete, view_distance
+from .layers import Layer
 from .parameters import build_surface
 
 __all__ = ["Peak", "AutofocusResult", "result_to_dict", "build_peaks"]
@@ -110,6 +111,10 @@ class AutofocusResult:
         relative: whether the sweep, peak and polish scores are relative (`S(u) / s(u)`, see `autofocus`).
         fixed_fraction: the fraction of the image's pixels left out of every score as image-fixed content
             (`peeropt.image_fixed_mask`; 0 when none was found or `fixed_content` was off).
+        search: "layers" or "sharpness" (`AutofocusOptions.search`).
+        layers: the consistency layers found by the layers search, nearest first, each with its role
+            ("target", "occluder" or "beyond"); empty for the sharpness search. For a plane kind the peaks are
+            the layers, the sweep scores their votes and the score the chosen layer's vote.
     """
 
     surface: Surface
@@ -136,6 +141,8 @@ class AutofocusResult:
     measure: str = ""
     relative: bool = False
     fixed_fraction: float = 0.0
+    search: str = "sharpness"
+    layers: tuple = ()
 
     @property
     def parameters(self) -> dict:
@@ -169,6 +176,8 @@ class AutofocusResult:
             "sweep_plain_scores": plain,
             "polish": self.polish,
             "fixed_fraction": self.fixed_fraction,
+            "search": self.search,
+            "layers": [lay.to_dict() for lay in self.layers],
         }
 
     @classmethod
@@ -187,7 +196,8 @@ class AutofocusResult:
             step_inverse_distance=float(sweep["step_inverse_distance"]), view_noise=float(d["view_noise"]),
             sweep_plain_scores=None if plain is None else _scores_array(plain),
             detrend_px=float(d.get("detrend_px", 0.0)), polish=d.get("polish"), measure=d.get("measure", ""),
-            relative=bool(d.get("relative", False)), fixed_fraction=float(d.get("fixed_fraction", 0.0)))
+            relative=bool(d.get("relative", False)), fixed_fraction=float(d.get("fixed_fraction", 0.0)),
+            search=str(d.get("search", "sharpness")), layers=tuple(Layer.from_dict(x) for x in d.get("layers", ())))
 
 
 def result_to_dict(result: AutofocusResult) -> dict:

@@ -1,6 +1,22 @@
 """Autofocus: find the focal surface that makes the target sharpest.
 
-Method (docs/conventions.md for the frames):
+Method (docs/conventions.md for the frames). Two searches (`AutofocusOptions.search`):
+
+**"layers" (default).** The scene's depth layers from cross-view consistency (`peeropt._autofocus.layers`):
+planes `layers.STEP_PX` (a quarter pixel) of disparity apart over the sweep range below, on an evaluation view
+of at most max(`layers.LAYER_PIXELS`, `max_pixels`) pixels; per pixel and plane the tight spread of a quarter
+of the views' samples (behind a partial occluder the views that see the target still agree), per pixel the
+dips of that spread along the sweep, and the mean dip vote per plane; layers are the vote curve's significant
+peaks. The rule picks a layer: "farthest" (default) the farthest with at least `layers.INFINITY_PX` of
+disparity (nearer layers are occluders in front of it; content fixed in the image agrees best at infinity),
+"nearest", or "best" (the most significant). Plane kinds ("plane", "world-plane") then locate the chosen layer
+at full resolution by the same vote on a centred crop of `polish_pixels` pixels (`layers.polish_layer`); the
+shape kinds run the sharpness sweep below and refine one start, the sweep plane nearest the chosen layer. Why:
+on the independent evaluation set (docs/autofocus_eval.md) occluders in front of the target were sharper than
+the target in three scenes of four, and the sharpness search below returned them. When no layer stands out, and
+for "dem", the sharpness search runs as below.
+
+**"sharpness".**
 
 0. Image-fixed content. A `static_mask` is applied to every image; then, with `fixed_content=True`, pixels
    whose content stays at one place while the scene moves (a burnt-in date stamp, dead pixels, lens dirt:
@@ -88,10 +104,12 @@ from .._geometry.cameras import Camera
 from .._integrate.api import resolve_view
 from .._io.masks import image_fixed_mask
 from .._io.recordings import Recording
+from .._geometry.surfaces import Plane
 from .errors import AutofocusError
-from .evaluation import Evaluation, evaluation_setup, raw_view_noise
-from .geometry import centre_ray, surface_depth, sweep_geometry
-from .options import KINDS, PLANE_KINDS, RULES, AutofocusOptions
+from .evaluation import Evaluation, evaluation_setup, polish_setup, raw_view_noise
+from .geometry import centre_ray, concrete, surface_depth, sweep_geometry, view_distance
+from .layers import LAYER_PIXELS, STEP_PX, Layer, choose_layer, layer_sweep, polish_layer, with_roles
+from .options import KINDS, LAYER_KINDS, PLANE_KINDS, RULES, AutofocusOptions
 from .parameters import dem_aux
 from .peaks import choose_peak, find_peaks, peak_starts
 from .polish import polish_peak
@@ -199,10 +217,13 @@ def prepare(recording: Recording, view: Camera, view_index, roi, surface: str, o
                     view_noise=float(noise))
 
 
-def refine(ev: Evaluation, surface: str, planes, swept, aux0: dict, options: AutofocusOptions, focal_px: float):
-    """Stages 3-4: the K peak starts of the sweep, refined (and, for a cylinder, refitted on the detrended
-    score); returns the `Refinement` and the parameterisation constants it used."""
-    starts = peak_starts(swept.scores, options.peaks)
+def refine(ev: Evaluation, surface: str, planes, swept, aux0: dict, options: AutofocusOptions, focal_px: float,
+           starts=None):
+    """Stages 3-4: the K peak starts of the sweep (or the given `starts`, (sweep index, prominence) pairs),
+    refined (and, for a cylinder, refitted on the detrended score); returns the `Refinement` and the
+    parameterisation constants it used."""
+    if starts is None:
+        starts = peak_starts(swept.scores, options.peaks)
     index = np.array([p[0] for p in starts])
     aux = refine_aux(aux0, planes.u, index, view_width=ev.view.intrinsics.width, focal_px=focal_px,
                      radius=options.radius, max_tilt_deg=options.max_tilt_deg)
@@ -278,16 +299,34 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
     view_index, cam_view, roi = resolve_target(recording, view, roi)
     recording, fixed_fraction = without_fixed_content(recording, static_mask, opts.fixed_content)
     prep = prepare(recording, cam_view, view_index, roi, surface, opts)
+    layers, layer_note, starts, lay_info = (), "", None, None
+    if opts.search == "layers" and surface != "dem":
+        lay_info = find_target_layer(recording, prep, cam_view, view_index, roi, surface, opts)
+        layers, chosen_layer, layer_note = lay_info["layers"], lay_info["chosen"], lay_info["reason"]
+        if layers and surface in LAYER_KINDS:
+            return _layer_result(recording, cam_view, view_index, roi, surface, opts, prep, lay_info, t_start,
+                                 fixed_fraction)
+        if layers:
+            u_layer = float(lay_info["sweep"].u[layers[chosen_layer].index])
     ev, planes, s = prep.ev, prep.planes, prep.downsample
     t_prepared = time.perf_counter()
     delta = opts.detrend_px * planes.du_px if surface in PLANE_KINDS else 0.0
     swept = sweep(ev, planes, prep.aux0, kind="world-plane" if surface == "world-plane" else "plane", delta=delta,
                   batch=opts.batch, relative=opts.relative, progress=opts.progress)
     t_swept = time.perf_counter()
-    fit, aux = refine(ev, surface, planes, swept, prep.aux0, opts, prep.focal_px / s)
+    if layers:  # a shape fit started at the chosen layer's sweep plane
+        start = int(np.argmin(np.abs(planes.u - u_layer)))
+        starts = [(start, float(layers[chosen_layer].significance))] * opts.peaks
+    fit, aux = refine(ev, surface, planes, swept, prep.aux0, opts, prep.focal_px / s, starts=starts)
     t_refined = time.perf_counter()
     peaks, sources = build_peaks(surface, planes.u, swept.scores, fit, aux, cam_view)
-    chosen, reason = choose(peaks, planes, opts)
+    if layers:
+        chosen, reason = 0, layer_note + f"; the {surface} fitted from it on the sharpness score"
+    else:
+        chosen, reason = choose(peaks, planes, opts)
+        if lay_info is not None:
+            reason = ("no consistency layer stood out (the layers search), so the sharpness search chose: "
+                      + reason)
     best, j = peaks[chosen], sources[chosen]
     polished = polish_peak(recording, cam_view, view_index, roi, ev.view, fit.ys[j], fit.brackets[j], aux,
                            kind=surface, measure=ev.measure, options=opts, detrended=fit.detrended,
@@ -296,14 +335,92 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
     t_end = time.perf_counter()
     timings = {"prepare": t_prepared - t_start, "sweep": t_swept - t_prepared, "refine": t_refined - t_swept,
                "polish": t_end - t_refined, "total": t_end - t_start}
+    if lay_info is not None:
+        timings["layers"] = lay_info["seconds"]
     final = best if polished is None else polished
     return AutofocusResult(
         surface=final.surface, kind=surface, distance=final.distance, score=final.score,
         sweep_distances=1.0 / planes.u, sweep_scores=swept.scores, peaks=tuple(peaks), chosen_peak=chosen,
         rule=opts.rule, ratio=opts.ratio, reason=reason,
-        evaluations=swept.evaluations + fit.evaluations + (0 if polished is None else polished.evaluations),
+        evaluations=swept.evaluations + fit.evaluations + (0 if polished is None else polished.evaluations)
+        + (0 if lay_info is None else lay_info["sweep"].evaluations),
         timings=timings, downsample=s, aperture=prep.aperture, focal_px=prep.focal_px / s,
         step_inverse_distance=planes.step_u, view_noise=prep.view_noise, sweep_plain_scores=swept.plain,
         detrend_px=opts.detrend_px if delta > 0 else 0.0, measure=ev.measure,
         polish=None if polished is None else polished.info, relative=opts.relative,
-        fixed_fraction=fixed_fraction)
+        fixed_fraction=fixed_fraction, search=opts.search, layers=layers)
+
+
+# Plane steps of the layers search: at most this many (a longer sweep gets a coarser step).
+LAYER_MAX_SWEEP = 512
+
+
+def find_target_layer(recording: Recording, prep: Prepared, view: Camera, view_index, roi, surface: str,
+                      options: AutofocusOptions) -> dict:
+    """The layers search (`peeropt._autofocus.layers`) on its own evaluation view (at most
+    max(`LAYER_PIXELS`, `max_pixels`) pixels): {"sweep": LayerSweep, "layers": the layers with their roles,
+    "chosen": index of the chosen one (None when none), "reason", "planes": the SweepRange, "downsample",
+    "seconds"}."""
+    t0 = time.perf_counter()
+    images, cameras, alpha, view_s, s = evaluation_setup(recording, view, roi, max(LAYER_PIXELS, options.max_pixels),
+                                                         options.downsample)
+    planes = sweep_range(options.near, options.far, focal_px=prep.focal_px / s, aperture=prep.aperture,
+                         view_width=view_s.intrinsics.width, step_px=STEP_PX, max_sweep=LAYER_MAX_SWEEP)
+    kind = "world-plane" if surface == "world-plane" else "plane"
+    ls = layer_sweep(images, alpha, cameras, view_s, view_index, planes.u, prep.aux0, kind=kind,
+                     du_px=planes.du_px, full_du_px=1.0 / (prep.focal_px * prep.aperture),
+                     progress=options.progress)
+    if not ls.layers:
+        return {"sweep": ls, "layers": (), "chosen": None, "reason": "", "planes": planes, "downsample": s,
+                "seconds": time.perf_counter() - t0}
+    chosen, reason = choose_layer(ls.layers, options.rule)
+    if planes.capped:
+        reason += f"; the layer sweep was capped at {planes.max_sweep} planes"
+    return {"sweep": ls, "layers": with_roles(ls.layers, chosen), "chosen": chosen, "reason": reason,
+            "planes": planes, "downsample": s, "seconds": time.perf_counter() - t0}
+
+
+def _plane_of(kind: str, u: float, aux: dict):
+    if kind == "world-plane":
+        return concrete(Plane.world_z(float(aux["cz"]) + float(aux["g"]) / u))
+    return concrete(Plane.at_distance(1.0 / u))
+
+
+def _layer_result(recording: Recording, view: Camera, view_index, roi, surface: str, opts: AutofocusOptions,
+                  prep: Prepared, lay: dict, t_start: float, fixed_fraction: float) -> AutofocusResult:
+    """The result of the layers search for a plane kind: the chosen layer located at full resolution by the
+    same vote (`layers.polish_layer`) on a centred crop of at most `polish_pixels` pixels."""
+    ls, layers, chosen = lay["sweep"], lay["layers"], lay["chosen"]
+    kind = "world-plane" if surface == "world-plane" else "plane"
+    aux = prep.aux0
+    u0 = float(ls.u[layers[chosen].index])
+    peaks = [Peak(index=lay_.index, sweep_distance=float(1.0 / ls.u[lay_.index]), sweep_score=lay_.vote,
+                  prominence=lay_.significance, distance=view_distance(_plane_of(kind, float(ls.u[lay_.index]), aux),
+                                                                       view, aux["ray"]),
+                  score=lay_.vote, surface=_plane_of(kind, float(ls.u[lay_.index]), aux), converged=True, steps=0)
+             for lay_ in layers]
+    t_swept = time.perf_counter()
+    u, score, polish, evaluations = u0, layers[chosen].vote, None, ls.evaluations
+    full_du = 1.0 / (prep.focal_px * prep.aperture)
+    if opts.polish and lay["downsample"] > 1:
+        p_images, p_cams, p_alpha, p_view, crop = polish_setup(recording, view, roi, opts.polish_pixels)
+        half = max(float(opts.polish_px), 0.5 * lay["downsample"])
+        u, p_score, n_planes = polish_layer(p_images, p_alpha, p_cams, p_view, view_index, u0, aux, kind=kind,
+                                            full_du_px=full_du, half_px=half)
+        if np.isfinite(p_score):
+            score = p_score
+        evaluations += n_planes
+        polish = {"shift_px": (u - u0) / full_du, "window_px": half, "crop": list(crop), "steps": n_planes,
+                  "score": float(p_score), "distance_before": peaks[chosen].distance}
+    final = _plane_of(kind, u, aux)
+    t_end = time.perf_counter()
+    timings = {"prepare": t_swept - t_start - lay["seconds"], "layers": lay["seconds"], "sweep": lay["seconds"],
+               "refine": 0.0, "polish": t_end - t_swept, "total": t_end - t_start}
+    return AutofocusResult(
+        surface=final, kind=surface, distance=view_distance(final, view, aux["ray"]), score=float(score),
+        sweep_distances=1.0 / ls.u, sweep_scores=ls.votes, peaks=tuple(peaks), chosen_peak=chosen, rule=opts.rule,
+        ratio=opts.ratio, reason=lay["reason"], evaluations=int(evaluations), timings=timings,
+        downsample=lay["downsample"], aperture=prep.aperture, focal_px=prep.focal_px / lay["downsample"],
+        step_inverse_distance=lay["planes"].step_u, view_noise=prep.view_noise, sweep_plain_scores=None,
+        detrend_px=0.0, measure="consistency", polish=polish, relative=False, fixed_fraction=fixed_fraction,
+        search="layers", layers=layers)

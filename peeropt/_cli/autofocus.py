@@ -70,7 +70,8 @@ def cmd_autofocus(args) -> int:
     view = view_from_args(rec, args)
     dem = {} if args.dem is None else {"dem": dem_from_args(args)}
     # Bad options raise AutofocusError / SurfaceError (PeeroptErrors): anything else is a bug.
-    result = autofocus(rec, view, surface=args.surface, roi=roi, measure=args.measure, near=args.near,
+    result = autofocus(rec, view, surface=args.surface, roi=roi, search=args.search, measure=args.measure,
+                       near=args.near,
                        far=args.far, peaks=args.peaks, rule=args.rule, ratio=args.ratio,
                        detrend_px=args.detrend_px, relative=args.relative, fixed_content=args.fixed_content,
                        progress=True, **dem)
@@ -88,6 +89,9 @@ def cmd_autofocus(args) -> int:
     peaks = ", ".join(f"{p.distance:.3f} m ({p.score:.3g})" for p in result.peaks)
     if result.fixed_fraction > 0:
         print(f"left {result.fixed_fraction:.2%} of the pixels out as image-fixed content")
+    for lay in result.layers:
+        print(f"  layer {lay.distance:.3f} m ({lay.disparity_px:.2f} px of disparity, {lay.significance:.1f} sd): "
+              f"{lay.role}")
     print(f"autofocus ({result.kind}): {result.distance:.3f} m, score {result.score:.4g}, "
           f"{result.evaluations} integrals in {result.timings['total']:.2f} s; peaks: {peaks}; "
           f"chose {result.chosen_peak}: {result.reason}; wrote {args.json}")
@@ -96,18 +100,21 @@ def cmd_autofocus(args) -> int:
 
 def register(subparsers) -> None:
     from .._autofocus.measures import MEASURES
+    from .._autofocus.options import SEARCHES
     from .._autofocus.search import KINDS, RULES
     from .main import PNG_HELP, add_dem_args, add_normalize_arg, add_recording_args, add_view_arg
     from .options import IMAGE_OUTPUTS, distance, fraction, nonneg_float, output_path, positive_int
 
     p = subparsers.add_parser(
         "autofocus", help="find the sharpest focal surface (plane, tilted plane, world plane, cylinder, dome)",
-        description="Sweep focal planes uniformly in inverse distance (about one pixel of disparity per step), "
-        "score each plane by its detrended sharpness s(u) - (s(u + d) + s(u - d)) / 2 (planes), refine the best "
-        "peaks with optimistix, pick the farthest peak that scores within --ratio of the best (occluders in "
-        "front of the target make nearer peaks) and polish it at full resolution. Writes the surface, the sweep "
-        "curve and "
-        "the peaks as JSON. " + PNG_HELP)
+        description="Default (--search layers): sweep fronto-parallel planes (or world planes) a quarter pixel of "
+        "disparity apart, ask per pixel where the views agree best (the tightest range of a quarter of the views' "
+        "samples, so a target half hidden by leaves still counts), vote, and take the scene's depth layers from "
+        "the vote curve: the farthest layer is the target, the nearer ones are occluders; the target is then "
+        "located at full resolution (shape kinds are fitted from it on the sharpness score). --search sharpness: "
+        "score each plane by its detrended sharpness s(u) - (s(u + d) + s(u - d)) / 2, refine the best peaks with "
+        "optimistix and pick the farthest peak that scores within --ratio of the best. Writes the surface, the "
+        "sweep curve, the peaks and the layers as JSON. " + PNG_HELP)
     add_recording_args(p)
     add_view_arg(p, "index of the image whose camera is the view (default: the middle one)")
     p.add_argument("--surface", default="plane", choices=KINDS, help="surface kind to fit (default: plane)")
@@ -115,12 +122,15 @@ def register(subparsers) -> None:
                    "is fitted (a GeoTIFF, or a PNG with a JSON sidecar: docs/dem.md)")
     add_dem_args(p, offset=False)
     p.add_argument("--roi", metavar="X,Y,W,H", help="score only this view region (pixels; X = column)")
+    p.add_argument("--search", default="layers", choices=SEARCHES,
+                   help="layers (default: the farthest consistency layer) or sharpness (the sharpness sweep's peaks)")
     p.add_argument("--measure", default=None, choices=sorted([*MEASURES, "tenengrad"]),
                    help="focus measure (default: tenv for plane and world-plane, tenengrad for the shape fits)")
     p.add_argument("--near", type=distance, help="nearest sweep distance along the view axis (m)")
     p.add_argument("--far", type=distance, help="farthest sweep distance along the view axis (m)")
     p.add_argument("--peaks", type=positive_int, default=3, help="peaks to refine (default: 3)")
-    p.add_argument("--rule", default="farthest", choices=RULES, help="which refined peak to return")
+    p.add_argument("--rule", default="farthest", choices=RULES,
+                   help="which layer (or, --search sharpness, refined peak) to return (default: farthest)")
     p.add_argument("--ratio", type=fraction, default=0.3, help="score ratio to the best peak for --rule farthest")
     p.add_argument("--detrend-px", type=nonneg_float, default=2.0,
                    help="detrending offset d of the plane score (pixels of disparity across the aperture; 0 = plain "

@@ -1,0 +1,313 @@
+"""The scene's depth layers from cross-view consistency (module docstring of `peeropt._autofocus.search`,
+the "layers" search).
+
+Why: a synthetic-aperture integral is sharp on every surface the views see, and occluders in front of the
+target (leaves, bars) are usually sharper and of higher contrast than the target, so the peaks of a sharpness
+curve are mostly the occluders' (on the independent evaluation set the sharpness search returned an occluder
+layer for three quarters of the scenes). Consistency asks another question per pixel: do the views agree on
+what lies at this depth? Behind a partial occluder some views still see the target, so a robust agreement
+finds the target along rays the occluder covers in the view, and it is normalised per pixel, so a faint target
+counts as much as a bright occluder.
+
+For each sweep plane and each evaluation-view pixel, the samples of up to `MAX_VIEWS` views (grey, each view
+scaled to the middle view's median and spread: exposure changes drop out; blurred by `BLUR` px so that the
+bilinear taps do not change the noise from plane to plane) are sorted and the *tight spread* is taken: the
+smallest range of `FRACTION` of the valid samples (at least 3). On a surface the views that see it agree to the
+noise; elsewhere they sample different points. Per pixel, a plane is a *dip* when its spread is a local minimum
+along the sweep and lower than both planes `DIP_PX` pixels of disparity away; the dip's depth relative to the
+lower of those two is the pixel's vote (0 to 1). The mean vote over the pixels is the sweep's curve; a layer is
+a local maximum of it at least `MIN_SIGNIFICANCE` robust standard deviations (1.4826 MAD) above the curve's
+median. The target is the farthest layer with at least `INFINITY_PX` of disparity across the aperture; the
+nearer ones are taken for occluders. Content fixed in the image (a burnt-in stamp, a watermark, dead pixels)
+agrees best on the plane at infinity (for parallel cameras), so layers nearer to it than `INFINITY_PX` are taken
+only when there is no other.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from .._geometry.surfaces import Plane
+from .._integrate import xla as _kernels
+from .._integrate.api import _view_points
+from .._integrate.robust import _samples
+
+__all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",
+           "consistency_source", "tight_spread", "spread_planes", "dip_votes", "find_layers", "layer_sweep",
+           "choose_layer", "with_roles", "polish_layer"]
+
+MAX_VIEWS = 30  # views whose samples are compared (evenly spaced over the recording, the view's image kept)
+FRACTION = 0.25  # the tight spread covers this fraction of a pixel's valid samples (an occluder may hide 75 %)
+BLUR = 0.7  # Gaussian blur (px) of the consistency images
+DIP_PX = 1.0  # a dip is lower than the planes this many pixels of disparity away on both sides
+STEP_PX = 0.25  # plane step of the layer sweep (px of disparity across the aperture)
+MIN_SIGNIFICANCE = 4.0  # a layer's vote peak above the curve's median, in robust standard deviations
+LAYER_PIXELS = 128 * 128  # evaluation pixels of the layer sweep
+INFINITY_PX = 1.0  # layers with less disparity across the aperture (full-resolution px) are "at infinity"
+
+
+@dataclasses.dataclass(frozen=True)
+class Layer:
+    """A depth layer of the scene: a peak of the consistency vote curve.
+
+    Attributes:
+        index: the plane's index in the layer sweep.
+        distance: the plane's distance (m along the view axis at the ROI centre; for world planes the depth
+            there).
+        disparity_px: its disparity across the aperture, in full-resolution pixels.
+        vote: the mean vote there (the fraction of pixels agreeing on it, weighted by how sharply).
+        significance: the vote's height above the curve's median in robust standard deviations.
+        role: "target" (the chosen layer), "occluder" (nearer than the target), "infinity" (less than
+            `INFINITY_PX` of disparity: image-fixed content or a surface beyond the depth of field) or "beyond"
+            (farther than the target, when a rule other than "farthest" chose it).
+    """
+
+    index: int
+    distance: float
+    disparity_px: float
+    vote: float
+    significance: float
+    role: str = "occluder"
+
+    def to_dict(self) -> dict:
+        return {"index": self.index, "distance": self.distance, "disparity_px": self.disparity_px,
+                "vote": self.vote, "significance": self.significance, "role": self.role}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Layer:
+        return cls(index=int(d["index"]), distance=float(d["distance"]), disparity_px=float(d["disparity_px"]),
+                   vote=float(d["vote"]), significance=float(d["significance"]), role=str(d["role"]))
+
+
+@dataclasses.dataclass(frozen=True)
+class LayerSweep:
+    """The vote curve of a layer sweep: `u` (K,) inverse distances near to far, `votes` (K,), `significance`
+    (K,) (votes above the median in robust standard deviations) and the layers found, nearest first."""
+
+    u: np.ndarray
+    votes: np.ndarray
+    significance: np.ndarray
+    layers: tuple[Layer, ...]
+    evaluations: int
+
+
+def consistency_source(images, alpha, view_index: int | None, max_views: int = MAX_VIEWS):
+    """(src (M, h * w, 1) float32, alpha (M, h * w) or None, the image indices used) of the consistency
+    sweep: grey, each image's median and MAD matched to the view's image (the middle one when the view is
+    not an image), values in units of the view image's 0.5-99.5 % range, blurred by `BLUR` px."""
+    imgs = np.asarray(images, np.float32)
+    n = imgs.shape[0]
+    ref = n // 2 if view_index is None else int(view_index)
+    use = np.arange(n)
+    if n > max_views:
+        use = np.unique(np.concatenate([np.round(np.linspace(0, n - 1, max_views)).astype(int), [ref]]))
+    grey = imgs[use].mean(axis=-1)
+    a = None if alpha is None else np.asarray(alpha, np.float32)[use]
+    flat = grey.reshape(len(use), -1)
+    keep = np.ones_like(flat, bool) if a is None else a.reshape(len(use), -1) >= 0.5
+    med = np.array([np.median(f[k]) if k.any() else 0.0 for f, k in zip(flat, keep)])
+    mad = np.array([np.median(np.abs(f[k] - m)) if k.any() else 0.0 for f, k, m in zip(flat, keep, med)])
+    r = int(np.flatnonzero(use == ref)[0]) if ref in use else len(use) // 2
+    mad = np.where(mad > 0, mad, 1.0)
+    grey = (grey - med[:, None, None]) * (mad[r] / mad)[:, None, None] + med[r]
+    ref_vals = grey[r][keep[r].reshape(grey.shape[1:])] if keep[r].any() else grey[r].ravel()
+    lo, hi = np.percentile(ref_vals, [0.5, 99.5])
+    grey = (grey - lo) / max(float(hi - lo), 1e-12)
+    grey = np.stack([cv2.GaussianBlur(g, (0, 0), BLUR) for g in grey]).astype(np.float32)
+    src = jnp.asarray(grey.reshape(len(use), -1, 1))
+    return src, (None if a is None else jnp.asarray(a.reshape(len(use), -1))), use
+
+
+def tight_spread(values, valid, fraction: float = FRACTION):
+    """The smallest range of max(3, ceil(fraction x count)) of the valid samples along axis 0 of `values`
+    (N, ...); NaN where fewer than 3 samples are valid."""
+    n = values.shape[0]
+    big = jnp.asarray(jnp.finfo(values.dtype).max, values.dtype)
+    s = jnp.sort(jnp.where(valid, values, big), axis=0)
+    count = jnp.sum(valid, axis=0)
+    k = jnp.maximum(3, jnp.ceil(fraction * count).astype(jnp.int32))
+    rank = lax.broadcasted_iota(jnp.int32, s.shape, 0)
+    top = jnp.take_along_axis(s, jnp.clip(rank + k[None] - 1, 0, n - 1), axis=0)
+    spread = jnp.where(rank + k[None] <= count[None], top - s, jnp.inf)
+    return jnp.where(count >= 3, jnp.min(spread, axis=0), jnp.nan)
+
+
+@functools.partial(jax.jit, static_argnames=("kind", "width", "height"))
+@jax.default_matmul_precision("highest")
+def spread_planes(src, alpha, cameras, view, inv_distances, aux, *, kind: str, width: int, height: int):
+    """Tight spreads (B, h_v, w_v) of the planes at inverse distances (B,) ("plane": fronto-parallel at
+    1 / u; "world-plane": Z = cz + g / u)."""
+    dtype = jnp.float32
+    maps = _kernels.point_maps(cameras, view, dtype)
+
+    def one(u):
+        if kind == "world-plane":
+            surface = Plane.world_z(aux["cz"] + aux["g"] / u)
+        else:
+            surface = Plane.at_distance(1.0 / u)
+        pts, hit = _view_points(surface, view, dtype)
+        values, valid = _samples(src, 0, maps, pts, hit, width, height, alpha, dtype)
+        return tight_spread(values[:, 0], valid)
+
+    return lax.map(one, inv_distances)
+
+
+def dip_votes(spreads: np.ndarray, k: int) -> np.ndarray:
+    """The mean vote (K,) of the pixels' spread curves `spreads` (K, ...): at a plane where a pixel's spread is
+    a local minimum and lower than the planes `k` steps away (one side at the ends), the vote is
+    1 - spread / (the lower of those two + 1e-3)."""
+    T = np.asarray(spreads, np.float64)
+    n = T.shape[0]
+    near = np.full_like(T, np.nan)
+    far = np.full_like(T, np.nan)
+    if n > k:
+        near[k:] = T[:-k]
+        far[:-k] = T[k:]
+    nb = np.fmin(near, far)
+    with np.errstate(invalid="ignore"):
+        local = np.zeros_like(T, bool)
+        local[1:-1] = (T[1:-1] <= T[:-2]) & (T[1:-1] <= T[2:])
+        rel = (nb - T) / (nb + 1e-3)
+        v = np.where(local & (rel > 0), rel, 0.0)
+    v = np.nan_to_num(v, nan=0.0)
+    return v.reshape(n, -1).mean(axis=1)
+
+
+def find_layers(votes: np.ndarray, min_significance: float = MIN_SIGNIFICANCE) -> tuple[np.ndarray, list[int]]:
+    """(significance (K,), indices of the layers nearest first): interior local maxima of the vote curve at
+    least `min_significance` robust standard deviations above its median (and above 1.5 x the median)."""
+    v = np.asarray(votes, np.float64)
+    med = float(np.median(v))
+    mad = 1.4826 * float(np.median(np.abs(v - med))) + 1e-12
+    sig = (v - med) / mad
+    idx = [i for i in range(1, len(v) - 1)
+           if v[i] >= v[i - 1] and v[i] >= v[i + 1] and sig[i] >= min_significance and v[i] > 1.5 * med]
+    # a plateau counts once
+    out = [i for j, i in enumerate(idx) if j == 0 or i != idx[j - 1] + 1 or v[i] != v[idx[j - 1]]]
+    return sig, out
+
+
+def layer_sweep(images, alpha, cameras, view, view_index, u: np.ndarray, aux: dict, *, kind: str, du_px: float,
+                full_du_px: float, batch: int = 16, progress: bool = False) -> LayerSweep:
+    """The vote curve and layers of the planes at inverse distances `u` (near to far, `STEP_PX` apart).
+
+    `du_px` is the inverse distance of one pixel of disparity at this resolution and `full_du_px` at the full
+    resolution (for the layers' `disparity_px`).
+    """
+    src, a, use = consistency_source(images, alpha, view_index)
+    cams = jax.tree.map(lambda x: x[use] if getattr(x, "ndim", 0) and x.shape[0] == images.shape[0] else x,
+                        cameras)
+    h, w = int(images.shape[1]), int(images.shape[2])
+    n = len(u)
+    n_batches = math.ceil(n / batch)
+    padded = np.concatenate([u, np.full(n_batches * batch - n, u[-1])]).astype(np.float32)
+    chunks = range(n_batches)
+    if progress:
+        from tqdm import tqdm
+
+        chunks = tqdm(chunks, desc=f"layers {n} planes", unit="batch")
+    out = []
+    for b in chunks:
+        out.append(np.asarray(spread_planes(src, a, cams, view, jnp.asarray(padded[b * batch:(b + 1) * batch]),
+                                            aux, kind=kind, width=w, height=h)))
+    spreads = np.concatenate(out)[:n]
+    step = abs(float(u[1] - u[0])) / du_px if n > 1 else STEP_PX
+    k = max(1, int(round(DIP_PX / step)))
+    votes = dip_votes(spreads, k)
+    sig, idx = find_layers(votes)
+    depth = _depths(u, aux, kind)
+    layers = tuple(Layer(index=int(i), distance=float(depth[i]), disparity_px=float(u[i] / full_du_px),
+                         vote=float(votes[i]), significance=float(sig[i])) for i in idx)
+    return LayerSweep(u=u, votes=votes, significance=sig, layers=layers, evaluations=n_batches * batch)
+
+
+def _depths(u: np.ndarray, aux: dict, kind: str) -> np.ndarray:
+    """Depth along the view axis at the ROI centre of each sweep plane (1 / u for both plane families: u is
+    the inverse of that depth by construction of the world-plane family, Z = cz + g / u)."""
+    del aux, kind
+    return 1.0 / np.asarray(u, np.float64)
+
+
+def choose_layer(layers: tuple[Layer, ...], rule: str = "farthest") -> tuple[int, str]:
+    """(index into `layers` of the target, the reason). "farthest" (default): the farthest layer, the nearer
+    ones taken for occluders in front of it; "nearest": the nearest layer; "best": the most significant.
+
+    Layers with less than `INFINITY_PX` of disparity across the aperture are chosen only when there is no
+    other: with (nearly) parallel cameras, content fixed in the image (a burnt-in stamp, a watermark, dead
+    pixels) agrees best there, and a real surface that far is in focus on every plane beyond one pixel.
+    """
+    if not layers:
+        raise ValueError("no layers")
+    finite = [i for i, lay in enumerate(layers) if lay.disparity_px >= INFINITY_PX] or list(range(len(layers)))
+    dist = np.array([layers[i].distance for i in finite])
+    if rule == "nearest":
+        pick, word = finite[int(np.argmin(dist))], "nearest"
+    elif rule == "best":
+        pick, word = finite[int(np.argmax([layers[i].significance for i in finite]))], "most significant"
+    else:
+        pick, word = finite[int(np.argmax(dist))], "farthest"
+    t = layers[pick]
+    nearer = [lay for lay in layers if lay.distance < t.distance]
+    occl = "" if not nearer else (
+        f"; the {len(nearer)} nearer layer(s) at " + ", ".join(f"{lay.distance:.3f} m" for lay in nearer)
+        + " are taken for occluders in front of it")
+    far = [lay for i, lay in enumerate(layers) if i not in finite]
+    inf = "" if not far else (
+        f"; {len(far)} layer(s) with less than {INFINITY_PX:g} px of disparity (at infinity: image-fixed content "
+        "such as a stamp, or a surface beyond the depth of field) were not taken")
+    return pick, (f"the {word} of {len(finite)} consistency layer(s): {t.distance:.3f} m "
+                  f"({t.disparity_px:.2f} px of disparity, {t.significance:.1f} robust sd above the median vote)"
+                  + occl + inf)
+
+
+def with_roles(layers: tuple[Layer, ...], chosen: int) -> tuple[Layer, ...]:
+    """The layers with their roles: "target" for the chosen one, "occluder" nearer, "infinity" for those with
+    less than `INFINITY_PX` of disparity (unless chosen), "beyond" the other farther ones."""
+    d = layers[chosen].distance
+
+    def role(i, lay):
+        if i == chosen:
+            return "target"
+        if lay.disparity_px < INFINITY_PX:
+            return "infinity"
+        return "occluder" if lay.distance < d else "beyond"
+
+    return tuple(dataclasses.replace(lay, role=role(i, lay)) for i, lay in enumerate(layers))
+
+
+def polish_layer(images, alpha, cameras, view, view_index, u0: float, aux: dict, *, kind: str, full_du_px: float,
+                 half_px: float) -> tuple[float, float, int]:
+    """(u, vote, planes): the layer at `u0` located at full resolution: the vote curve of planes `STEP_PX`
+    full-resolution pixels apart within `half_px` pixels of disparity of `u0` (extended by `DIP_PX` on both
+    sides), its highest interior point refined by a parabola through it and its neighbours. `u0` is kept
+    when the curve has no interior maximum."""
+    step = STEP_PX * full_du_px
+    k = max(1, int(round(DIP_PX / STEP_PX)))
+    m = int(math.ceil(half_px / STEP_PX)) + k
+    u = u0 + step * np.arange(m, -m - 1, -1)  # near to far
+    u = u[u > 0.5 * step]
+    src, a, use = consistency_source(images, alpha, view_index)
+    cams = jax.tree.map(lambda x: x[use] if getattr(x, "ndim", 0) and x.shape[0] == images.shape[0] else x,
+                        cameras)
+    h, w = int(images.shape[1]), int(images.shape[2])
+    spreads = np.asarray(spread_planes(src, a, cams, view, jnp.asarray(u, jnp.float32), aux, kind=kind, width=w,
+                                       height=h))
+    votes = dip_votes(spreads, k)
+    inner = np.arange(k, len(u) - k)
+    if len(inner) < 3:
+        return float(u0), float("nan"), len(u)
+    i = int(inner[np.argmax(votes[inner])])
+    if not (votes[i] >= votes[i - 1] and votes[i] >= votes[i + 1]):
+        return float(u0), float(votes[i]), len(u)
+    y0, y1, y2 = votes[i - 1], votes[i], votes[i + 1]
+    den = y0 - 2 * y1 + y2
+    shift = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+    return float(u[i] + shift * (u[i + 1] - u[i])), float(y1), len(u)
