@@ -101,14 +101,14 @@ import numpy as np
 
 from .._errors import SurfaceError
 from .._geometry.cameras import Camera
+from .._geometry.surfaces import Plane
 from .._integrate.api import resolve_view
 from .._io.masks import image_fixed_mask
 from .._io.recordings import Recording
-from .._geometry.surfaces import Plane
 from .errors import AutofocusError
 from .evaluation import Evaluation, evaluation_setup, polish_setup, raw_view_noise
 from .geometry import centre_ray, concrete, surface_depth, sweep_geometry, view_distance
-from .layers import LAYER_PIXELS, STEP_PX, Layer, choose_layer, layer_sweep, polish_layer, with_roles
+from .layers import LAYER_PIXELS, STEP_PX, choose_layer, layer_sweep, polish_layer, with_roles
 from .options import KINDS, LAYER_KINDS, PLANE_KINDS, RULES, AutofocusOptions
 from .parameters import dem_aux
 from .peaks import choose_peak, find_peaks, peak_starts
