@@ -120,8 +120,9 @@ def test_world_plane_reports_view_axis_distance(plane_scene):
         ({"surface": "cone"}, ValueError, "unknown surface kind"),
         ({"measure": "nope"}, ValueError, "unknown focus measure"),
         ({"rule": "middle"}, ValueError, "unknown peak rule"),
-        ({"relative": True, "detrend_px": 0.0}, ValueError, "relative=True needs"),
-        ({"relative": True, "surface": "tilted-plane"}, ValueError, "relative=True needs"),
+        ({"relative": True, "detrend_px": 0.0, "search": "sharpness"}, ValueError, "relative=True needs"),
+        ({"relative": True, "surface": "tilted-plane", "search": "sharpness"}, ValueError, "relative=True needs"),
+        ({"relative": True}, ValueError, "sharpness search"),
         ({"relative": "yes"}, ValueError, "relative must be True or False"),
         ({"shape_detrend": 1}, ValueError, "shape_detrend must be True or False"),
     ],
@@ -170,7 +171,8 @@ def test_cli_writes_json(plane_scene, tmp_path):
     assert main(argv) == 2
     assert main(argv + ["--force"]) == 0
     # The relative score from the command line; a bad combination is a clear error (exit code 2).
-    assert main(argv + ["--force", "--measure", "teng", "--relative", "--detrend-px", "3"]) == 0
+    assert main(argv + ["--force", "--search", "sharpness", "--measure", "teng", "--relative", "--detrend-px",
+                        "3"]) == 0
     doc = json.loads(out.read_text())
     assert doc["relative"] is True and doc["detrend_px"] == 3.0
     assert _dof_px(doc["distance"], 4.0, plane_scene[1]["focal_px"], 0.3) <= DOF_PX
@@ -326,7 +328,7 @@ def test_options_are_frozen_checked_on_replace_and_sweep_range_errors():
     with pytest.raises(po.SurfaceError, match="larger than near"):
         AutofocusOptions(near=5.0, far=4.0)
     with pytest.raises(AutofocusError, match="relative=True needs surface"):
-        AutofocusOptions(relative=True).check_for("cylinder")
+        AutofocusOptions(relative=True, search="sharpness").check_for("cylinder")
     assert AutofocusOptions().measure_for("plane") == "tenv"
     assert AutofocusOptions().measure_for("cylinder") == "tenengrad"
 
@@ -335,8 +337,8 @@ def test_options_and_keywords_give_identical_results(plane_scene, plane_result):
     rec = plane_scene[0]
     assert _same(plane_result, autofocus(rec, options=AutofocusOptions(**RANGE)))
     # Keywords replace the options' values.
-    assert _same(plane_result, autofocus(rec, options=AutofocusOptions(near=2.0, rule="best"), near=1.0, far=20.0,
-                                         rule="farthest"))
+    assert _same(plane_result, autofocus(rec, options=AutofocusOptions(near=2.0, rule="best", search="sharpness"),
+                                         near=1.0, far=20.0, rule="farthest"))
     with pytest.raises(TypeError, match="unknown option"):
         autofocus(rec, nearr=1.0)
     with pytest.raises(TypeError, match="AutofocusOptions"):

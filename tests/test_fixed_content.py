@@ -54,8 +54,8 @@ def test_fixed_mask_finds_the_stamp_and_dead_pixels_not_the_scene(stamped):
 def test_autofocus_ignores_the_stamp_and_reports_it(stamped):
     clean, rec, stamp, truth = stamped
     dof = lambda d: abs(1 / d - 1 / 4.0) * truth["focal_px"] * truth["aperture"]  # noqa: E731
-    kept = po.autofocus(rec)  # off by default
-    found = po.autofocus(rec, fixed_content=True)
+    kept = po.autofocus(rec, search="sharpness")  # off by default
+    found = po.autofocus(rec, fixed_content=True, search="sharpness")
     assert dof(found.distance) <= 1.0
     assert 0.01 < found.fixed_fraction < 0.2
     assert kept.fixed_fraction == 0.0

@@ -153,6 +153,9 @@ class AutofocusOptions:
             if not isinstance(self.dem, HeightField):
                 raise AutofocusError(f"dem must be a HeightField (load_dem) or None, got {type(self.dem).__name__}")
             self.dem.validate()
+        if checked["relative"] and self.search != "sharpness":
+            raise AutofocusError("relative=True is an option of the sharpness search: pass search='sharpness' "
+                                 "(--search sharpness) with it")
         if checked["relative"] and checked["detrend_px"] == 0:
             raise AutofocusError("relative=True needs detrend_px > 0 (the detrended score), got detrend_px 0")
         for name, value in checked.items():

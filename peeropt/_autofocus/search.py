@@ -9,12 +9,13 @@ of the views' samples (behind a partial occluder the views that see the target s
 dips of that spread along the sweep, and the mean dip vote per plane; layers are the vote curve's significant
 peaks. The rule picks a layer: "farthest" (default) the farthest with at least `layers.INFINITY_PX` of
 disparity (nearer layers are occluders in front of it; content fixed in the image agrees best at infinity),
-"nearest", or "best" (the most significant). Plane kinds ("plane", "world-plane") then locate the chosen layer
-at full resolution by the same vote on a centred crop of `polish_pixels` pixels (`layers.polish_layer`); the
-shape kinds run the sharpness sweep below and refine one start, the sweep plane nearest the chosen layer. Why:
+"nearest", or "best" (the most significant). The chosen layer is then located at full resolution by the same
+vote on a centred crop of `polish_pixels` pixels (`layers.polish_layer`). Only the plane kinds ("plane",
+"world-plane") use it: the shape kinds ("tilted-plane", "cylinder", "half-sphere", "dem") keep the sharpness
+search (started from the layer alone, a tilt of 15 / -25 degrees ran to the tilt bound). Why:
 on the independent evaluation set (docs/autofocus_eval.md) occluders in front of the target were sharper than
 the target in three scenes of four, and the sharpness search below returned them. When no layer stands out, and
-for "dem", the sharpness search runs as below.
+for the shape kinds, the sharpness search runs as below.
 
 **"sharpness".**
 
@@ -300,7 +301,7 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
     recording, fixed_fraction = without_fixed_content(recording, static_mask, opts.fixed_content)
     prep = prepare(recording, cam_view, view_index, roi, surface, opts)
     layers, layer_note, starts, lay_info = (), "", None, None
-    if opts.search == "layers" and surface != "dem":
+    if opts.search == "layers" and surface in LAYER_KINDS:
         lay_info = find_target_layer(recording, prep, cam_view, view_index, roi, surface, opts)
         layers, chosen_layer, layer_note = lay_info["layers"], lay_info["chosen"], lay_info["reason"]
         if layers and surface in LAYER_KINDS:
