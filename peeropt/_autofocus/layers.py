@@ -51,7 +51,7 @@ DIP_PX = 1.0  # a dip is lower than the planes this many pixels of disparity awa
 STEP_PX = 0.25  # plane step of the layer sweep (px of disparity across the aperture)
 MIN_SIGNIFICANCE = 4.0  # a layer's vote peak above the curve's median, in robust standard deviations
 LAYER_PIXELS = 128 * 128  # evaluation pixels of the layer sweep
-INFINITY_PX = 1.0  # layers with less disparity across the aperture (full-resolution px) are "at infinity"
+INFINITY_PX = 2.0  # layers with less disparity across the aperture (full-resolution px) are "at infinity"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -181,14 +181,17 @@ def dip_votes(spreads: np.ndarray, k: int) -> np.ndarray:
     return v.reshape(n, -1).mean(axis=1)
 
 
-def find_layers(votes: np.ndarray, min_significance: float = MIN_SIGNIFICANCE) -> tuple[np.ndarray, list[int]]:
-    """(significance (K,), indices of the layers nearest first): interior local maxima of the vote curve at
-    least `min_significance` robust standard deviations above its median (and above 1.5 x the median)."""
+def find_layers(votes: np.ndarray, min_significance: float = MIN_SIGNIFICANCE, margin: int = 1
+                ) -> tuple[np.ndarray, list[int]]:
+    """(significance (K,), indices of the layers nearest first): local maxima of the vote curve at least
+    `margin` planes from either end (where a dip has planes on both sides) and at least `min_significance`
+    robust standard deviations above its median (and above 1.5 x the median)."""
     v = np.asarray(votes, np.float64)
     med = float(np.median(v))
     mad = 1.4826 * float(np.median(np.abs(v - med))) + 1e-12
     sig = (v - med) / mad
-    idx = [i for i in range(1, len(v) - 1)
+    lo = max(1, int(margin))
+    idx = [i for i in range(lo, len(v) - lo)
            if v[i] >= v[i - 1] and v[i] >= v[i + 1] and sig[i] >= min_significance and v[i] > 1.5 * med]
     # a plateau counts once
     out = [i for j, i in enumerate(idx) if j == 0 or i != idx[j - 1] + 1 or v[i] != v[idx[j - 1]]]
@@ -222,7 +225,7 @@ def layer_sweep(images, alpha, cameras, view, view_index, u: np.ndarray, aux: di
     step = abs(float(u[1] - u[0])) / du_px if n > 1 else STEP_PX
     k = max(1, int(round(DIP_PX / step)))
     votes = dip_votes(spreads, k)
-    sig, idx = find_layers(votes)
+    sig, idx = find_layers(votes, margin=k)
     depth = _depths(u, aux, kind)
     layers = tuple(Layer(index=int(i), distance=float(depth[i]), disparity_px=float(u[i] / full_du_px),
                          vote=float(votes[i]), significance=float(sig[i])) for i in idx)
