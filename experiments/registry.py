@@ -19,6 +19,9 @@ FIGURES: dict[str, tuple[str, str, str]] = {
                 "Occlusion masking: none, VDVI, depth and ground-truth masks on RGB and NIR renderings."),
     "autofocus": ("experiments.autofocus_accuracy", "autofocus",
                   "Autofocus: score curves with their peaks, and accuracy against occluder density."),
+    "autofocus_layers": ("experiments.autofocus_layers", "autofocus_layers",
+                         "The default autofocus's consistency layers on a dense independent scene (leaves of density "
+                         "0.60 in front of a text target), beside the sharpness search's curve."),
     "autofocus_relative": ("experiments.autofocus_accuracy", "autofocus_relative",
                            "The F0 plane settings (relative detrended Tenengrad, 6 px, best relative peak) on the "
                            "50 procedural plane scenes."),

@@ -82,7 +82,7 @@ def occluded_scene():
 
 def test_layers_search_finds_the_target_behind_occluders(occluded_scene):
     rec, truth = occluded_scene
-    r = po.autofocus(rec)
+    r = po.autofocus(rec, search="layers")
     err = abs(1 / r.distance - 1 / truth["distance"]) * truth["focal_px"] * truth["aperture"]
     assert err <= 1.0, (r.distance, truth["distance"], r.reason)
     assert r.search == "layers"
@@ -96,9 +96,15 @@ def test_layers_search_finds_the_target_behind_occluders(occluded_scene):
     assert again.layers == r.layers and again.search == "layers"
 
 
-def test_sharpness_search_stays_available(occluded_scene):
+def test_combined_search_takes_the_farther_of_layers_and_sharpness(occluded_scene):
     rec, truth = occluded_scene
-    r = po.autofocus(rec, search="sharpness", polish=False)
-    assert r.search == "sharpness" and r.layers == ()
+    by_layers = po.autofocus(rec, search="layers")
+    by_sharpness = po.autofocus(rec, search="sharpness")
+    assert by_sharpness.search == "sharpness" and by_sharpness.layers == ()
+    combined = po.autofocus(rec)
+    assert combined.search == "combined" and combined.layers
+    want = max(by_layers.distance, by_sharpness.distance)
+    assert combined.distance == pytest.approx(want, rel=1e-6)
+    assert f"{by_sharpness.distance:.3f} m" in combined.reason
     with pytest.raises(po.AutofocusError, match="search"):
         po.autofocus(rec, search="focus")

@@ -107,7 +107,7 @@ def raw_view_noise(recording: Recording, view_index: int | None, images, alpha) 
     """Per-view noise of the coverage model, from one raw image (weight 1) of `images`: the view's own image
     (the middle one when the view is not an image of the recording)."""
     idx = len(recording) // 2 if view_index is None else view_index
-    img = images[idx]
+    img = jnp.asarray(images[idx], jnp.float32)  # the polish keeps uint8 images
     w = jnp.ones(img.shape[:2], jnp.float32) if alpha is None else alpha[idx]
     return float(_view_noise_jit(img, w))
 

@@ -16,7 +16,7 @@ __all__ = ["AutofocusOptions", "KINDS", "RULES", "SEARCHES", "LAYER_KINDS", "che
 
 KINDS = ("plane", "tilted-plane", "world-plane", "cylinder", "half-sphere", "dem")
 RULES = ("farthest", "best", "nearest")
-SEARCHES = ("layers", "sharpness")
+SEARCHES = ("combined", "layers", "sharpness")
 # Kinds the layers search locates by itself; the others start their shape fit at its layer.
 LAYER_KINDS = ("plane", "world-plane")
 # Kinds scored by the detrended score (a target's score is even in u only under fronto-parallel planes).
@@ -89,7 +89,9 @@ class AutofocusOptions:
     aperture at the resolution being scored (see `peeropt._autofocus.search` for the method).
     """
 
-    search: str = "layers"  # "layers" (cross-view consistency layers) or "sharpness" (the sharpness sweep's peaks)
+    # "combined" (the farther of the two below), "layers" (cross-view consistency layers) or "sharpness" (the
+    # sharpness sweep's peaks); the shape kinds always use "sharpness"
+    search: str = "combined"
     measure: str | None = None  # focus measure (`MEASURES` or "tenengrad"); None: "tenv" for planes, else "tenengrad"
     near: float | None = None  # nearest sweep distance (m); None: half a view width of disparity
     far: float | None = None  # farthest sweep distance (m); None: `step_px` of disparity

@@ -1,8 +1,10 @@
 """Autofocus: find the focal surface that makes the target sharpest.
 
-Method (docs/conventions.md for the frames). Two searches (`AutofocusOptions.search`):
+Method (docs/conventions.md for the frames). Three searches (`AutofocusOptions.search`): "combined" (default)
+runs the two below and returns the farther result (`combine`: both err mostly by returning an occluder in front
+of the target; a sharpness result at infinity is not taken); the shape kinds use "sharpness".
 
-**"layers" (default).** The scene's depth layers from cross-view consistency (`peeropt._autofocus.layers`):
+**"layers".** The scene's depth layers from cross-view consistency (`peeropt._autofocus.layers`):
 planes `layers.STEP_PX` (a quarter pixel) of disparity apart over the sweep range below, on an evaluation view
 of at most max(`layers.LAYER_PIXELS`, `max_pixels`) pixels; per pixel and plane the tight spread of a quarter
 of the views' samples (behind a partial occluder the views that see the target still agree), per pixel the
@@ -95,6 +97,7 @@ stages' kernels share.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import jax.numpy as jnp
@@ -109,7 +112,7 @@ from .._io.recordings import Recording
 from .errors import AutofocusError
 from .evaluation import Evaluation, evaluation_setup, polish_setup, raw_view_noise
 from .geometry import centre_ray, concrete, surface_depth, sweep_geometry, view_distance
-from .layers import LAYER_PIXELS, STEP_PX, choose_layer, layer_sweep, polish_layer, with_roles
+from .layers import INFINITY_PX, LAYER_PIXELS, STEP_PX, choose_layer, layer_sweep, polish_layer, with_roles
 from .options import KINDS, LAYER_KINDS, PLANE_KINDS, RULES, AutofocusOptions
 from .parameters import dem_aux
 from .peaks import choose_peak, find_peaks, peak_starts
@@ -300,34 +303,29 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
     view_index, cam_view, roi = resolve_target(recording, view, roi)
     recording, fixed_fraction = without_fixed_content(recording, static_mask, opts.fixed_content)
     prep = prepare(recording, cam_view, view_index, roi, surface, opts)
-    layers, layer_note, starts, lay_info = (), "", None, None
-    if opts.search == "layers" and surface in LAYER_KINDS:
+    lay_info = None
+    if opts.search in ("combined", "layers") and surface in LAYER_KINDS:
         lay_info = find_target_layer(recording, prep, cam_view, view_index, roi, surface, opts)
-        layers, chosen_layer, layer_note = lay_info["layers"], lay_info["chosen"], lay_info["reason"]
-        if layers and surface in LAYER_KINDS:
-            return _layer_result(recording, cam_view, view_index, roi, surface, opts, prep, lay_info, t_start,
-                                 fixed_fraction)
-        if layers:
-            u_layer = float(lay_info["sweep"].u[layers[chosen_layer].index])
+        if lay_info["layers"]:
+            by_layers = _layer_result(recording, cam_view, view_index, roi, surface, opts, prep, lay_info, t_start,
+                                      fixed_fraction)
+            if opts.search == "layers":
+                return by_layers
+            by_sharpness = autofocus(recording, cam_view, surface=surface, roi=roi,
+                                     options=dataclasses.replace(opts, search="sharpness", fixed_content=False))
+            return combine(by_layers, by_sharpness, prep.focal_px * prep.aperture, fixed_fraction)
     ev, planes, s = prep.ev, prep.planes, prep.downsample
     t_prepared = time.perf_counter()
     delta = opts.detrend_px * planes.du_px if surface in PLANE_KINDS else 0.0
     swept = sweep(ev, planes, prep.aux0, kind="world-plane" if surface == "world-plane" else "plane", delta=delta,
                   batch=opts.batch, relative=opts.relative, progress=opts.progress)
     t_swept = time.perf_counter()
-    if layers:  # a shape fit started at the chosen layer's sweep plane
-        start = int(np.argmin(np.abs(planes.u - u_layer)))
-        starts = [(start, float(layers[chosen_layer].significance))] * opts.peaks
-    fit, aux = refine(ev, surface, planes, swept, prep.aux0, opts, prep.focal_px / s, starts=starts)
+    fit, aux = refine(ev, surface, planes, swept, prep.aux0, opts, prep.focal_px / s)
     t_refined = time.perf_counter()
     peaks, sources = build_peaks(surface, planes.u, swept.scores, fit, aux, cam_view)
-    if layers:
-        chosen, reason = 0, layer_note + f"; the {surface} fitted from it on the sharpness score"
-    else:
-        chosen, reason = choose(peaks, planes, opts)
-        if lay_info is not None:
-            reason = ("no consistency layer stood out (the layers search), so the sharpness search chose: "
-                      + reason)
+    chosen, reason = choose(peaks, planes, opts)
+    if lay_info is not None:
+        reason = "no consistency layer stood out (the layers search), so the sharpness search chose: " + reason
     best, j = peaks[chosen], sources[chosen]
     polished = polish_peak(recording, cam_view, view_index, roi, ev.view, fit.ys[j], fit.brackets[j], aux,
                            kind=surface, measure=ev.measure, options=opts, detrended=fit.detrended,
@@ -349,7 +347,37 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
         step_inverse_distance=planes.step_u, view_noise=prep.view_noise, sweep_plain_scores=swept.plain,
         detrend_px=opts.detrend_px if delta > 0 else 0.0, measure=ev.measure,
         polish=None if polished is None else polished.info, relative=opts.relative,
-        fixed_fraction=fixed_fraction, search=opts.search, layers=layers)
+        fixed_fraction=fixed_fraction, search=opts.search)
+
+
+def combine(by_layers: AutofocusResult, by_sharpness: AutofocusResult, f_a: float,
+            fixed_fraction: float) -> AutofocusResult:
+    """The "combined" search's result: the farther of the layers search's and the sharpness search's results
+    (a sharpness result with less than `layers.INFINITY_PX` of disparity, f_a / distance, is not taken).
+
+    Why: both searches err mostly by returning an occluder nearer than the target (the sharpness search in
+    three scenes of four on the independent set; the layers search where occluders are so dense that too few
+    views see the target, e.g. 7 of the 50 procedural foliage scenes, whose target the sharpness search found).
+    On the first 40 scenes of the independent tuning set the farther of the two was right as often as the
+    layers search alone (18) and on the 50 foliage scenes as often as the sharpness search (48).
+    """
+    d_sharp = float(by_sharpness.distance)
+    sharp_ok = math.isfinite(d_sharp) and d_sharp > 0 and f_a / d_sharp >= INFINITY_PX
+    evaluations = by_layers.evaluations + by_sharpness.evaluations
+    timings = {"layers": by_layers.timings.get("layers", 0.0), "sharpness": by_sharpness.timings["total"],
+               "total": by_layers.timings["total"] + by_sharpness.timings["total"]}
+    if sharp_ok and d_sharp > by_layers.distance:
+        layers = tuple(dataclasses.replace(lay, role="occluder" if lay.distance < d_sharp else "beyond")
+                       for lay in by_layers.layers)
+        reason = (f"the sharpness search's choice ({d_sharp:.3f} m) is farther than the consistency layers' target "
+                  f"({by_layers.distance:.3f} m), so the layers are taken for occluders in front of it; the "
+                  f"sharpness search: {by_sharpness.reason}")
+        return dataclasses.replace(by_sharpness, search="combined", layers=layers, reason=reason,
+                                   evaluations=evaluations, timings=timings, fixed_fraction=fixed_fraction)
+    why = ("at infinity" if not sharp_ok else "nearer, taken for an occluder")
+    reason = (f"{by_layers.reason}; the sharpness search's choice ({d_sharp:.3f} m) is {why}")
+    return dataclasses.replace(by_layers, search="combined", reason=reason, evaluations=evaluations,
+                               timings=timings)
 
 
 # Plane steps of the layers search: at most this many (a longer sweep gets a coarser step).

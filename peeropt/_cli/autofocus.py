@@ -107,13 +107,14 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser(
         "autofocus", help="find the sharpest focal surface (plane, tilted plane, world plane, cylinder, dome)",
-        description="Default (--search layers): sweep fronto-parallel planes (or world planes) a quarter pixel of "
+        description="--search layers: sweep fronto-parallel planes (or world planes) a quarter pixel of "
         "disparity apart, ask per pixel where the views agree best (the tightest range of a quarter of the views' "
         "samples, so a target half hidden by leaves still counts), vote, and take the scene's depth layers from "
         "the vote curve: the farthest layer is the target, the nearer ones are occluders; the target is then "
         "located at full resolution (shape kinds are fitted from it on the sharpness score). --search sharpness: "
         "score each plane by its detrended sharpness s(u) - (s(u + d) + s(u - d)) / 2, refine the best peaks with "
-        "optimistix and pick the farthest peak that scores within --ratio of the best. Writes the surface, the "
+        "optimistix and pick the farthest peak that scores within --ratio of the best. The default, --search "
+        "combined, runs both and returns the farther result. Writes the surface, the "
         "sweep curve, the peaks and the layers as JSON. " + PNG_HELP)
     add_recording_args(p)
     add_view_arg(p, "index of the image whose camera is the view (default: the middle one)")
@@ -122,8 +123,9 @@ def register(subparsers) -> None:
                    "is fitted (a GeoTIFF, or a PNG with a JSON sidecar: docs/dem.md)")
     add_dem_args(p, offset=False)
     p.add_argument("--roi", metavar="X,Y,W,H", help="score only this view region (pixels; X = column)")
-    p.add_argument("--search", default="layers", choices=SEARCHES,
-                   help="layers (default: the farthest consistency layer) or sharpness (the sharpness sweep's peaks)")
+    p.add_argument("--search", default="combined", choices=SEARCHES,
+                   help="combined (default: the farther of the two others), layers (the farthest consistency layer) "
+                   "or sharpness (the sharpness sweep's peaks); shape kinds use sharpness")
     p.add_argument("--measure", default=None, choices=sorted([*MEASURES, "tenengrad"]),
                    help="focus measure (default: tenv for plane and world-plane, tenengrad for the shape fits)")
     p.add_argument("--near", type=distance, help="nearest sweep distance along the view axis (m)")
