@@ -1,9 +1,11 @@
 """Benchmark: plane autofocus of 30 grey images of 512 x 512 after compilation.
 
 A textured plane at 10 m seen by 30 cameras on a 1 m line (exact renders, `peeropt._scenes.synthetic`), default
-autofocus settings (TENV, detrended score, full-resolution polish on a 128 x 128 centre crop). Prints one row
-per repeat: seconds (sweep / refine / polish / total), the number of integrator
-evaluations (integrals computed), the sweep length and the error in pixels of disparity across the aperture.
+autofocus settings, each search in the same run: "sharpness" (the baseline: TENV, detrended score,
+full-resolution polish on a 128 x 128 centre crop), "layers" (the consistency layers) and "combined" (the default:
+both). Prints one row per search and repeat: seconds (total), the integrals or planes evaluated, the sweep length
+and the error in pixels of disparity across the aperture; then each search's median and its ratio to the
+sharpness search's.
 
     .venv/bin/python benchmarks/bench_autofocus.py [--repeat 5]
 """
@@ -30,23 +32,26 @@ def main() -> None:
     rec, _ = plane_recording(width=args.size, height=args.size, samples=args.images, aperture=aperture,
                              distance=distance, texture=random_texture(0, cell=0.05), dtype=np.uint8)
     f = float(rec.fx[0])
-    t0 = time.perf_counter()
-    autofocus(rec)
-    first = time.perf_counter() - t0
     print(f"# {platform.processor() or platform.machine()}, jax {jax.__version__} on {jax.default_backend()}, "
-          f"{args.images} x {args.size}^2 uint8; first call (compilation) {first:.1f} s")
-    print("| run | sweep s | refine s | polish s | total s | evaluations | sweep planes | downsample | error px |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    totals = []
-    for i in range(args.repeat):
-        r = autofocus(rec)
-        err = abs(1 / r.distance - 1 / distance) * f * aperture
-        t = r.timings
-        totals.append(t["total"])
-        print(f"| {i} | {t['sweep']:.3f} | {t['refine']:.3f} | {t.get('polish', 0.0):.3f} | {t['total']:.3f} | "
-              f"{r.evaluations} | "
-              f"{len(r.sweep_distances)} | {r.downsample} | {err:.2f} |")
-    print(f"median total {np.median(totals):.3f} s")
+          f"{args.images} x {args.size}^2 uint8")
+    print("| search | run | total s | evaluations | sweep planes | downsample | error px |")
+    print("|---|---|---|---|---|---|---|")
+    medians = {}
+    for search in ("sharpness", "layers", "combined"):
+        t0 = time.perf_counter()
+        autofocus(rec, search=search)
+        first = time.perf_counter() - t0
+        print(f"| {search} | first (compilation) | {first:.3f} | | | | |")
+        totals = []
+        for i in range(args.repeat):
+            r = autofocus(rec, search=search)
+            err = abs(1 / r.distance - 1 / distance) * f * aperture
+            totals.append(r.timings["total"])
+            print(f"| {search} | {i} | {r.timings['total']:.3f} | {r.evaluations} | {len(r.sweep_distances)} | "
+                  f"{r.downsample} | {err:.2f} |")
+        medians[search] = float(np.median(totals))
+    for search, m in medians.items():
+        print(f"median total {search}: {m:.3f} s ({m / medians['sharpness']:.2f} x sharpness)")
 
 
 if __name__ == "__main__":

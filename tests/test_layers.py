@@ -17,6 +17,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.autofocus_eval.generator import make_scene  # noqa: E402
 
 
+@pytest.mark.parametrize("n", [2, 3, 17, 32, 40, 70])
+def test_sort_rows_is_a_sort(n):
+    x = np.random.default_rng(n).normal(size=(n, 3, 5)).astype(np.float32)
+    x[0, 0, 0] = x[1, 0, 0]  # ties
+    assert np.array_equal(np.asarray(sort_rows(x)), np.sort(x, axis=0))
+
+
 def _spread_reference(values, valid, fraction):
     n, *rest = values.shape
     out = np.full(rest, np.nan)
