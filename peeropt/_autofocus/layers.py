@@ -41,7 +41,8 @@ from .._integrate.api import _view_points
 from .._integrate.robust import _samples
 
 __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",
-           "consistency_source", "sort_rows", "tight_spread", "spread_planes", "dip_votes", "find_layers", "layer_sweep",
+           "consistency_source", "sort_rows", "tight_spread", "spread_planes", "dip_votes", "find_layers",
+           "layer_sweep",
            "choose_layer", "with_roles", "polish_layer"]
 
 MAX_VIEWS = 30  # views whose samples are compared (evenly spaced over the recording, the view's image kept)
