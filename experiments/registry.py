@@ -48,7 +48,13 @@ FIGURES: dict[str, tuple[str, str, str]] = {
                      "plane (integral before / after / with true poses, errors per image), and F0."),
     "autofocus_eval": ("experiments.autofocus_eval.run", "autofocus_eval",
                        "Autofocus on 100 scenes of the independent evaluation generator (the tuning seed): the "
-                       "fraction within the one-pixel depth of field against density and occluder distance."),
+                       "fraction within the one-pixel depth of field against density and occluder distance, the "
+                       "sharpness search (the old default) against the layers search."),
     "autofocus_eval_heldout": ("experiments.autofocus_eval.run", "autofocus_eval_heldout",
                                "The same on the held-out seed, never tuned on."),
+    "autofocus_eval_combined": ("experiments.autofocus_eval.run", "autofocus_eval_combined",
+                                "The default search (combined: the farther of the layers and the sharpness "
+                                "results) on the 100 tuning scenes."),
+    "autofocus_eval_heldout_combined": ("experiments.autofocus_eval.run", "autofocus_eval_heldout_combined",
+                                        "The default search on the 100 held-out scenes, never tuned on."),
 }
