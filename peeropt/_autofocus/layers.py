@@ -251,17 +251,10 @@ def layer_sweep(images, alpha, cameras, view, view_index, u: np.ndarray, aux: di
     k = max(1, int(round(DIP_PX / step)))
     votes = dip_votes(spreads, k)
     sig, idx = find_layers(votes, margin=k)
-    depth = _depths(u, aux, kind)
+    depth = 1.0 / np.asarray(u, np.float64)  # both plane families: u is the inverse depth at the ROI centre
     layers = tuple(Layer(index=int(i), distance=float(depth[i]), disparity_px=float(u[i] / full_du_px),
                          vote=float(votes[i]), significance=float(sig[i])) for i in idx)
     return LayerSweep(u=u, votes=votes, significance=sig, layers=layers, evaluations=n_batches * batch)
-
-
-def _depths(u: np.ndarray, aux: dict, kind: str) -> np.ndarray:
-    """Depth along the view axis at the ROI centre of each sweep plane (1 / u for both plane families: u is
-    the inverse of that depth by construction of the world-plane family, Z = cz + g / u)."""
-    del aux, kind
-    return 1.0 / np.asarray(u, np.float64)
 
 
 def choose_layer(layers: tuple[Layer, ...], rule: str = "farthest") -> tuple[int, str]:
