@@ -35,10 +35,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .._geometry.surfaces import Plane
 from .._integrate import xla as _kernels
 from .._integrate.api import _view_points
 from .._integrate.robust import _samples
+from .sweep import sweep_plane
 
 __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",
            "consistency_source", "sort_rows", "tight_spread", "spread_planes", "dip_votes", "find_layers",
@@ -151,6 +151,14 @@ def sort_rows(x):
     return jnp.stack(rows[:n])
 
 
+def _sweep_inputs(images, alpha, cameras, view_index):
+    """(src, alpha, the cameras of the views used, h, w) of a consistency sweep (`consistency_source`)."""
+    src, a, use = consistency_source(images, alpha, view_index)
+    n = images.shape[0]
+    cams = jax.tree.map(lambda x: x[use] if getattr(x, "ndim", 0) and x.shape[0] == n else x, cameras)
+    return src, a, cams, int(images.shape[1]), int(images.shape[2])
+
+
 def tight_spread(values, valid, fraction: float = FRACTION):
     """The smallest range of max(3, ceil(fraction x count)) of the valid samples along axis 0 of `values`
     (N, ...); NaN where fewer than 3 samples are valid."""
@@ -174,11 +182,7 @@ def spread_planes(src, alpha, cameras, view, inv_distances, aux, *, kind: str, w
     maps = _kernels.point_maps(cameras, view, dtype)
 
     def one(u):
-        if kind == "world-plane":
-            surface = Plane.world_z(aux["cz"] + aux["g"] / u)
-        else:
-            surface = Plane.at_distance(1.0 / u)
-        pts, hit = _view_points(surface, view, dtype)
+        pts, hit = _view_points(sweep_plane(kind, u, aux), view, dtype)
         values, valid = _samples(src, 0, maps, pts, hit, width, height, alpha, dtype)
         return tight_spread(values[:, 0], valid)
 
@@ -230,10 +234,7 @@ def layer_sweep(images, alpha, cameras, view, view_index, u: np.ndarray, aux: di
     `du_px` is the inverse distance of one pixel of disparity at this resolution and `full_du_px` at the full
     resolution (for the layers' `disparity_px`).
     """
-    src, a, use = consistency_source(images, alpha, view_index)
-    cams = jax.tree.map(lambda x: x[use] if getattr(x, "ndim", 0) and x.shape[0] == images.shape[0] else x,
-                        cameras)
-    h, w = int(images.shape[1]), int(images.shape[2])
+    src, a, cams, h, w = _sweep_inputs(images, alpha, cameras, view_index)
     n = len(u)
     n_batches = math.ceil(n / batch)
     padded = np.concatenate([u, np.full(n_batches * batch - n, u[-1])]).astype(np.float32)
@@ -315,10 +316,7 @@ def polish_layer(images, alpha, cameras, view, view_index, u0: float, aux: dict,
     m = int(math.ceil(half_px / STEP_PX)) + k
     u = u0 + step * np.arange(m, -m - 1, -1)  # near to far
     u = u[u > 0.5 * step]
-    src, a, use = consistency_source(images, alpha, view_index)
-    cams = jax.tree.map(lambda x: x[use] if getattr(x, "ndim", 0) and x.shape[0] == images.shape[0] else x,
-                        cameras)
-    h, w = int(images.shape[1]), int(images.shape[2])
+    src, a, cams, h, w = _sweep_inputs(images, alpha, cameras, view_index)
     spreads = np.asarray(spread_planes(src, a, cams, view, jnp.asarray(u, jnp.float32), aux, kind=kind, width=w,
                                        height=h))
     votes = dip_votes(spreads, k)

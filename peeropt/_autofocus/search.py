@@ -105,7 +105,6 @@ import numpy as np
 
 from .._errors import SurfaceError
 from .._geometry.cameras import Camera
-from .._geometry.surfaces import Plane
 from .._integrate.api import resolve_view
 from .._io.masks import image_fixed_mask
 from .._io.recordings import Recording
@@ -120,7 +119,7 @@ from .polish import polish_peak
 from .refine import refine_aux, refine_peaks, refit_cylinder
 from .result import AutofocusResult, Peak, build_peaks, result_to_dict
 from .roi import check_roi
-from .sweep import SweepRange, sweep, sweep_range
+from .sweep import SweepRange, sweep, sweep_plane, sweep_range
 
 __all__ = ["AutofocusResult", "AutofocusOptions", "AutofocusError", "Peak", "autofocus", "KINDS", "RULES",
            "sweep_geometry", "surface_depth", "find_peaks", "choose_peak", "result_to_dict",
@@ -221,13 +220,10 @@ def prepare(recording: Recording, view: Camera, view_index, roi, surface: str, o
                     view_noise=float(noise))
 
 
-def refine(ev: Evaluation, surface: str, planes, swept, aux0: dict, options: AutofocusOptions, focal_px: float,
-           starts=None):
-    """Stages 3-4: the K peak starts of the sweep (or the given `starts`, (sweep index, prominence) pairs),
-    refined (and, for a cylinder, refitted on the detrended score); returns the `Refinement` and the
-    parameterisation constants it used."""
-    if starts is None:
-        starts = peak_starts(swept.scores, options.peaks)
+def refine(ev: Evaluation, surface: str, planes, swept, aux0: dict, options: AutofocusOptions, focal_px: float):
+    """Stages 3-4: the K peak starts of the sweep, refined (and, for a cylinder, refitted on the detrended
+    score); returns the `Refinement` and the parameterisation constants it used."""
+    starts = peak_starts(swept.scores, options.peaks)
     index = np.array([p[0] for p in starts])
     aux = refine_aux(aux0, planes.u, index, view_width=ev.view.intrinsics.width, focal_px=focal_px,
                      radius=options.radius, max_tilt_deg=options.max_tilt_deg)
@@ -303,7 +299,6 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
     view_index, cam_view, roi = resolve_target(recording, view, roi)
     recording, fixed_fraction = without_fixed_content(recording, static_mask, opts.fixed_content)
     prep = prepare(recording, cam_view, view_index, roi, surface, opts)
-    lay_info = None
     if opts.search in ("combined", "layers") and surface in LAYER_KINDS:
         lay_info = find_target_layer(recording, prep, cam_view, view_index, roi, surface, opts)
         if lay_info["layers"]:
@@ -311,11 +306,22 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
                                       fixed_fraction)
             if opts.search == "layers":
                 return by_layers
-            by_sharpness = autofocus(recording, cam_view, surface=surface, roi=roi,
-                                     options=dataclasses.replace(opts, search="sharpness", fixed_content=False))
+            t_sharp = time.perf_counter()  # the preparation is shared, counted in the layers result's timings
+            by_sharpness = _sharpness_result(recording, cam_view, view_index, roi, surface, opts, prep, t_sharp,
+                                             t_sharp, fixed_fraction, None)
             return combine(by_layers, by_sharpness, prep.focal_px * prep.aperture, fixed_fraction)
+        return _sharpness_result(recording, cam_view, view_index, roi, surface, opts, prep, t_start,
+                                 time.perf_counter(), fixed_fraction, lay_info)
+    return _sharpness_result(recording, cam_view, view_index, roi, surface, opts, prep, t_start, time.perf_counter(),
+                             fixed_fraction, None)
+
+
+def _sharpness_result(recording: Recording, cam_view: Camera, view_index, roi, surface: str, opts: AutofocusOptions,
+                      prep: Prepared, t_start: float, t_prepared: float, fixed_fraction: float,
+                      lay_info: dict | None) -> AutofocusResult:
+    """Stages 2-6, the sharpness search, on the prepared evaluation; `lay_info`: a layers search that found no
+    layer (its cost and the reason are added), or None."""
     ev, planes, s = prep.ev, prep.planes, prep.downsample
-    t_prepared = time.perf_counter()
     delta = opts.detrend_px * planes.du_px if surface in PLANE_KINDS else 0.0
     swept = sweep(ev, planes, prep.aux0, kind="world-plane" if surface == "world-plane" else "plane", delta=delta,
                   batch=opts.batch, relative=opts.relative, progress=opts.progress)
@@ -410,9 +416,7 @@ def find_target_layer(recording: Recording, prep: Prepared, view: Camera, view_i
 
 
 def _plane_of(kind: str, u: float, aux: dict):
-    if kind == "world-plane":
-        return concrete(Plane.world_z(float(aux["cz"]) + float(aux["g"]) / u))
-    return concrete(Plane.at_distance(1.0 / u))
+    return concrete(sweep_plane(kind, float(u), aux))
 
 
 def _layer_result(recording: Recording, view: Camera, view_index, roi, surface: str, opts: AutofocusOptions,
@@ -423,11 +427,10 @@ def _layer_result(recording: Recording, view: Camera, view_index, roi, surface: 
     kind = "world-plane" if surface == "world-plane" else "plane"
     aux = prep.aux0
     u0 = float(ls.u[layers[chosen].index])
+    planes = [_plane_of(kind, ls.u[lay_.index], aux) for lay_ in layers]
     peaks = [Peak(index=lay_.index, sweep_distance=float(1.0 / ls.u[lay_.index]), sweep_score=lay_.vote,
-                  prominence=lay_.significance, distance=view_distance(_plane_of(kind, float(ls.u[lay_.index]), aux),
-                                                                       view, aux["ray"]),
-                  score=lay_.vote, surface=_plane_of(kind, float(ls.u[lay_.index]), aux), converged=True, steps=0)
-             for lay_ in layers]
+                  prominence=lay_.significance, distance=view_distance(plane, view, aux["ray"]), score=lay_.vote,
+                  surface=plane, converged=True, steps=0) for lay_, plane in zip(layers, planes)]
     t_swept = time.perf_counter()
     u, score, polish, evaluations = u0, layers[chosen].vote, None, ls.evaluations
     full_du = 1.0 / (prep.focal_px * prep.aperture)

@@ -16,7 +16,8 @@ from .evaluation import Evaluation
 from .options import check_sweep_range
 from .scoring import score
 
-__all__ = ["SweepRange", "Sweep", "sweep_range", "extend_sweep", "score_planes", "detrend_sweep", "sweep"]
+__all__ = ["SweepRange", "Sweep", "sweep_range", "sweep_plane", "extend_sweep", "score_planes", "detrend_sweep",
+           "sweep"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,13 +96,18 @@ def extend_sweep(u: np.ndarray, step_u: float, delta: float) -> tuple[np.ndarray
     return np.concatenate([u_near_ext, u, u_far_ext]), len(u_near_ext)
 
 
+def sweep_plane(kind: str, u, aux: dict) -> Plane:
+    """The sweep plane at inverse distance `u` (1 / m along the view axis at the ROI centre; an array gives a
+    batch): "plane" the fronto-parallel plane at 1 / u, "world-plane" the world plane Z = cz + g / u."""
+    if kind == "world-plane":
+        return Plane.world_z(aux["cz"] + aux["g"] / u)
+    return Plane.at_distance(1.0 / u)
+
+
 @functools.partial(jax.jit, static_argnames=("kind", "measure"))
 def _sweep_scores(images, cameras, view, alpha, inv_distances, aux, view_noise, min_coverage, *, kind, measure):
     """Scores (B,) of the sweep planes at inverse distances (B,)."""
-    if kind == "world-plane":
-        surfaces = jax.vmap(Plane.world_z)(aux["cz"] + aux["g"] / inv_distances)
-    else:
-        surfaces = jax.vmap(Plane.at_distance)(1.0 / inv_distances)
+    surfaces = jax.vmap(lambda u: sweep_plane(kind, u, aux))(inv_distances)
     return score(images, cameras, view, alpha, surfaces, view_noise, min_coverage, measure=measure)
 
 
