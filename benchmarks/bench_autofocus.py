@@ -3,7 +3,9 @@
 A textured plane at 10 m seen by 30 cameras on a 1 m line (exact renders, `peeropt._scenes.synthetic`), default
 autofocus settings, each search in the same run: "sharpness" (the baseline: TENV, detrended score,
 full-resolution polish on a 128 x 128 centre crop), "layers" (the consistency layers) and "combined" (the default:
-both). Prints one row per search and repeat: seconds (total), the integrals or planes evaluated, the sweep length
+both); the layers search twice, with the tight spreads of the XLA path (the accelerators' path) and of the
+default path of the machine (on the CPU the numba kernel, `peeropt._autofocus.spread_cpu`). Prints one row per
+search and repeat: seconds (total), the integrals or planes evaluated, the sweep length
 and the error in pixels of disparity across the aperture; then each search's median and its ratio to the
 sharpness search's.
 
@@ -20,6 +22,7 @@ import jax
 import numpy as np
 
 from peeropt import autofocus, plane_recording, random_texture
+from peeropt._autofocus import layers
 
 
 def main() -> None:
@@ -37,19 +40,23 @@ def main() -> None:
     print("| search | run | total s | evaluations | sweep planes | downsample | error px |")
     print("|---|---|---|---|---|---|---|")
     medians = {}
-    for search in ("sharpness", "layers", "combined"):
+    runs = [("sharpness", None), ("layers", "xla"), ("layers", None), ("combined", None)]
+    for search, spreads in runs:
+        layers.SPREAD_METHOD = spreads
+        name = search if spreads is None else f"{search} ({spreads} spreads)"
         t0 = time.perf_counter()
         autofocus(rec, search=search)
         first = time.perf_counter() - t0
-        print(f"| {search} | first (compilation) | {first:.3f} | | | | |")
+        print(f"| {name} | first (compilation) | {first:.3f} | | | | |")
         totals = []
         for i in range(args.repeat):
             r = autofocus(rec, search=search)
             err = abs(1 / r.distance - 1 / distance) * f * aperture
             totals.append(r.timings["total"])
-            print(f"| {search} | {i} | {r.timings['total']:.3f} | {r.evaluations} | {len(r.sweep_distances)} | "
+            print(f"| {name} | {i} | {r.timings['total']:.3f} | {r.evaluations} | {len(r.sweep_distances)} | "
                   f"{r.downsample} | {err:.2f} |")
-        medians[search] = float(np.median(totals))
+        medians[name] = float(np.median(totals))
+    layers.SPREAD_METHOD = None
     for search, m in medians.items():
         print(f"median total {search}: {m:.3f} s ({m / medians['sharpness']:.2f} x sharpness)")
 

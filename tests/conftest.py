@@ -42,7 +42,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs",
 import jaxtyping  # noqa: E402
 
 _PACKAGE = Path(__file__).resolve().parents[1] / "peeropt"
-_UNCHECKED = {"peeropt._errors", "peeropt._integrate.cpu", "peeropt._integrate.pallas"}
+_UNCHECKED = {"peeropt._errors", "peeropt._integrate.cpu", "peeropt._integrate.pallas",
+              "peeropt._autofocus.spread_cpu"}
 _UNCHECKED_PACKAGES = ("peeropt._planning", "peeropt._robot")
 _CHECKED = sorted(
     name

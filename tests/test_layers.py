@@ -70,6 +70,29 @@ def test_dip_votes_peak_where_pixels_agree():
     assert sig[25] > sig[10] > 4
 
 
+def _dip_votes_reference(spreads, k):
+    """dip_votes by its definition, pixel by pixel and plane by plane."""
+    t = np.asarray(spreads, np.float64).reshape(len(spreads), -1)
+    n, p = t.shape
+    votes = np.zeros(n)
+    for i in range(1, n - 1):
+        for j in range(p):
+            if not (t[i, j] <= t[i - 1, j] and t[i, j] <= t[i + 1, j]):
+                continue
+            around = [t[m, j] for m in (i - k, i + k) if 0 <= m < n and not np.isnan(t[m, j])]
+            if around and (min(around) - t[i, j]) > 0:
+                votes[i] += (min(around) - t[i, j]) / (min(around) + 1e-3)
+    return votes / p
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_dip_votes_match_their_definition(k):
+    rng = np.random.default_rng(k)
+    spreads = rng.uniform(size=(23, 5, 7)).astype(np.float32)
+    spreads[rng.uniform(size=spreads.shape) < 0.1] = np.nan  # pixels with too few samples
+    np.testing.assert_allclose(dip_votes(spreads, k), _dip_votes_reference(spreads, k), rtol=1e-6, atol=1e-9)
+
+
 def test_choose_layer_rules_and_roles():
     layers = (Layer(3, 1.0, 20.0, 0.3, 30.0), Layer(9, 2.5, 8.0, 0.1, 6.0), Layer(14, 6.0, 3.0, 0.05, 5.0))
     assert choose_layer(layers)[0] == 2
@@ -115,3 +138,89 @@ def test_combined_search_takes_the_farther_of_layers_and_sharpness(occluded_scen
     assert f"{by_sharpness.distance:.3f} m" in combined.reason
     with pytest.raises(po.AutofocusError, match="search"):
         po.autofocus(rec, search="focus")
+
+
+def _maps_reference(values, alpha, maps, hit, width, height, fraction):
+    """Tight spreads of plane-map samples in float64 numpy (the CPU kernel's definition, sample by sample)."""
+    m_images = maps.shape[1]
+    out = np.full(hit.shape, np.nan)
+    for b in range(maps.shape[0]):
+        for r, c in zip(*np.nonzero(hit[b])):
+            samples = []
+            for i in range(m_images):
+                m = maps[b, i].astype(np.float64)
+                x, y, z, front = m @ np.array([c, r, 1.0])
+                if front <= 0:
+                    continue
+                x, y = x / z, y / z
+                if not (0 <= x <= width - 1 and 0 <= y <= height - 1):
+                    continue
+                x0, y0 = min(np.floor(x), width - 2), min(np.floor(y), height - 2)
+                fu, fv = x - x0, y - y0
+                k = int(y0) * width + int(x0)
+                taps = values[i, [k, k + 1, k + width, k + width + 1]].astype(np.float64)
+                if alpha is not None:
+                    a = alpha[i, [k, k + 1, k + width, k + width + 1]].astype(np.float64)
+                    wa = (a[0] + fu * (a[1] - a[0])) * (1 - fv) + (a[2] + fu * (a[3] - a[2])) * fv
+                    if wa < 0.5:
+                        continue
+                    taps = taps * a
+                s = (taps[0] + fu * (taps[1] - taps[0])) * (1 - fv) + (taps[2] + fu * (taps[3] - taps[2])) * fv
+                samples.append(s / wa if alpha is not None else s)
+            out[b, r, c] = _spread_reference(np.array(samples), np.ones(len(samples), bool), fraction) \
+                if len(samples) >= 3 else np.nan
+    return out
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_cpu_spread_kernel_matches_a_reference(masked):
+    from peeropt._autofocus.spread_cpu import plane_spreads
+
+    rng = np.random.default_rng(3)
+    m_images, width, height, hv, wv = 7, 13, 9, 6, 11  # asymmetric sizes: rows and columns cannot swap
+    values = rng.uniform(size=(m_images, height * width)).astype(np.float32)
+    alpha = (rng.uniform(size=values.shape) > 0.3).astype(np.float32) if masked else None
+    # random homographies that map most of the view into each image, some pixels outside or behind
+    maps = np.zeros((2, m_images, 4, 3), np.float32)
+    for b in range(2):
+        for i in range(m_images):
+            h = np.array([[1.05, 0.05, 0.3], [0.02, 1.1, 0.4], [0.001, 0.002, 1.0]]) \
+                + rng.normal(0, [[0.05, 0.02, 0.8], [0.02, 0.05, 0.8], [0.002, 0.002, 0.02]])
+            front = np.array([0.0, 0.0, 1.0]) if i else np.array([-0.2, 0.0, 1.0])  # image 0: some pixels behind
+            maps[b, i] = np.concatenate([h, front[None]], 0)
+    hit = rng.uniform(size=(2, hv, wv)) > 0.1
+    got = plane_spreads(values, alpha, maps, hit, width, height, 0.25)
+    want = _maps_reference(values, alpha, maps, hit, width, height, 0.25)
+    assert np.array_equal(np.isnan(got), np.isnan(want))
+    assert np.isfinite(got).sum() > 0.5 * got.size
+    np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], atol=2e-6)
+
+
+@pytest.mark.parametrize("kind", ["plane", "world-plane"])
+def test_cpu_spreads_match_the_xla_path(kind):
+    """The numba kernel against `spread_planes` on a recording with turned cameras and masks: the same spreads
+    but where a sample lies on an image's border (the two paths round the projection differently there)."""
+    import dataclasses
+
+    from peeropt._autofocus.evaluation import evaluation_setup
+    from peeropt._autofocus.layers import _sweep_inputs, sweep_spreads
+    from peeropt._autofocus.search import resolve_target, view_aux
+    from peeropt._refine.corrections import rodrigues_np
+
+    rec, _ = po.plane_recording(width=48, height=40, samples=9, aperture=0.6, distance=4.0,
+                                texture=po.random_texture(0, cell=0.05), dtype=np.uint8)
+    rng = np.random.default_rng(1)
+    rec = dataclasses.replace(rec, rotation=rec.rotation @ rodrigues_np(rng.normal(0, 0.02, (len(rec), 3))),
+                              translation=rec.translation + rng.normal(0, 0.02, (len(rec), 3)))
+    rec = rec.with_masks((rng.uniform(size=rec.images.shape[:3]) > 0.2).astype(np.float32))
+    vi, cam, _ = resolve_target(rec, None, None)
+    images, cameras, alpha, view_s, _ = evaluation_setup(rec, cam, None, 48 * 40, None)
+    src, a, cams, h, w = _sweep_inputs(images, alpha, cameras, vi)
+    aux = view_aux(cam, None, kind)
+    u = np.linspace(1 / 2.5, 1 / 9.0, 12)
+    x = sweep_spreads(src, a, cams, view_s, u, aux, kind=kind, width=w, height=h, batch=5, method="xla")
+    y = sweep_spreads(src, a, cams, view_s, u, aux, kind=kind, width=w, height=h, batch=5, method="cpu")
+    assert x.shape == y.shape == (12, 40, 48)
+    same = (np.isnan(x) & np.isnan(y)) | (np.abs(x - y) <= 1e-4)
+    assert same.mean() >= 0.98, same.mean()
+    assert np.isfinite(x).mean() > 0.5

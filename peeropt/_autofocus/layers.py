@@ -41,9 +41,8 @@ from .._integrate.robust import _samples
 from .sweep import sweep_plane
 
 __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",
-           "consistency_source", "sort_rows", "tight_spread", "spread_planes", "dip_votes", "find_layers",
-           "layer_sweep",
-           "choose_layer", "with_roles", "polish_layer"]
+           "consistency_source", "sort_rows", "tight_spread", "spread_planes", "sweep_spreads", "dip_votes",
+           "find_layers", "layer_sweep", "choose_layer", "with_roles", "polish_layer"]
 
 MAX_VIEWS = 30  # views whose samples are compared (evenly spaced over the recording, the view's image kept)
 FRACTION = 0.25  # the tight spread covers this fraction of a pixel's valid samples (an occluder may hide 75 %)
@@ -53,6 +52,7 @@ STEP_PX = 0.25  # plane step of the layer sweep (px of disparity across the aper
 MIN_SIGNIFICANCE = 4.0  # a layer's vote peak above the curve's median, in robust standard deviations
 LAYER_PIXELS = 128 * 128  # evaluation pixels of the layer sweep
 INFINITY_PX = 2.0  # layers with less disparity across the aperture (full-resolution px) are "at infinity"
+SPREAD_METHOD: str | None = None  # the spreads' path when a call names none (`sweep_spreads`); None: by backend
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,25 +189,61 @@ def spread_planes(src, alpha, cameras, view, inv_distances, aux, *, kind: str, w
     return lax.map(one, inv_distances)
 
 
+@functools.partial(jax.jit, static_argnames=("kind",))
+def _batch_planes(inv_distances, aux, *, kind: str):
+    """The sweep planes (a Plane batched on every leaf) at inverse distances (B,)."""
+    return jax.vmap(lambda u: sweep_plane(kind, u, aux))(inv_distances)
+
+
+def sweep_spreads(src, alpha, cameras, view, u: np.ndarray, aux: dict, *, kind: str, width: int, height: int,
+                  batch: int = 16, progress: bool = False, method: str | None = None) -> np.ndarray:
+    """Tight spreads (K, h_v, w_v) (numpy) of the planes at inverse distances `u` (K,), `batch` planes at a time.
+
+    `method`: "xla" (`spread_planes`, compiled for one batch shape: the last batch is padded), "cpu" (the numba
+    kernel `spread_cpu.plane_spreads` over host arrays, several times faster on the CPU, where XLA's gathers
+    are slow) or None (the default: `SPREAD_METHOD` when set, else "cpu" when JAX runs on the CPU and "xla"
+    otherwise). Both give the same spreads to
+    float32 rounding (tests/test_layers.py)."""
+    if method is None:
+        method = SPREAD_METHOD or ("cpu" if jax.default_backend() == "cpu" else "xla")
+    if method not in ("cpu", "xla"):
+        raise ValueError(f"method must be 'cpu', 'xla' or None, got {method!r}")
+    n = len(u)
+    n_batches = math.ceil(n / batch)
+    chunks = range(n_batches)
+    if progress:
+        from tqdm import tqdm
+
+        chunks = tqdm(chunks, desc=f"layers {n} planes", unit="batch")
+    out = []
+    if method == "cpu":
+        from .spread_cpu import plane_spreads, sweep_planes_np
+
+        values = np.asarray(src)[..., 0]
+        a = None if alpha is None else np.asarray(alpha)
+        hv, wv = int(view.intrinsics.height), int(view.intrinsics.width)
+        for b in chunks:
+            planes = _batch_planes(jnp.asarray(u[b * batch:(b + 1) * batch], jnp.float32), aux, kind=kind)
+            maps, hit = sweep_planes_np(cameras, view, planes, wv, hv)
+            out.append(plane_spreads(values, a, maps, hit, width, height, FRACTION))
+        return np.concatenate(out)
+    padded = np.concatenate([u, np.full(n_batches * batch - n, u[-1])]).astype(np.float32)
+    for b in chunks:
+        out.append(np.asarray(spread_planes(src, alpha, cameras, view,
+                                            jnp.asarray(padded[b * batch:(b + 1) * batch]), aux, kind=kind,
+                                            width=width, height=height)))
+    return np.concatenate(out)[:n]
+
+
 def dip_votes(spreads: np.ndarray, k: int) -> np.ndarray:
     """The mean vote (K,) of the pixels' spread curves `spreads` (K, ...): at a plane where a pixel's spread is
     a local minimum and lower than the planes `k` steps away (one side at the ends), the vote is
-    1 - spread / (the lower of those two + 1e-3)."""
-    T = np.asarray(spreads, np.float64)
-    n = T.shape[0]
-    near = np.full_like(T, np.nan)
-    far = np.full_like(T, np.nan)
-    if n > k:
-        near[k:] = T[:-k]
-        far[:-k] = T[k:]
-    nb = np.fmin(near, far)
-    with np.errstate(invalid="ignore"):
-        local = np.zeros_like(T, bool)
-        local[1:-1] = (T[1:-1] <= T[:-2]) & (T[1:-1] <= T[2:])
-        rel = (nb - T) / (nb + 1e-3)
-        v = np.where(local & (rel > 0), rel, 0.0)
-    v = np.nan_to_num(v, nan=0.0)
-    return v.reshape(n, -1).mean(axis=1)
+    1 - spread / (the lower of those two + 1e-3). NaN spreads (too few samples) vote nowhere. Computed on the
+    host by a numba kernel (`spread_cpu.dip_votes_cpu`; numpy's version of the same took 0.2-0.8 s for 256
+    planes of 128 x 128 pixels, most of a warm layers search on the CPU)."""
+    from .spread_cpu import dip_votes_cpu
+
+    return dip_votes_cpu(spreads, k)
 
 
 def find_layers(votes: np.ndarray, min_significance: float = MIN_SIGNIFICANCE, margin: int = 1
@@ -236,18 +272,9 @@ def layer_sweep(images, alpha, cameras, view, view_index, u: np.ndarray, aux: di
     """
     src, a, cams, h, w = _sweep_inputs(images, alpha, cameras, view_index)
     n = len(u)
+    spreads = sweep_spreads(src, a, cams, view, u, aux, kind=kind, width=w, height=h, batch=batch,
+                            progress=progress)
     n_batches = math.ceil(n / batch)
-    padded = np.concatenate([u, np.full(n_batches * batch - n, u[-1])]).astype(np.float32)
-    chunks = range(n_batches)
-    if progress:
-        from tqdm import tqdm
-
-        chunks = tqdm(chunks, desc=f"layers {n} planes", unit="batch")
-    out = []
-    for b in chunks:
-        out.append(np.asarray(spread_planes(src, a, cams, view, jnp.asarray(padded[b * batch:(b + 1) * batch]),
-                                            aux, kind=kind, width=w, height=h)))
-    spreads = np.concatenate(out)[:n]
     step = abs(float(u[1] - u[0])) / du_px if n > 1 else STEP_PX
     k = max(1, int(round(DIP_PX / step)))
     votes = dip_votes(spreads, k)
@@ -317,8 +344,7 @@ def polish_layer(images, alpha, cameras, view, view_index, u0: float, aux: dict,
     u = u0 + step * np.arange(m, -m - 1, -1)  # near to far
     u = u[u > 0.5 * step]
     src, a, cams, h, w = _sweep_inputs(images, alpha, cameras, view_index)
-    spreads = np.asarray(spread_planes(src, a, cams, view, jnp.asarray(u, jnp.float32), aux, kind=kind, width=w,
-                                       height=h))
+    spreads = sweep_spreads(src, a, cams, view, u, aux, kind=kind, width=w, height=h, batch=len(u))
     votes = dip_votes(spreads, k)
     inner = np.arange(k, len(u) - k)
     if len(inner) < 3:

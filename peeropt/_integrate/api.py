@@ -234,14 +234,7 @@ def _is_shift(recording_or_cameras, surface: Plane, view: Camera) -> bool:
         K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = rec.fx, rec.fy, rec.cx, rec.cy, 1.0
         R, t = np.asarray(rec.rotation, np.float64), np.asarray(rec.translation, np.float64)
     else:
-        # From the leaves in numpy (jnp operations would be traced under an enclosing jit).
-        R = np.asarray(cams.T_world_camera.rotation, np.float64)
-        t = np.asarray(cams.T_world_camera.translation, np.float64)
-        intr = cams.intrinsics
-        fx, fy, cx, cy = (np.broadcast_to(np.asarray(x, np.float64), R.shape[:-2]) for x in (intr.fx, intr.fy,
-                                                                                           intr.cx, intr.cy))
-        K = np.zeros(R.shape)
-        K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2], K[..., 2, 2] = fx, fy, cx, cy, 1.0
+        K, R, t = _host_cameras(cams)
     Kv, Rv, cv = _host_camera(view)
     for layer in _host_layers(surface):
         n = np.asarray(layer.normal, np.float64)
@@ -272,6 +265,19 @@ class _ByIdentity:
 
 _HOST_CAMERAS = _ByIdentity()
 _HOST_SURFACES = _ByIdentity()
+
+
+def _host_cameras(cams: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K (N, 3, 3), R (N, 3, 3), t (N, 3)) of batched cameras in float64 numpy, from the leaves in numpy (jnp
+    operations would be traced under an enclosing jit)."""
+    R = np.asarray(cams.T_world_camera.rotation, np.float64)
+    t = np.asarray(cams.T_world_camera.translation, np.float64)
+    intr = cams.intrinsics
+    fx, fy, cx, cy = (np.broadcast_to(np.asarray(x, np.float64), R.shape[:-2]) for x in (intr.fx, intr.fy,
+                                                                                       intr.cx, intr.cy))
+    K = np.zeros(R.shape)
+    K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2], K[..., 2, 2] = fx, fy, cx, cy, 1.0
+    return K, R, t
 
 
 def _host_camera(view: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,217 @@
+"""The layers search's tight spreads on the CPU: a numba kernel over host arrays, on every core.
+
+What it computes is `layers.spread_planes` (the samples of every view at each sweep plane, then the tight spread
+of `fraction` of the valid ones, `layers.tight_spread`) for planes given by their plane maps (`xla.plane_maps`,
+as the CPU integrator's plane kernel reads them): for view pixel (u, v) and image i, `(x, y, z, front) =
+M_i (u, v, 1)`; the sample counts where the view ray meets the plane in front of the view (`hit`), `front > 0`
+and the image point `(x / z, y / z)` lies in the hull of pixel centres `[0, W - 1] x [0, H - 1]` (and, with
+masks, where the blended alpha reaches 1/2; the value is then the alpha-weighted blend over it). Bilinear taps
+are blended horizontally first, as `xla._taps` blends them.
+
+Why: on the CPU the XLA path spends most of its time in the gathers of the bilinear taps (XLA's CPU gather is
+slow) and in materialising the (views x pixels) samples before sorting them. Here each pixel's samples are
+fetched into a small buffer, insertion-sorted as they arrive (at most a few tens) and reduced at once, so the
+samples never leave the cache. The JAX path stays the one on accelerators.
+
+numba is imported with this module, which the layers search imports only on the CPU; `cache=True` keeps the
+compiled kernel on disk for later processes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import prange
+
+from .._integrate.robust import MIN_ALPHA
+
+__all__ = ["plane_spreads"]
+
+_jit = numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+_inline = numba.njit(inline="always", error_model="numpy", fastmath={"contract"})
+
+
+@_inline
+def _row_samples(values, alpha, masked, m, r, width, height, min_alpha, idx, fus, fvs, ok, out_row):
+    """Image i's samples of view row r through its plane map `m` (4, 3) into `out_row` (Wv,) and their
+    validity into `ok` (Wv,): pass (1) the coordinates (no gathers: vectorised), pass (2) the taps."""
+    wv = out_row.shape[0]
+    one, zero = np.float32(1.0), np.float32(0.0)
+    umax, vmax = np.float32(width - 1), np.float32(height - 1)
+    vf = np.float32(r)
+    m00, m01, m02, m10, m11, m12 = m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2]
+    m20, m21, m22, m30, m31, m32 = m[2, 0], m[2, 1], m[2, 2], m[3, 0], m[3, 1], m[3, 2]
+    for c in range(wv):
+        uf = np.float32(c)
+        front = ((m32 + m30 * uf) + m31 * vf) > zero
+        rz = one / (((m22 + m20 * uf) + m21 * vf) if front else one)
+        x = ((m02 + m00 * uf) + m01 * vf) * rz
+        y = ((m12 + m10 * uf) + m11 * vf) * rz
+        inside = front & (x >= zero) & (x <= umax) & (y >= zero) & (y <= vmax)
+        x = x if inside else zero
+        y = y if inside else zero
+        x0 = min(max(np.floor(x), zero), np.float32(width - 2))
+        y0 = min(max(np.floor(y), zero), np.float32(height - 2))
+        fus[c] = x - x0
+        fvs[c] = y - y0
+        idx[c] = np.int32(y0) * np.int32(width) + np.int32(x0)
+        ok[c] = inside
+    for c in range(wv):
+        k = idx[c]
+        fu, fv = fus[c], fvs[c]
+        g00, g01 = values[k], values[k + 1]
+        g10, g11 = values[k + width], values[k + width + 1]
+        if masked:
+            a00, a01 = alpha[k], alpha[k + 1]
+            a10, a11 = alpha[k + width], alpha[k + width + 1]
+            at = a00 + fu * (a01 - a00)
+            ab = a10 + fu * (a11 - a10)
+            a = at + fv * (ab - at)
+            ok[c] = ok[c] & (a >= min_alpha)
+            g00, g01, g10, g11 = g00 * a00, g01 * a01, g10 * a10, g11 * a11
+        top = g00 + fu * (g01 - g00)
+        bottom = g10 + fu * (g11 - g10)
+        s = top + fv * (bottom - top)
+        out_row[c] = s / a if masked and ok[c] else s
+
+
+@_jit
+def _spread_kernel(values, alpha, masked, maps, hit, width, height, fraction, min_alpha, out):
+    """Tight spreads into `out` (B, Hv, Wv) of `values` (M, H * W) float32 sampled through `maps` (B, M, 4, 3)
+    float32 plane maps where `hit` (B, Hv, Wv) holds; NaN where fewer than 3 samples count. Per (plane, view
+    row): every image's samples of the row (`_row_samples`; invalid ones +inf), sorted along the image axis by
+    a bitonic network of elementwise minima and maxima over the whole row (vectorised across the row's pixels;
+    an insertion sort per pixel was 2.5 x slower), then per pixel the tightest window of
+    max(3, ceil(fraction x count)) of its valid samples."""
+    n_planes, m_images = maps.shape[0], maps.shape[1]
+    hv, wv = hit.shape[1], hit.shape[2]
+    nan = np.float32(np.nan)
+    inf = np.float32(np.inf)
+    frac = np.float32(fraction)
+    size = 1
+    while size < m_images:
+        size *= 2
+    for job in prange(n_planes * hv):
+        b = job // hv
+        r = job - b * hv
+        rows = np.empty((size, wv), np.float32)
+        valid = np.empty((m_images, wv), np.bool_)
+        count = np.zeros(wv, np.int32)
+        idx = np.empty(wv, np.int32)
+        fus = np.empty(wv, np.float32)
+        fvs = np.empty(wv, np.float32)
+        for i in range(m_images):
+            _row_samples(values[i], alpha[i if masked else 0], masked, maps[b, i], r, width, height, min_alpha,
+                         idx, fus, fvs, valid[i], rows[i])
+            row, ok = rows[i], valid[i]
+            for c in range(wv):
+                row[c] = row[c] if ok[c] else inf
+                count[c] += np.int32(ok[c])
+        for i in range(m_images, size):
+            rows[i, :] = inf
+        kk = 2
+        while kk <= size:
+            j = kk // 2
+            while j > 0:
+                for i in range(size):
+                    partner = i ^ j
+                    if partner > i:
+                        lo_row, hi_row = (rows[i], rows[partner]) if (i & kk) == 0 else (rows[partner], rows[i])
+                        for c in range(wv):
+                            x, y = lo_row[c], hi_row[c]
+                            lo_row[c] = min(x, y)
+                            hi_row[c] = max(x, y)
+                j //= 2
+            kk *= 2
+        for c in range(wv):
+            n = count[c]
+            if not hit[b, r, c] or n < 3:
+                out[b, r, c] = nan
+                continue
+            k = max(3, int(np.ceil(frac * np.float32(n))))
+            best = inf
+            for j in range(n - k + 1):
+                d = rows[j + k - 1, c] - rows[j, c]
+                if d < best:
+                    best = d
+            out[b, r, c] = best
+
+
+def plane_spreads(values: np.ndarray, alpha: np.ndarray | None, maps: np.ndarray, hit: np.ndarray, width: int,
+                  height: int, fraction: float) -> np.ndarray:
+    """(B, Hv, Wv) float32 tight spreads (the smallest range of max(3, ceil(fraction x count)) of the valid
+    samples; NaN where fewer than 3 are valid) of the planes whose plane maps are `maps` (B, M, 4, 3).
+
+    Args:
+        values: (M, H * W) float32 grey images (host).
+        alpha: (M, H * W) alpha in [0, 1], or None.
+        maps: (B, M, 4, 3) plane maps (`xla.plane_maps_np`) of every image for each plane.
+        hit: (B, Hv, Wv) bool: the view rays that meet each plane in front of the view.
+        width, height: W, H of the images (>= 2).
+    """
+    values = np.ascontiguousarray(values, np.float32)
+    masked = alpha is not None
+    a = np.ascontiguousarray(alpha, np.float32) if masked else np.zeros((1, 1), np.float32)
+    maps = np.ascontiguousarray(maps, np.float32)
+    hit = np.ascontiguousarray(hit, np.bool_)
+    out = np.empty(hit.shape, np.float32)
+    if not math.isfinite(fraction) or not 0 < fraction <= 1:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction!r}")
+    _spread_kernel(values, a, masked, maps, hit, int(width), int(height), float(fraction), np.float32(MIN_ALPHA),
+                   out)
+    return out
+
+
+def sweep_planes_np(cameras, view, planes, view_width: int, view_height: int) -> tuple[np.ndarray, np.ndarray]:
+    """(maps (B, M, 4, 3) float32, hit (B, Hv, Wv) bool) of a batch of B planes (`Plane` with a leading batch
+    axis, view or world frame) for the M batched `cameras` and the `view`, on the host in float64: the plane
+    maps as `xla.plane_maps_np` makes them and where the view's rays meet each plane in front of it (as
+    `Plane.intersect` decides)."""
+    from .._geometry.surfaces import _EPS
+    from .._integrate import xla
+    from .._integrate.api import _host_camera, _host_cameras
+
+    K, R, t = _host_cameras(cameras)
+    Kv, Rv, cv = _host_camera(view)
+    offsets = np.asarray(planes.offset, np.float64).reshape(-1)
+    normals = np.broadcast_to(np.asarray(planes.normal, np.float64), offsets.shape + (3,))
+    if planes.frame == "world":  # n . X_world = d with X_world = R_v X_view + c_v
+        normals, offsets = normals @ Rv, offsets - normals @ cv
+    us, vs = np.meshgrid(np.arange(view_width, dtype=np.float64), np.arange(view_height, dtype=np.float64))
+    rays = np.stack([(us - Kv[0, 2]) / Kv[0, 0], (vs - Kv[1, 2]) / Kv[1, 1], np.ones_like(us)], -1)
+    nd = np.einsum("hwk,bk->bhw", rays, normals)
+    ok = np.abs(nd) > _EPS
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hit = ok & (offsets[:, None, None] / np.where(ok, nd, 1.0) > 0.0)
+    maps = np.stack([xla.plane_maps_np(K, R, t, Kv, Rv, cv, n, d) for n, d in zip(normals, offsets)])
+    return maps.astype(np.float32), hit
+
+
+@_jit
+def _dip_kernel(spreads, k, votes):
+    """Mean dip votes into `votes` (K,) of `spreads` (K, P) float32 (`layers.dip_votes`)."""
+    n, p = spreads.shape
+    for i in prange(n):
+        total = 0.0
+        if 0 < i < n - 1:
+            for j in range(p):
+                t = spreads[i, j]
+                if not ((t <= spreads[i - 1, j]) & (t <= spreads[i + 1, j])):
+                    continue  # not a local minimum (or NaN)
+                near = spreads[i - k, j] if i >= k else np.float32(np.nan)
+                far = spreads[i + k, j] if i + k < n else np.float32(np.nan)
+                nb = np.fmin(near, far)
+                rel = (np.float64(nb) - np.float64(t)) / (np.float64(nb) + 1e-3)
+                if rel > 0:
+                    total += rel
+        votes[i] = total / p
+
+
+def dip_votes_cpu(spreads: np.ndarray, k: int) -> np.ndarray:
+    """`layers.dip_votes` by a numba kernel: (K,) float64 mean votes of spreads (K, ...)."""
+    s = np.ascontiguousarray(np.asarray(spreads, np.float32).reshape(len(spreads), -1))
+    votes = np.zeros(len(s), np.float64)
+    _dip_kernel(s, int(k), votes)
+    return votes
