@@ -85,8 +85,15 @@ def _dip_votes_reference(spreads, k):
     return votes / p
 
 
+@pytest.mark.parametrize("numba", [True, False])
 @pytest.mark.parametrize("k", [1, 3])
-def test_dip_votes_match_their_definition(k):
+def test_dip_votes_match_their_definition(k, numba, monkeypatch):
+    from peeropt._autofocus import layers
+
+    if numba:
+        pytest.importorskip("numba", reason="the numba kernel needs numba")
+    else:  # the numpy version of a machine without numba
+        monkeypatch.setattr(layers, "_numba_installed", lambda: False)
     rng = np.random.default_rng(k)
     spreads = rng.uniform(size=(23, 5, 7)).astype(np.float32)
     spreads[rng.uniform(size=spreads.shape) < 0.1] = np.nan  # pixels with too few samples
@@ -174,6 +181,7 @@ def _maps_reference(values, alpha, maps, hit, width, height, fraction):
 
 @pytest.mark.parametrize("masked", [False, True])
 def test_cpu_spread_kernel_matches_a_reference(masked):
+    pytest.importorskip("numba", reason="the CPU kernel needs numba")
     from peeropt._autofocus.spread_cpu import plane_spreads
 
     rng = np.random.default_rng(3)
@@ -207,6 +215,7 @@ def test_cpu_spreads_match_the_xla_path(kind):
     from peeropt._autofocus.search import resolve_target, view_aux
     from peeropt._refine.corrections import rodrigues_np
 
+    pytest.importorskip("numba", reason="the CPU kernel needs numba")
     rec, _ = po.plane_recording(width=48, height=40, samples=9, aperture=0.6, distance=4.0,
                                 texture=po.random_texture(0, cell=0.05), dtype=np.uint8)
     rng = np.random.default_rng(1)

@@ -36,7 +36,7 @@ import numpy as np
 from jax import lax
 
 from .._integrate import xla as _kernels
-from .._integrate.api import _view_points
+from .._integrate.api import _numba_installed, _view_points
 from .._integrate.robust import _samples
 from .sweep import sweep_plane
 
@@ -201,11 +201,11 @@ def sweep_spreads(src, alpha, cameras, view, u: np.ndarray, aux: dict, *, kind: 
 
     `method`: "xla" (`spread_planes`, compiled for one batch shape: the last batch is padded), "cpu" (the numba
     kernel `spread_cpu.plane_spreads` over host arrays, several times faster on the CPU, where XLA's gathers
-    are slow) or None (the default: `SPREAD_METHOD` when set, else "cpu" when JAX runs on the CPU and "xla"
-    otherwise). Both give the same spreads to
+    are slow; needs numba) or None (the default: `SPREAD_METHOD` when set, else "cpu" when JAX runs on the CPU
+    and numba is installed, and "xla" otherwise). Both give the same spreads to
     float32 rounding (tests/test_layers.py)."""
     if method is None:
-        method = SPREAD_METHOD or ("cpu" if jax.default_backend() == "cpu" else "xla")
+        method = SPREAD_METHOD or ("cpu" if jax.default_backend() == "cpu" and _numba_installed() else "xla")
     if method not in ("cpu", "xla"):
         raise ValueError(f"method must be 'cpu', 'xla' or None, got {method!r}")
     n = len(u)
@@ -239,11 +239,27 @@ def dip_votes(spreads: np.ndarray, k: int) -> np.ndarray:
     """The mean vote (K,) of the pixels' spread curves `spreads` (K, ...): at a plane where a pixel's spread is
     a local minimum and lower than the planes `k` steps away (one side at the ends), the vote is
     1 - spread / (the lower of those two + 1e-3). NaN spreads (too few samples) vote nowhere. Computed on the
-    host by a numba kernel (`spread_cpu.dip_votes_cpu`; numpy's version of the same took 0.2-0.8 s for 256
-    planes of 128 x 128 pixels, most of a warm layers search on the CPU)."""
-    from .spread_cpu import dip_votes_cpu
+    host by a numba kernel (`spread_cpu.dip_votes_cpu`; numpy's version of the same, kept for a machine without
+    numba, took 0.2-0.8 s for 256 planes of 128 x 128 pixels, most of a warm layers search on the CPU)."""
+    if _numba_installed():
+        from .spread_cpu import dip_votes_cpu
 
-    return dip_votes_cpu(spreads, k)
+        return dip_votes_cpu(spreads, k)
+    T = np.asarray(spreads, np.float64)
+    n = T.shape[0]
+    near = np.full_like(T, np.nan)
+    far = np.full_like(T, np.nan)
+    if n > k:
+        near[k:] = T[:-k]
+        far[:-k] = T[k:]
+    nb = np.fmin(near, far)
+    with np.errstate(invalid="ignore"):
+        local = np.zeros_like(T, bool)
+        local[1:-1] = (T[1:-1] <= T[:-2]) & (T[1:-1] <= T[2:])
+        rel = (nb - T) / (nb + 1e-3)
+        v = np.where(local & (rel > 0), rel, 0.0)
+    v = np.nan_to_num(v, nan=0.0)
+    return v.reshape(n, -1).mean(axis=1)
 
 
 def find_layers(votes: np.ndarray, min_significance: float = MIN_SIGNIFICANCE, margin: int = 1
