@@ -80,9 +80,11 @@ def evaluation_setup(recording: Recording, view: Camera, roi, max_pixels: int, d
     return jnp.asarray(imgs), cams, alpha, view_s, s
 
 
-def polish_setup(recording: Recording, view: Camera, roi, max_pixels: int):
+def polish_setup(recording: Recording, view: Camera, roi, max_pixels: int, host: bool = False):
     """Full-resolution images (their own dtype: uint8 stays uint8), cameras, alpha and a view cropped to the
-    centre of the ROI (or the view) with at most `max_pixels` pixels; also the crop (x, y, w, h)."""
+    centre of the ROI (or the view) with at most `max_pixels` pixels; also the crop (x, y, w, h). `host`: the
+    images and alpha as the recording's own host arrays (the layers polish reads a few views on the host),
+    not copied into device arrays."""
     intr = view.intrinsics
     x, y, w, h = (0, 0, intr.width, intr.height) if roi is None else roi
     wc = min(w, max(8, int(math.sqrt(max_pixels * w / h))))
@@ -90,6 +92,8 @@ def polish_setup(recording: Recording, view: Camera, roi, max_pixels: int):
     x0, y0 = x + (w - wc) // 2, y + (h - hc) // 2
     view_c = Camera(Intrinsics(intr.fx, intr.fy, intr.cx - x0, intr.cy - y0, wc, hc), view.T_world_camera)
     imgs = np.asarray(recording.images)
+    if host:
+        return imgs, recording.cameras(), recording.masks, view_c, (x0, y0, wc, hc)
     if not (imgs.dtype == np.uint8 or imgs.dtype == np.float32):
         imgs = imgs.astype(np.float32)
     alpha = None if recording.masks is None else jnp.asarray(recording.masks, jnp.float32)

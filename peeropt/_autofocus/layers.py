@@ -47,9 +47,10 @@ __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "ST
 MAX_VIEWS = 30  # views whose samples are compared (evenly spaced over the recording, the view's image kept)
 FRACTION = 0.25  # the tight spread covers this fraction of a pixel's valid samples (an occluder may hide 75 %)
 BLUR = 0.7  # Gaussian blur (px) of the consistency images
-DIP_PX = 1.0  # a dip is lower than the planes this many pixels of disparity away on both sides
+DIP_PX = 2.0  # a dip is lower than the planes this many pixels of disparity away on both sides
 STEP_PX = 0.25  # plane step of the layer sweep (px of disparity across the aperture)
-MIN_SIGNIFICANCE = 4.0  # a layer's vote peak above the curve's median, in robust standard deviations
+MIN_SIGNIFICANCE = 3.0  # a layer's vote peak above the curve's median, in robust standard deviations
+MIN_VOTE_RATIO = 1.25  # ... and at least this multiple of the median vote
 LAYER_PIXELS = 128 * 128  # evaluation pixels of the layer sweep
 INFINITY_PX = 2.0  # layers with less disparity across the aperture (full-resolution px) are "at infinity"
 SPREAD_METHOD: str | None = None  # the spreads' path when a call names none (`sweep_spreads`); None: by backend
@@ -104,25 +105,32 @@ def consistency_source(images, alpha, view_index: int | None, max_views: int = M
     """(src (M, h * w, 1) float32, alpha (M, h * w) or None, the image indices used) of the consistency
     sweep: grey, each image's median and MAD matched to the view's image (the middle one when the view is
     not an image), values in units of the view image's 0.5-99.5 % range, blurred by `BLUR` px."""
-    imgs = np.asarray(images, np.float32)
-    n = imgs.shape[0]
+    n = images.shape[0]
     ref = n // 2 if view_index is None else int(view_index)
     use = np.arange(n)
     if n > max_views:
         use = np.unique(np.concatenate([np.round(np.linspace(0, n - 1, max_views)).astype(int), [ref]]))
-    grey = imgs[use].mean(axis=-1)
-    a = None if alpha is None else np.asarray(alpha, np.float32)[use]
+    # Only the views used are read, one at a time (a full-resolution polish of 300 images of 1080 x 1080 spent
+    # most of its time converting and stacking whole arrays).
+    a = None if alpha is None else np.asarray(alpha if len(use) == n else alpha[use], np.float32)
+    h, w = int(images.shape[1]), int(images.shape[2])
+    grey = np.empty((len(use), h, w), np.float32)
+    for j, i in enumerate(use):
+        grey[j] = np.asarray(images[int(i)]).mean(axis=-1, dtype=np.float32)
     flat = grey.reshape(len(use), -1)
     keep = np.ones_like(flat, bool) if a is None else a.reshape(len(use), -1) >= 0.5
     med = np.array([np.median(f[k]) if k.any() else 0.0 for f, k in zip(flat, keep)])
     mad = np.array([np.median(np.abs(f[k] - m)) if k.any() else 0.0 for f, k, m in zip(flat, keep, med)])
     r = int(np.flatnonzero(use == ref)[0]) if ref in use else len(use) // 2
     mad = np.where(mad > 0, mad, 1.0)
-    grey = (grey - med[:, None, None]) * (mad[r] / mad)[:, None, None] + med[r]
-    ref_vals = grey[r][keep[r].reshape(grey.shape[1:])] if keep[r].any() else grey[r].ravel()
+    ref_grey = (grey[r] - np.float32(med[r])) * np.float32(mad[r] / mad[r]) + np.float32(med[r])
+    ref_vals = ref_grey[keep[r].reshape(h, w)] if keep[r].any() else ref_grey.ravel()
     lo, hi = np.percentile(ref_vals, [0.5, 99.5])
-    grey = (grey - lo) / max(float(hi - lo), 1e-12)
-    grey = np.stack([cv2.GaussianBlur(g, (0, 0), BLUR) for g in grey]).astype(np.float32)
+    span = max(float(hi - lo), 1e-12)
+    for j in range(len(use)):
+        g = (grey[j] - np.float32(med[j])) * np.float32(mad[r] / mad[j]) + np.float32(med[r])
+        g = (g - lo) / span  # float64, as the percentiles are
+        grey[j] = cv2.GaussianBlur(g, (0, 0), BLUR).astype(np.float32)
     src = jnp.asarray(grey.reshape(len(use), -1, 1))
     return src, (None if a is None else jnp.asarray(a.reshape(len(use), -1))), use
 
@@ -266,14 +274,14 @@ def find_layers(votes: np.ndarray, min_significance: float = MIN_SIGNIFICANCE, m
                 ) -> tuple[np.ndarray, list[int]]:
     """(significance (K,), indices of the layers nearest first): local maxima of the vote curve at least
     `margin` planes from either end (where a dip has planes on both sides) and at least `min_significance`
-    robust standard deviations above its median (and above 1.5 x the median)."""
+    robust standard deviations above its median (and above `MIN_VOTE_RATIO` x the median)."""
     v = np.asarray(votes, np.float64)
     med = float(np.median(v))
     mad = 1.4826 * float(np.median(np.abs(v - med))) + 1e-12
     sig = (v - med) / mad
     lo = max(1, int(margin))
     idx = [i for i in range(lo, len(v) - lo)
-           if v[i] >= v[i - 1] and v[i] >= v[i + 1] and sig[i] >= min_significance and v[i] > 1.5 * med]
+           if v[i] >= v[i - 1] and v[i] >= v[i + 1] and sig[i] >= min_significance and v[i] > MIN_VOTE_RATIO * med]
     # a plateau counts once
     out = [i for j, i in enumerate(idx) if j == 0 or i != idx[j - 1] + 1 or v[i] != v[idx[j - 1]]]
     return sig, out

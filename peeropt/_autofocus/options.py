@@ -113,7 +113,7 @@ class AutofocusOptions:
     relative: bool = False  # planes: the detrended score divided by the plain one
     shape_detrend: bool = True  # "cylinder": refit on the detrended score from a grid about the plain fit
     polish: bool = True  # move the chosen surface along the view axis at full resolution
-    polish_pixels: int = 128 * 128  # pixels of the polish's centred crop
+    polish_pixels: int = 128 * 128  # pixels of the polish's centred crop (the layers polish: at least 256 x 256)
     polish_px: float = 2.0  # half-width of the polish's search (full-resolution px), >= 0
     progress: bool = False  # show a progress bar on the sweep
     fixed_content: bool = False  # leave image-fixed content (stamps, dead pixels, lens dirt) out of every score

@@ -12,9 +12,9 @@ dips of that spread along the sweep, and the mean dip vote per plane; layers are
 peaks. The rule picks a layer: "farthest" (default) the farthest with at least `layers.INFINITY_PX` of
 disparity (nearer layers are occluders in front of it; content fixed in the image agrees best at infinity),
 "nearest", or "best" (the most significant). The chosen layer is then located at full resolution by the same
-vote on a centred crop of `polish_pixels` pixels (`layers.polish_layer`). Only the plane kinds ("plane",
-"world-plane") use it: the shape kinds ("tilted-plane", "cylinder", "half-sphere", "dem") keep the sharpness
-search (started from the layer alone, a tilt of 15 / -25 degrees ran to the tilt bound). Why:
+vote on a centred crop of max(`polish_pixels`, `LAYER_POLISH_PIXELS`) pixels (`layers.polish_layer`). Only the
+plane kinds ("plane", "world-plane") use it: the shape kinds ("tilted-plane", "cylinder", "half-sphere", "dem")
+keep the sharpness search (started from the layer alone, a tilt of 15 / -25 degrees ran to the tilt bound). Why:
 on the independent evaluation set (docs/autofocus_eval.md) occluders in front of the target were sharper than
 the target in three scenes of four, and the sharpness search below returned them. When no layer stands out, and
 for the shape kinds, the sharpness search runs as below.
@@ -388,6 +388,9 @@ def combine(by_layers: AutofocusResult, by_sharpness: AutofocusResult, f_a: floa
 
 # Plane steps of the layers search: at most this many (a longer sweep gets a coarser step).
 LAYER_MAX_SWEEP = 512
+# Pixels of the layers polish's centred crop at least (a 128 x 128 crop of the 300 x 1080^2 demo recording
+# held too little of the target: 1.41 px off, against 0.09 px with 256 x 256).
+LAYER_POLISH_PIXELS = 256 * 256
 
 
 def find_target_layer(recording: Recording, prep: Prepared, view: Camera, view_index, roi, surface: str,
@@ -422,7 +425,8 @@ def _plane_of(kind: str, u: float, aux: dict):
 def _layer_result(recording: Recording, view: Camera, view_index, roi, surface: str, opts: AutofocusOptions,
                   prep: Prepared, lay: dict, t_start: float, fixed_fraction: float) -> AutofocusResult:
     """The result of the layers search for a plane kind: the chosen layer located at full resolution by the
-    same vote (`layers.polish_layer`) on a centred crop of at most `polish_pixels` pixels."""
+    same vote (`layers.polish_layer`) on a centred crop of at most max(`polish_pixels`, `LAYER_POLISH_PIXELS`)
+    pixels."""
     ls, layers, chosen = lay["sweep"], lay["layers"], lay["chosen"]
     kind = "world-plane" if surface == "world-plane" else "plane"
     aux = prep.aux0
@@ -435,7 +439,9 @@ def _layer_result(recording: Recording, view: Camera, view_index, roi, surface: 
     u, score, polish, evaluations = u0, layers[chosen].vote, None, ls.evaluations
     full_du = 1.0 / (prep.focal_px * prep.aperture)
     if opts.polish and lay["downsample"] > 1:
-        p_images, p_cams, p_alpha, p_view, crop = polish_setup(recording, view, roi, opts.polish_pixels)
+        p_images, p_cams, p_alpha, p_view, crop = polish_setup(recording, view, roi,
+                                                               max(opts.polish_pixels, LAYER_POLISH_PIXELS),
+                                                               host=True)
         half = max(float(opts.polish_px), 0.5 * lay["downsample"])
         u, p_score, n_planes = polish_layer(p_images, p_alpha, p_cams, p_view, view_index, u0, aux, kind=kind,
                                             full_du_px=full_du, half_px=half)
