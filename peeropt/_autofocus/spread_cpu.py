@@ -25,6 +25,7 @@ import numba
 import numpy as np
 from numba import prange
 
+from .._integrate.cpu import _plane_coords
 from .._integrate.robust import MIN_ALPHA
 
 __all__ = ["plane_spreads"]
@@ -34,47 +35,35 @@ _inline = numba.njit(inline="always", error_model="numpy", fastmath={"contract"}
 
 
 @_inline
-def _row_samples(values, alpha, masked, m, r, width, height, min_alpha, idx, fus, fvs, ok, out_row):
+def _row_samples(values, alpha, masked, m, hit_row, r, width, height, min_alpha, idx, fus, fvs, ms, ok, out_row):
     """Image i's samples of view row r through its plane map `m` (4, 3) into `out_row` (Wv,) and their
-    validity into `ok` (Wv,): pass (1) the coordinates (no gathers: vectorised), pass (2) the taps."""
+    validity into `ok` (Wv,): pass (1), the coordinates, is the CPU integrator's own (`_integrate.cpu`,
+    vectorised, no gathers), pass (2) the taps."""
+    mt = (m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2], m[3, 0], m[3, 1],
+          m[3, 2])
     wv = out_row.shape[0]
-    one, zero = np.float32(1.0), np.float32(0.0)
-    umax, vmax = np.float32(width - 1), np.float32(height - 1)
-    vf = np.float32(r)
-    m00, m01, m02, m10, m11, m12 = m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2]
-    m20, m21, m22, m30, m31, m32 = m[2, 0], m[2, 1], m[2, 2], m[3, 0], m[3, 1], m[3, 2]
+    _plane_coords(mt, r, 0, wv, hit_row, width, height, idx, fus, fvs, ms)
+    wu = np.uint64(width)
+    one_u = np.uint64(1)
     for c in range(wv):
-        uf = np.float32(c)
-        front = ((m32 + m30 * uf) + m31 * vf) > zero
-        rz = one / (((m22 + m20 * uf) + m21 * vf) if front else one)
-        x = ((m02 + m00 * uf) + m01 * vf) * rz
-        y = ((m12 + m10 * uf) + m11 * vf) * rz
-        inside = front & (x >= zero) & (x <= umax) & (y >= zero) & (y <= vmax)
-        x = x if inside else zero
-        y = y if inside else zero
-        x0 = min(max(np.floor(x), zero), np.float32(width - 2))
-        y0 = min(max(np.floor(y), zero), np.float32(height - 2))
-        fus[c] = x - x0
-        fvs[c] = y - y0
-        idx[c] = np.int32(y0) * np.int32(width) + np.int32(x0)
-        ok[c] = inside
-    for c in range(wv):
-        k = idx[c]
+        k = np.uint64(idx[c])
         fu, fv = fus[c], fvs[c]
-        g00, g01 = values[k], values[k + 1]
-        g10, g11 = values[k + width], values[k + width + 1]
+        g00, g01 = values[k], values[k + one_u]
+        g10, g11 = values[k + wu], values[k + wu + one_u]
+        good = ms[c] > np.float32(0.0)
         if masked:
-            a00, a01 = alpha[k], alpha[k + 1]
-            a10, a11 = alpha[k + width], alpha[k + width + 1]
+            a00, a01 = alpha[k], alpha[k + one_u]
+            a10, a11 = alpha[k + wu], alpha[k + wu + one_u]
             at = a00 + fu * (a01 - a00)
             ab = a10 + fu * (a11 - a10)
             a = at + fv * (ab - at)
-            ok[c] = ok[c] & (a >= min_alpha)
+            good = good & (a >= min_alpha)
             g00, g01, g10, g11 = g00 * a00, g01 * a01, g10 * a10, g11 * a11
         top = g00 + fu * (g01 - g00)
         bottom = g10 + fu * (g11 - g10)
         s = top + fv * (bottom - top)
-        out_row[c] = s / a if masked and ok[c] else s
+        out_row[c] = s / a if masked and good else s
+        ok[c] = good
 
 
 @_jit
@@ -99,12 +88,13 @@ def _spread_kernel(values, alpha, masked, maps, hit, width, height, fraction, mi
         rows = np.empty((size, wv), np.float32)
         valid = np.empty((m_images, wv), np.bool_)
         count = np.zeros(wv, np.int32)
-        idx = np.empty(wv, np.int32)
+        idx = np.empty(wv, np.uint32)
         fus = np.empty(wv, np.float32)
         fvs = np.empty(wv, np.float32)
+        ms = np.empty(wv, np.float32)
         for i in range(m_images):
-            _row_samples(values[i], alpha[i if masked else 0], masked, maps[b, i], r, width, height, min_alpha,
-                         idx, fus, fvs, valid[i], rows[i])
+            _row_samples(values[i], alpha[i if masked else 0], masked, maps[b, i], hit[b, r], r, width, height,
+                         min_alpha, idx, fus, fvs, ms, valid[i], rows[i])
             row, ok = rows[i], valid[i]
             for c in range(wv):
                 row[c] = row[c] if ok[c] else inf
