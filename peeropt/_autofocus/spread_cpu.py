@@ -1,4 +1,4 @@
-"""The layers search's tight spreads on the CPU: a numba kernel over host arrays, on every core.
+"""The layers search's tight spreads and dip votes on the CPU: numba kernels over host arrays, on every core.
 
 What it computes is `layers.spread_planes` (the samples of every view at each sweep plane, then the tight spread
 of `fraction` of the valid ones, `layers.tight_spread`) for planes given by their plane maps (`xla.plane_maps`,
@@ -9,12 +9,15 @@ masks, where the blended alpha reaches 1/2; the value is then the alpha-weighted
 are blended horizontally first, as `xla._taps` blends them.
 
 Why: on the CPU the XLA path spends most of its time in the gathers of the bilinear taps (XLA's CPU gather is
-slow) and in materialising the (views x pixels) samples before sorting them. Here each pixel's samples are
-fetched into a small buffer, insertion-sorted as they arrive (at most a few tens) and reduced at once, so the
-samples never leave the cache. The JAX path stays the one on accelerators.
+slow) and in materialising the (views x pixels) samples before sorting them. Here one view row at a time is
+sampled from every image into a small buffer (the coordinates in the CPU integrator's vectorised pass), sorted
+along the image axis by a bitonic network of minima and maxima that runs across the row's pixels (vectorised;
+an insertion sort per pixel was 2.5 x slower), and reduced at once, so the samples never leave the cache. On
+30 x 512^2 the layers search took 1.29 s against 5.62 s with the XLA path (BENCHMARKS.md). The JAX path stays
+the one on accelerators and where numba is missing.
 
-numba is imported with this module, which the layers search imports only on the CPU; `cache=True` keeps the
-compiled kernel on disk for later processes.
+numba is imported with this module, which the layers search imports only where it runs these kernels;
+`cache=True` keeps the compiled kernels on disk for later processes.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from numba import prange
 from .._integrate.cpu import _plane_coords
 from .._integrate.robust import MIN_ALPHA
 
-__all__ = ["plane_spreads"]
+__all__ = ["plane_spreads", "sweep_planes_np", "dip_votes_cpu"]
 
 _jit = numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 _inline = numba.njit(inline="always", error_model="numpy", fastmath={"contract"})
