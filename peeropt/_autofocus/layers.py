@@ -41,8 +41,8 @@ from .._integrate.robust import _samples
 from .sweep import sweep_plane
 
 __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",
-           "consistency_source", "sort_rows", "tight_spread", "spread_planes", "sweep_spreads", "dip_votes",
-           "find_layers", "layer_sweep", "choose_layer", "with_roles", "polish_layer"]
+           "consistency_source", "sort_rows", "tight_spread", "spread_planes", "spread_method", "sweep_spreads",
+           "dip_votes", "find_layers", "layer_sweep", "choose_layer", "with_roles", "polish_layer"]
 
 MAX_VIEWS = 30  # views whose samples are compared (evenly spaced over the recording, the view's image kept)
 FRACTION = 0.25  # the tight spread covers this fraction of a pixel's valid samples (an occluder may hide 75 %)
@@ -123,13 +123,16 @@ def consistency_source(images, alpha, view_index: int | None, max_views: int = M
     mad = np.array([np.median(np.abs(f[k] - m)) if k.any() else 0.0 for f, k, m in zip(flat, keep, med)])
     r = int(np.flatnonzero(use == ref)[0]) if ref in use else len(use) // 2
     mad = np.where(mad > 0, mad, 1.0)
-    ref_grey = (grey[r] - np.float32(med[r])) * np.float32(mad[r] / mad[r]) + np.float32(med[r])
+
+    def matched(j):  # view j's grey with the median and MAD of the reference view
+        return (grey[j] - np.float32(med[j])) * np.float32(mad[r] / mad[j]) + np.float32(med[r])
+
+    ref_grey = matched(r)
     ref_vals = ref_grey[keep[r].reshape(h, w)] if keep[r].any() else ref_grey.ravel()
     lo, hi = np.percentile(ref_vals, [0.5, 99.5])
     span = max(float(hi - lo), 1e-12)
     for j in range(len(use)):
-        g = (grey[j] - np.float32(med[j])) * np.float32(mad[r] / mad[j]) + np.float32(med[r])
-        g = (g - lo) / span  # float64, as the percentiles are
+        g = (matched(j) - lo) / span  # float64, as the percentiles are
         grey[j] = cv2.GaussianBlur(g, (0, 0), BLUR).astype(np.float32)
     src = jnp.asarray(grey.reshape(len(use), -1, 1))
     return src, (None if a is None else jnp.asarray(a.reshape(len(use), -1))), use
@@ -203,19 +206,25 @@ def _batch_planes(inv_distances, aux, *, kind: str):
     return jax.vmap(lambda u: sweep_plane(kind, u, aux))(inv_distances)
 
 
+def spread_method(method: str | None = None) -> str:
+    """The path of `sweep_spreads`: `method` ("cpu" or "xla") when given, else `SPREAD_METHOD` when set, else
+    "cpu" when JAX runs on the CPU and numba is installed, and "xla" otherwise."""
+    if method is None:
+        method = SPREAD_METHOD or ("cpu" if jax.default_backend() == "cpu" and _numba_installed() else "xla")
+    if method not in ("cpu", "xla"):
+        raise ValueError(f"method must be 'cpu', 'xla' or None, got {method!r}")
+    return method
+
+
 def sweep_spreads(src, alpha, cameras, view, u: np.ndarray, aux: dict, *, kind: str, width: int, height: int,
                   batch: int = 16, progress: bool = False, method: str | None = None) -> np.ndarray:
     """Tight spreads (K, h_v, w_v) (numpy) of the planes at inverse distances `u` (K,), `batch` planes at a time.
 
     `method`: "xla" (`spread_planes`, compiled for one batch shape: the last batch is padded), "cpu" (the numba
     kernel `spread_cpu.plane_spreads` over host arrays, several times faster on the CPU, where XLA's gathers
-    are slow; needs numba) or None (the default: `SPREAD_METHOD` when set, else "cpu" when JAX runs on the CPU
-    and numba is installed, and "xla" otherwise). Both give the same spreads to
+    are slow; needs numba) or None (the default: `spread_method`). Both give the same spreads to
     float32 rounding (tests/test_layers.py)."""
-    if method is None:
-        method = SPREAD_METHOD or ("cpu" if jax.default_backend() == "cpu" and _numba_installed() else "xla")
-    if method not in ("cpu", "xla"):
-        raise ValueError(f"method must be 'cpu', 'xla' or None, got {method!r}")
+    method = spread_method(method)
     n = len(u)
     n_batches = math.ceil(n / batch)
     chunks = range(n_batches)
@@ -298,7 +307,8 @@ def layer_sweep(images, alpha, cameras, view, view_index, u: np.ndarray, aux: di
     n = len(u)
     spreads = sweep_spreads(src, a, cams, view, u, aux, kind=kind, width=w, height=h, batch=batch,
                             progress=progress)
-    n_batches = math.ceil(n / batch)
+    # The XLA path pads the last batch (one compiled shape); the CPU kernel computes only the planes asked for.
+    evaluations = n if spread_method() == "cpu" else math.ceil(n / batch) * batch
     step = abs(float(u[1] - u[0])) / du_px if n > 1 else STEP_PX
     k = max(1, int(round(DIP_PX / step)))
     votes = dip_votes(spreads, k)
@@ -306,7 +316,7 @@ def layer_sweep(images, alpha, cameras, view, view_index, u: np.ndarray, aux: di
     depth = 1.0 / np.asarray(u, np.float64)  # both plane families: u is the inverse depth at the ROI centre
     layers = tuple(Layer(index=int(i), distance=float(depth[i]), disparity_px=float(u[i] / full_du_px),
                          vote=float(votes[i]), significance=float(sig[i])) for i in idx)
-    return LayerSweep(u=u, votes=votes, significance=sig, layers=layers, evaluations=n_batches * batch)
+    return LayerSweep(u=u, votes=votes, significance=sig, layers=layers, evaluations=evaluations)
 
 
 def choose_layer(layers: tuple[Layer, ...], rule: str = "farthest") -> tuple[int, str]:
