@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import peeropt as po
-from peeropt._autofocus.layers import Layer, choose_layer, dip_votes, find_layers, sort_rows, tight_spread, with_roles
+from peeropt._autofocus.layers import (Layer, aggregate_spreads, choose_layer, dip_votes, find_layers, sort_rows,
+                                      tight_spread, with_roles)
 from peeropt._autofocus.result import AutofocusResult
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -83,6 +84,55 @@ def _dip_votes_reference(spreads, k):
             if around and (min(around) - t[i, j]) > 0:
                 votes[i] += (min(around) - t[i, j]) / (min(around) + 1e-3)
     return votes / p
+
+
+def test_aggregate_spreads_matches_a_windowed_mean_of_the_valid_spreads():
+    rng = np.random.default_rng(4)
+    spreads = rng.uniform(size=(3, 7, 11)).astype(np.float32)  # asymmetric: 7 rows, 11 columns
+    spreads[rng.uniform(size=spreads.shape) < 0.2] = np.nan
+    got = aggregate_spreads(spreads, 5)
+    want = np.full_like(spreads, np.nan)
+    for k, r, c in np.ndindex(*spreads.shape):
+        if np.isfinite(spreads[k, r, c]):
+            win = spreads[k, max(r - 2, 0):r + 3, max(c - 2, 0):c + 3]
+            want[k, r, c] = np.nanmean(win)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert np.array_equal(np.isnan(got), np.isnan(spreads))  # invalid pixels still vote nowhere
+    np.testing.assert_array_equal(aggregate_spreads(spreads, 1), spreads)
+
+
+def test_aggregated_spreads_drop_the_false_layers_of_noisy_pixels():
+    # 48 planes, 40 x 56 pixels: every pixel's spread dips by 0.1 at plane 30 under noise of 0.3 per plane (a faint
+    # target): single pixels' local minima make a false layer; their 5 x 5 averages leave the one at plane 30.
+    rng = np.random.default_rng(7)
+    planes = np.arange(48)[:, None, None]
+    spreads = (1.0 - 0.1 * np.exp(-0.5 * ((planes - 30) / 1.5) ** 2) + rng.normal(0, 0.3, (48, 40, 56))
+               ).astype(np.float32)
+    alone = find_layers(dip_votes(spreads, 4), margin=4)[1]
+    together = find_layers(dip_votes(aggregate_spreads(spreads, 5), 4), margin=4)[1]
+    assert any(abs(i - 30) > 1 for i in alone)
+    assert together == [30]
+
+
+def test_aliases_are_weak_layers_at_half_pixel_shifts_of_a_strong_one():
+    from peeropt._autofocus.layers import aliases
+    from peeropt._autofocus.search import view_aux
+    from peeropt._integrate.api import resolve_view
+    from peeropt._scenes.synthetic import plane_recording, random_texture
+
+    # 9 cameras on a regular 30 cm line, 96 x 64 pixels: a layer at 8 px of disparity across the aperture moves
+    # each view's point by 0.5 px per camera step at 4 and 12 px (aliases), by 0.34 px at 5.3 px (not one).
+    rec, _ = plane_recording(width=96, height=64, samples=9, aperture=0.3, distance=4.0,
+                             texture=random_texture(0, cell=0.02))
+    view = resolve_view(rec, None)
+    aux = view_aux(view, None, "plane")
+    fa = float(view.intrinsics.fx) * 0.3
+    u = np.array([12.0, 8.0, 5.3, 4.0]) / fa  # near to far
+    idx = [0, 1, 2, 3]
+    weak = np.array([0.03, 0.9, 0.03, 0.03])
+    assert aliases(rec.cameras(), view, u, weak, idx, aux, kind="plane") == {0, 3}
+    # not weaker by ALIAS_RATIO: kept
+    assert aliases(rec.cameras(), view, u, np.array([0.5, 0.9, 0.5, 0.5]), idx, aux, kind="plane") == set()
 
 
 @pytest.mark.parametrize("numba", [True, False])

@@ -13,7 +13,8 @@ For each sweep plane and each evaluation-view pixel, the samples of up to `MAX_V
 scaled to the middle view's median and spread: exposure changes drop out; blurred by `BLUR` px so that the
 bilinear taps do not change the noise from plane to plane) are sorted and the *tight spread* is taken: the
 smallest range of `FRACTION` of the valid samples (at least 3). On a surface the views that see it agree to the
-noise; elsewhere they sample different points. Per pixel, a plane is a *dip* when its spread is a local minimum
+noise; elsewhere they sample different points. The spreads are averaged over `AGGREGATE_PX` square windows of
+pixels (`aggregate_spreads`). Per pixel, a plane is a *dip* when its spread is a local minimum
 along the sweep and lower than both planes `DIP_PX` pixels of disparity away; the dip's depth relative to the
 lower of those two is the pixel's vote (0 to 1). The mean vote over the pixels is the sweep's curve; a layer is
 a local maximum of it at least `MIN_SIGNIFICANCE` robust standard deviations (1.4826 MAD) above the curve's
@@ -42,7 +43,7 @@ from .sweep import sweep_plane
 
 __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",
            "consistency_source", "sort_rows", "tight_spread", "spread_planes", "spread_method", "sweep_spreads",
-           "dip_votes", "find_layers", "layer_sweep", "choose_layer", "with_roles", "polish_layer"]
+           "aggregate_spreads", "dip_votes", "find_layers", "aliases", "layer_sweep", "choose_layer", "with_roles", "polish_layer"]
 
 MAX_VIEWS = 30  # views whose samples are compared (evenly spaced over the recording, the view's image kept)
 FRACTION = 0.25  # the tight spread covers this fraction of a pixel's valid samples (an occluder may hide 75 %)
@@ -52,6 +53,9 @@ STEP_PX = 0.25  # plane step of the layer sweep (px of disparity across the aper
 MIN_SIGNIFICANCE = 3.0  # a layer's vote peak above the curve's median, in robust standard deviations
 MIN_VOTE_RATIO = 1.25  # ... and at least this multiple of the median vote
 LAYER_PIXELS = 128 * 128  # evaluation pixels of the layer sweep
+AGGREGATE_PX = 5  # the spreads are averaged over windows of this many pixels square before the dips
+ALIAS_RATIO = 5.0  # a layer this many times weaker than another may be its alias (`aliases`) ...
+ALIAS_TOL_PX = 0.1  # ... when every view's shift between the two planes is this close to a half pixel multiple
 INFINITY_PX = 2.0  # layers with less disparity across the aperture (full-resolution px) are "at infinity"
 SPREAD_METHOD: str | None = None  # the spreads' path when a call names none (`sweep_spreads`); None: by backend
 
@@ -252,6 +256,30 @@ def sweep_spreads(src, alpha, cameras, view, u: np.ndarray, aux: dict, *, kind: 
     return np.concatenate(out)[:n]
 
 
+def aggregate_spreads(spreads: np.ndarray, window: int = AGGREGATE_PX) -> np.ndarray:
+    """The spreads (K, h, w) averaged over `window` x `window` pixels per plane, over the valid (finite) ones;
+    NaN where the pixel's own spread is (it votes nowhere, as before).
+
+    Why: one pixel's spread curve is noisy where the target's texture is faint beside the noise (its dip at the
+    target is of the size of the curve's plane-to-plane noise), and neighbouring pixels of a surface dip at the
+    same plane: averaging their costs first (as stereo matching aggregates its cost volume) lets the common dip
+    stand out. On the 100 tuning scenes the layer chosen before the polish was within 1 px in 48 scenes
+    without it and in 52-54 with windows of 3, 5 and 9 px, at every threshold tried (docs/autofocus_eval.md)."""
+    t = np.asarray(spreads, np.float32)
+    if window <= 1:
+        return t
+    ok = np.isfinite(t)
+    vals = np.where(ok, t, np.float32(0.0))
+    cnt = ok.astype(np.float32)
+    size = (int(window), int(window))
+    out = np.empty_like(t)
+    for j in range(t.shape[0]):
+        total = cv2.boxFilter(vals[j], -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        count = cv2.boxFilter(cnt[j], -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        out[j] = total / np.maximum(count, np.float32(0.5))
+    return np.where(ok, out, np.float32(np.nan))
+
+
 def dip_votes(spreads: np.ndarray, k: int) -> np.ndarray:
     """The mean vote (K,) of the pixels' spread curves `spreads` (K, ...): at a plane where a pixel's spread is
     a local minimum and lower than the planes `k` steps away (one side at the ends), the vote is
@@ -277,6 +305,53 @@ def dip_votes(spreads: np.ndarray, k: int) -> np.ndarray:
         v = np.where(local & (rel > 0), rel, 0.0)
     v = np.nan_to_num(v, nan=0.0)
     return v.reshape(n, -1).mean(axis=1)
+
+
+def _centre_points(cameras, view, us: np.ndarray, aux: dict, *, kind: str) -> np.ndarray:
+    """(P (len(us), M, 2)): where the view's central pixel, on each plane at inverse distance `us`, lands in each
+    of the M batched `cameras`' images (their pixels), on the host in float64."""
+    from .._integrate.api import _host_camera, _host_cameras
+
+    K, R, t = _host_cameras(cameras)
+    Kv, Rv, cv = _host_camera(view)
+    planes = _batch_planes(jnp.asarray(np.asarray(us, np.float32)), aux, kind=kind)
+    normals = np.broadcast_to(np.asarray(planes.normal, np.float64), (len(us), 3))
+    offsets = np.asarray(planes.offset, np.float64).reshape(-1)
+    if planes.frame == "world":  # n . X_world = d with X_world = R_v X_view + c_v
+        normals, offsets = normals @ Rv, offsets - normals @ cv
+    centre = np.array([(view.intrinsics.width - 1) / 2.0, (view.intrinsics.height - 1) / 2.0, 1.0])
+    out = []
+    for n, d in zip(normals, offsets):
+        q = _kernels.plane_maps_np(K, R, t, Kv, Rv, cv, n, d)[:, :3] @ centre  # (M, 3)
+        out.append(q[:, :2] / q[:, 2:3])
+    return np.stack(out)
+
+
+def aliases(cameras, view, u: np.ndarray, votes: np.ndarray, idx: list[int], aux: dict, *, kind: str) -> set[int]:
+    """The layers (indices into `u`) that are aliases of a stronger one: at least `ALIAS_RATIO` x weaker, and
+    every view's image point moves between the two planes by a multiple of half a pixel, to `ALIAS_TOL_PX`.
+
+    Why: with regularly spaced cameras (a line, a grid) there are planes where the views' samples of the
+    strong layer's surface all fall on the pixel grid or half-way between pixels; bilinear taps then smooth
+    every sample alike and the spread dips a little, for every pixel at once. Averaged over pixels
+    (`aggregate_spreads`) such a dip is a layer at a half, one and a half or twice the true disparity (a test
+    scene: the target at 8.1 px with a vote of 0.90, an alias at 4.1 px with 0.028). A real surface behind an
+    occluder can be as weak (0.03 x the strongest layer on the tuning scenes), so weakness alone does not
+    say which is which; the geometry does."""
+    if len(idx) < 2:
+        return set()
+    pts = _centre_points(cameras, view, u[np.asarray(idx)], aux, kind=kind)  # (L, M, 2)
+    out = set()
+    for a, i in enumerate(idx):
+        for b, j in enumerate(idx):
+            if votes[j] < ALIAS_RATIO * votes[i]:
+                continue
+            shift = 2.0 * (pts[a] - pts[b])  # in half pixels
+            off = np.abs(shift - np.round(shift)) / 2.0
+            if np.all(np.isfinite(off)) and np.all(off <= ALIAS_TOL_PX):
+                out.add(i)
+                break
+    return out
 
 
 def find_layers(votes: np.ndarray, min_significance: float = MIN_SIGNIFICANCE, margin: int = 1
@@ -311,8 +386,10 @@ def layer_sweep(images, alpha, cameras, view, view_index, u: np.ndarray, aux: di
     evaluations = n if spread_method() == "cpu" else math.ceil(n / batch) * batch
     step = abs(float(u[1] - u[0])) / du_px if n > 1 else STEP_PX
     k = max(1, int(round(DIP_PX / step)))
-    votes = dip_votes(spreads, k)
+    votes = dip_votes(aggregate_spreads(spreads), k)
     sig, idx = find_layers(votes, margin=k)
+    alias = aliases(cams, view, u, votes, idx, aux, kind=kind)
+    idx = [i for i in idx if i not in alias]
     depth = 1.0 / np.asarray(u, np.float64)  # both plane families: u is the inverse depth at the ROI centre
     layers = tuple(Layer(index=int(i), distance=float(depth[i]), disparity_px=float(u[i] / full_du_px),
                          vote=float(votes[i]), significance=float(sig[i])) for i in idx)
@@ -379,7 +456,7 @@ def polish_layer(images, alpha, cameras, view, view_index, u0: float, aux: dict,
     u = u[u > 0.5 * step]
     src, a, cams, h, w = _sweep_inputs(images, alpha, cameras, view_index)
     spreads = sweep_spreads(src, a, cams, view, u, aux, kind=kind, width=w, height=h, batch=len(u))
-    votes = dip_votes(spreads, k)
+    votes = dip_votes(aggregate_spreads(spreads), k)
     inner = np.arange(k, len(u) - k)
     if len(inner) < 3:
         return float(u0), float("nan"), len(u)
