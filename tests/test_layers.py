@@ -10,8 +10,16 @@ import numpy as np
 import pytest
 
 import peeropt as po
-from peeropt._autofocus.layers import (Layer, aggregate_spreads, choose_layer, dip_votes, find_layers, sort_rows,
-                                      tight_spread, with_roles)
+from peeropt._autofocus.layers import (
+    Layer,
+    aggregate_spreads,
+    choose_layer,
+    dip_votes,
+    find_layers,
+    sort_rows,
+    tight_spread,
+    with_roles,
+)
 from peeropt._autofocus.result import AutofocusResult
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))

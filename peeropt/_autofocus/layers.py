@@ -43,7 +43,8 @@ from .sweep import sweep_plane
 
 __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",
            "consistency_source", "sort_rows", "tight_spread", "spread_planes", "spread_method", "sweep_spreads",
-           "aggregate_spreads", "dip_votes", "find_layers", "aliases", "layer_sweep", "choose_layer", "with_roles", "polish_layer"]
+           "aggregate_spreads", "dip_votes", "find_layers", "aliases", "layer_sweep", "choose_layer", "with_roles",
+           "polish_layer"]
 
 MAX_VIEWS = 30  # views whose samples are compared (evenly spaced over the recording, the view's image kept)
 FRACTION = 0.25  # the tight spread covers this fraction of a pixel's valid samples (an occluder may hide 75 %)
