@@ -43,8 +43,8 @@ from .sweep import sweep_plane
 
 __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",
            "consistency_source", "sort_rows", "tight_spread", "spread_planes", "spread_method", "sweep_spreads",
-           "aggregate_spreads", "dip_votes", "find_layers", "aliases", "layer_sweep", "choose_layer", "with_roles",
-           "polish_layer"]
+           "aggregate_spreads", "dip_votes", "find_layers", "aliases", "view_frame_planes", "layer_sweep",
+           "choose_layer", "with_roles", "polish_layer"]
 
 MAX_VIEWS = 30  # views whose samples are compared (evenly spaced over the recording, the view's image kept)
 FRACTION = 0.25  # the tight spread covers this fraction of a pixel's valid samples (an occluder may hide 75 %)
@@ -308,6 +308,16 @@ def dip_votes(spreads: np.ndarray, k: int) -> np.ndarray:
     return v.reshape(n, -1).mean(axis=1)
 
 
+def view_frame_planes(planes, Rv: np.ndarray, cv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(normals (B, 3), offsets (B,)) in float64 of a batch of planes (`Plane` with a leading batch axis, view
+    or world frame) as view-frame planes n . X_view = d of the view with rotation `Rv` and centre `cv`."""
+    offsets = np.asarray(planes.offset, np.float64).reshape(-1)
+    normals = np.broadcast_to(np.asarray(planes.normal, np.float64), offsets.shape + (3,))
+    if planes.frame == "world":  # n . X_world = d with X_world = R_v X_view + c_v
+        normals, offsets = normals @ Rv, offsets - normals @ cv
+    return normals, offsets
+
+
 def _centre_points(cameras, view, us: np.ndarray, aux: dict, *, kind: str) -> np.ndarray:
     """(P (len(us), M, 2)): where the view's central pixel, on each plane at inverse distance `us`, lands in each
     of the M batched `cameras`' images (their pixels), on the host in float64."""
@@ -315,11 +325,8 @@ def _centre_points(cameras, view, us: np.ndarray, aux: dict, *, kind: str) -> np
 
     K, R, t = _host_cameras(cameras)
     Kv, Rv, cv = _host_camera(view)
-    planes = _batch_planes(jnp.asarray(np.asarray(us, np.float32)), aux, kind=kind)
-    normals = np.broadcast_to(np.asarray(planes.normal, np.float64), (len(us), 3))
-    offsets = np.asarray(planes.offset, np.float64).reshape(-1)
-    if planes.frame == "world":  # n . X_world = d with X_world = R_v X_view + c_v
-        normals, offsets = normals @ Rv, offsets - normals @ cv
+    normals, offsets = view_frame_planes(_batch_planes(jnp.asarray(np.asarray(us, np.float32)), aux, kind=kind),
+                                         Rv, cv)
     centre = np.array([(view.intrinsics.width - 1) / 2.0, (view.intrinsics.height - 1) / 2.0, 1.0])
     out = []
     for n, d in zip(normals, offsets):

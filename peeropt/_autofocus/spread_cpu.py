@@ -165,13 +165,11 @@ def sweep_planes_np(cameras, view, planes, view_width: int, view_height: int) ->
     from .._geometry.surfaces import _EPS
     from .._integrate import xla
     from .._integrate.api import _host_camera, _host_cameras
+    from .layers import view_frame_planes
 
     K, R, t = _host_cameras(cameras)
     Kv, Rv, cv = _host_camera(view)
-    offsets = np.asarray(planes.offset, np.float64).reshape(-1)
-    normals = np.broadcast_to(np.asarray(planes.normal, np.float64), offsets.shape + (3,))
-    if planes.frame == "world":  # n . X_world = d with X_world = R_v X_view + c_v
-        normals, offsets = normals @ Rv, offsets - normals @ cv
+    normals, offsets = view_frame_planes(planes, Rv, cv)
     us, vs = np.meshgrid(np.arange(view_width, dtype=np.float64), np.arange(view_height, dtype=np.float64))
     rays = np.stack([(us - Kv[0, 2]) / Kv[0, 0], (vs - Kv[1, 2]) / Kv[1, 1], np.ones_like(us)], -1)
     nd = np.einsum("hwk,bk->bhw", rays, normals)
