@@ -206,9 +206,20 @@ def spread_planes(src, alpha, cameras, view, inv_distances, aux, *, kind: str, w
 
 
 @functools.partial(jax.jit, static_argnames=("kind",))
-def _batch_planes(inv_distances, aux, *, kind: str):
-    """The sweep planes (a Plane batched on every leaf) at inverse distances (B,)."""
+def _batch_planes_padded(inv_distances, aux, *, kind: str):
     return jax.vmap(lambda u: sweep_plane(kind, u, aux))(inv_distances)
+
+
+def _batch_planes(inv_distances, aux, *, kind: str):
+    """The sweep planes (a Plane batched on every leaf, numpy leaves) at inverse distances (B,), computed padded
+    to a multiple of 16 planes so that every count (a sweep's last batch, the alias test's few layers) reuses one
+    compilation (each new count took about 75 ms to compile on the CPU), then cut on the host, where the callers
+    read them."""
+    u = np.asarray(inv_distances, np.float32).reshape(-1)
+    n = len(u)
+    padded = np.concatenate([u, np.full(-n % 16, u[-1] if n else 1.0, np.float32)])
+    planes = jax.device_get(_batch_planes_padded(jnp.asarray(padded), aux, kind=kind))
+    return jax.tree.map(lambda x: x[:n], planes)
 
 
 def spread_method(method: str | None = None) -> str:
@@ -245,7 +256,7 @@ def sweep_spreads(src, alpha, cameras, view, u: np.ndarray, aux: dict, *, kind: 
         a = None if alpha is None else np.asarray(alpha)
         hv, wv = int(view.intrinsics.height), int(view.intrinsics.width)
         for b in chunks:
-            planes = _batch_planes(jnp.asarray(u[b * batch:(b + 1) * batch], jnp.float32), aux, kind=kind)
+            planes = _batch_planes(u[b * batch:(b + 1) * batch], aux, kind=kind)
             maps, hit = sweep_planes_np(cameras, view, planes, wv, hv)
             out.append(plane_spreads(values, a, maps, hit, width, height, FRACTION))
         return np.concatenate(out)
@@ -325,8 +336,7 @@ def _centre_points(cameras, view, us: np.ndarray, aux: dict, *, kind: str) -> np
 
     K, R, t = _host_cameras(cameras)
     Kv, Rv, cv = _host_camera(view)
-    normals, offsets = view_frame_planes(_batch_planes(jnp.asarray(np.asarray(us, np.float32)), aux, kind=kind),
-                                         Rv, cv)
+    normals, offsets = view_frame_planes(_batch_planes(us, aux, kind=kind), Rv, cv)
     centre = np.array([(view.intrinsics.width - 1) / 2.0, (view.intrinsics.height - 1) / 2.0, 1.0])
     out = []
     for n, d in zip(normals, offsets):
