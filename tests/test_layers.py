@@ -17,6 +17,7 @@ from peeropt._autofocus.layers import (
     dip_votes,
     find_layers,
     sort_rows,
+    surfaces,
     tight_spread,
     with_roles,
 )
@@ -143,6 +144,22 @@ def test_aliases_are_weak_layers_at_half_pixel_shifts_of_a_strong_one():
     assert aliases(rec.cameras(), view, u, np.array([0.5, 0.9, 0.5, 0.5]), idx, aux, kind="plane") == set()
 
 
+@pytest.mark.parametrize("stride", [1, 2, 3])
+def test_strided_view_is_every_stride_th_pixel_of_the_view(stride):
+    from peeropt._autofocus.layers import strided_view
+    view = po.Camera(po.Intrinsics(40.0, 44.0, 18.3, 10.6, 37, 22), po.Pose(np.eye(3), np.zeros(3)))
+    sv = strided_view(view, stride)
+    w, h = sv.intrinsics.width, sv.intrinsics.height
+    assert (w, h) == (36 // stride + 1, 21 // stride + 1)
+    pts = np.random.default_rng(stride).normal(size=(50, 3)) + np.array([0.0, 0.0, 5.0])
+    uv, _ = view.intrinsics.project(pts)
+    uv_s, _ = sv.intrinsics.project(pts)
+    ox, oy = (36 - stride * (w - 1)) // 2, (21 - stride * (h - 1)) // 2
+    np.testing.assert_allclose(np.asarray(uv), np.asarray(uv_s) * stride + np.array([ox, oy]), atol=1e-4)
+    # the grid is centred: its first and last columns (rows) are as far from the view's edges (within a pixel)
+    assert abs(ox - (36 - ox - stride * (w - 1))) <= 1 and abs(oy - (21 - oy - stride * (h - 1))) <= 1
+
+
 @pytest.mark.parametrize("numba", [True, False])
 @pytest.mark.parametrize("k", [1, 3])
 def test_dip_votes_match_their_definition(k, numba, monkeypatch):
@@ -166,6 +183,21 @@ def test_choose_layer_rules_and_roles():
     assert choose_layer(layers, "best")[0] == 0
     roles = [lay.role for lay in with_roles(layers, 1)]
     assert roles == ["occluder", "target", "beyond"]
+
+
+def test_layers_of_one_surface_are_grouped():
+    # Disparities 20 | 9.5, 8.0, 6.6 (chained steps of 1.5 and 1.4 px: one surface) | 1.2 (at infinity).
+    layers = (Layer(3, 1.0, 20.0, 0.3, 30.0), Layer(8, 2.1, 9.5, 0.05, 4.0), Layer(9, 2.5, 8.0, 0.1, 9.0),
+              Layer(10, 3.0, 6.6, 0.04, 3.5), Layer(14, 16.0, 1.2, 0.2, 50.0))
+    assert surfaces(layers, [0, 1, 2, 3, 4]) == [[0], [1, 2, 3], [4]]
+    assert surfaces(layers, [3, 2, 1, 0], gap_px=1.45) == [[0], [1], [2, 3]]
+    pick, reason = choose_layer(layers)
+    assert pick == 2  # the strongest layer of the farthest surface, not its farthest layer (6.6 px)
+    assert "2 other layer(s)" in reason and "infinity" in reason
+    assert choose_layer(layers, "nearest")[0] == 0
+    assert choose_layer(layers, "best")[0] == 0  # the layer at infinity is not taken while others exist
+    roles = [lay.role for lay in with_roles(layers, pick)]
+    assert roles == ["occluder", "surface", "target", "surface", "infinity"]
 
 
 @pytest.fixture(scope="module")

@@ -18,10 +18,11 @@ pixels (`aggregate_spreads`). Per pixel, a plane is a *dip* when its spread is a
 along the sweep and lower than both planes `DIP_PX` pixels of disparity away; the dip's depth relative to the
 lower of those two is the pixel's vote (0 to 1). The mean vote over the pixels is the sweep's curve; a layer is
 a local maximum of it at least `MIN_SIGNIFICANCE` robust standard deviations (1.4826 MAD) above the curve's
-median. The target is the farthest layer with at least `INFINITY_PX` of disparity across the aperture; the
-nearer ones are taken for occluders. Content fixed in the image (a burnt-in stamp, a watermark, dead pixels)
-agrees best on the plane at infinity (for parallel cameras), so layers nearer to it than `INFINITY_PX` are taken
-only when there is no other.
+median. Layers within `SURFACE_PX` of disparity of each other are one surface (`surfaces`), represented by its
+most significant layer. The target is the farthest surface with at least `INFINITY_PX` of disparity across the
+aperture; the nearer ones are taken for occluders. Content fixed in the image (a burnt-in stamp, a watermark,
+dead pixels) agrees best on the plane at infinity (for parallel cameras), so layers nearer to it than
+`INFINITY_PX` are taken only when there is no other.
 """
 
 from __future__ import annotations
@@ -43,21 +44,24 @@ from .sweep import sweep_plane
 
 __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",
            "consistency_source", "sort_rows", "tight_spread", "spread_planes", "spread_method", "sweep_spreads",
-           "aggregate_spreads", "dip_votes", "find_layers", "aliases", "view_frame_planes", "layer_sweep",
-           "choose_layer", "with_roles", "polish_layer"]
+           "aggregate_spreads", "dip_votes", "find_layers", "aliases", "strided_view", "view_frame_planes",
+           "layer_sweep", "surfaces", "choose_layer", "with_roles", "polish_layer"]
 
 MAX_VIEWS = 30  # views whose samples are compared (evenly spaced over the recording, the view's image kept)
 FRACTION = 0.25  # the tight spread covers this fraction of a pixel's valid samples (an occluder may hide 75 %)
 BLUR = 0.7  # Gaussian blur (px) of the consistency images
 DIP_PX = 2.0  # a dip is lower than the planes this many pixels of disparity away on both sides
-STEP_PX = 0.25  # plane step of the layer sweep (px of disparity across the aperture)
+STEP_PX = 0.5  # plane step of the layer sweep (px of disparity across the aperture at the source's resolution)
+POLISH_STEP_PX = 0.25  # plane step of the polish (full-resolution px)
 MIN_SIGNIFICANCE = 3.0  # a layer's vote peak above the curve's median, in robust standard deviations
 MIN_VOTE_RATIO = 1.25  # ... and at least this multiple of the median vote
-LAYER_PIXELS = 128 * 128  # evaluation pixels of the layer sweep
+LAYER_PIXELS = 128 * 128  # evaluation-view pixels of the layer sweep (a strided grid of the source's, below)
+LAYER_SOURCE_PIXELS = 512 * 512  # the images the layer sweep samples are downsampled to at most this many pixels
 AGGREGATE_PX = 5  # the spreads are averaged over windows of this many pixels square before the dips
 ALIAS_RATIO = 5.0  # a layer this many times weaker than another may be its alias (`aliases`) ...
 ALIAS_TOL_PX = 0.1  # ... when every view's shift between the two planes is this close to a half pixel multiple
 INFINITY_PX = 2.0  # layers with less disparity across the aperture (full-resolution px) are "at infinity"
+SURFACE_PX = 2.0  # layers this close in disparity (full-resolution px) form one surface (`surfaces`)
 SPREAD_METHOD: str | None = None  # the spreads' path when a call names none (`sweep_spreads`); None: by backend
 
 
@@ -106,15 +110,23 @@ class LayerSweep:
     evaluations: int
 
 
+def sweep_views(n: int, view_index: int | None, max_views: int = MAX_VIEWS) -> np.ndarray:
+    """The indices of the images a consistency sweep compares: all `n` when at most `max_views`, else
+    `max_views` evenly spaced over the recording and the view's own image (`view_index`; the middle one when
+    None)."""
+    if n <= max_views:
+        return np.arange(n)
+    ref = n // 2 if view_index is None else int(view_index)
+    return np.unique(np.concatenate([np.round(np.linspace(0, n - 1, max_views)).astype(int), [ref]]))
+
+
 def consistency_source(images, alpha, view_index: int | None, max_views: int = MAX_VIEWS):
     """(src (M, h * w, 1) float32, alpha (M, h * w) or None, the image indices used) of the consistency
     sweep: grey, each image's median and MAD matched to the view's image (the middle one when the view is
     not an image), values in units of the view image's 0.5-99.5 % range, blurred by `BLUR` px."""
     n = images.shape[0]
     ref = n // 2 if view_index is None else int(view_index)
-    use = np.arange(n)
-    if n > max_views:
-        use = np.unique(np.concatenate([np.round(np.linspace(0, n - 1, max_views)).astype(int), [ref]]))
+    use = sweep_views(n, view_index, max_views)
     # Only the views used are read, one at a time (a full-resolution polish of 300 images of 1080 x 1080 spent
     # most of its time converting and stacking whole arrays).
     a = None if alpha is None else np.asarray(alpha if len(use) == n else alpha[use], np.float32)
@@ -124,8 +136,12 @@ def consistency_source(images, alpha, view_index: int | None, max_views: int = M
         grey[j] = np.asarray(images[int(i)]).mean(axis=-1, dtype=np.float32)
     flat = grey.reshape(len(use), -1)
     keep = np.ones_like(flat, bool) if a is None else a.reshape(len(use), -1) >= 0.5
-    med = np.array([np.median(f[k]) if k.any() else 0.0 for f, k in zip(flat, keep)])
-    mad = np.array([np.median(np.abs(f[k] - m)) if k.any() else 0.0 for f, k, m in zip(flat, keep, med)])
+    # Each view's median and MAD from every `every`-th pixel (at least 65536 of them): as exact for the
+    # exposure match, and a quarter of the time for 512 x 512 images.
+    every = max(1, flat.shape[1] // 65536)
+    sub, ksub = flat[:, ::every], keep[:, ::every]
+    med = np.array([np.median(f[k]) if k.any() else 0.0 for f, k in zip(sub, ksub)])
+    mad = np.array([np.median(np.abs(f[k] - m)) if k.any() else 0.0 for f, k, m in zip(sub, ksub, med)])
     r = int(np.flatnonzero(use == ref)[0]) if ref in use else len(use) // 2
     mad = np.where(mad > 0, mad, 1.0)
 
@@ -136,9 +152,9 @@ def consistency_source(images, alpha, view_index: int | None, max_views: int = M
     ref_vals = ref_grey[keep[r].reshape(h, w)] if keep[r].any() else ref_grey.ravel()
     lo, hi = np.percentile(ref_vals, [0.5, 99.5])
     span = max(float(hi - lo), 1e-12)
+    lo32, scale = np.float32(lo), np.float32(1.0 / span)
     for j in range(len(use)):
-        g = (matched(j) - lo) / span  # float64, as the percentiles are
-        grey[j] = cv2.GaussianBlur(g, (0, 0), BLUR).astype(np.float32)
+        grey[j] = cv2.GaussianBlur((matched(j) - lo32) * scale, (0, 0), BLUR)
     src = jnp.asarray(grey.reshape(len(use), -1, 1))
     return src, (None if a is None else jnp.asarray(a.reshape(len(use), -1))), use
 
@@ -268,28 +284,35 @@ def sweep_spreads(src, alpha, cameras, view, u: np.ndarray, aux: dict, *, kind: 
     return np.concatenate(out)[:n]
 
 
-def aggregate_spreads(spreads: np.ndarray, window: int = AGGREGATE_PX) -> np.ndarray:
+def aggregate_spreads(spreads: np.ndarray, window: int = AGGREGATE_PX, out: np.ndarray | None = None
+                      ) -> np.ndarray:
     """The spreads (K, h, w) averaged over `window` x `window` pixels per plane, over the valid (finite) ones;
-    NaN where the pixel's own spread is (it votes nowhere, as before).
+    NaN where the pixel's own spread is (it votes nowhere, as before). `out`: the array (K, h, w) float32 to write
+    into (it may be `spreads` itself), else a new one.
 
     Why: one pixel's spread curve is noisy where the target's texture is faint beside the noise (its dip at the
     target is of the size of the curve's plane-to-plane noise), and neighbouring pixels of a surface dip at the
     same plane: averaging their costs first (as stereo matching aggregates its cost volume) lets the common dip
     stand out. On the 100 tuning scenes the layer chosen before the polish was within 1 px in 48 scenes
-    without it and in 52-54 with windows of 3, 5 and 9 px, at every threshold tried (docs/autofocus_eval.md)."""
+    without it and in 52-54 with windows of 3, 5 and 9 px, at every threshold tried (docs/autofocus_eval.md).
+
+    Plane by plane, with temporaries of one plane: on the CPU, the first touch of a large new array costs more
+    than the filtering (about 0.15 s per 36 MB on the 2-core VM; 545 planes of 128 x 128 took 0.56 s with
+    whole-volume temporaries, most of a layers search's overhead)."""
     t = np.asarray(spreads, np.float32)
+    if out is None:
+        out = np.empty_like(t)
     if window <= 1:
-        return t
-    ok = np.isfinite(t)
-    vals = np.where(ok, t, np.float32(0.0))
-    cnt = ok.astype(np.float32)
+        out[...] = t
+        return out
     size = (int(window), int(window))
-    out = np.empty_like(t)
+    zero, half, nan = np.float32(0.0), np.float32(0.5), np.float32(np.nan)
     for j in range(t.shape[0]):
-        total = cv2.boxFilter(vals[j], -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-        count = cv2.boxFilter(cnt[j], -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-        out[j] = total / np.maximum(count, np.float32(0.5))
-    return np.where(ok, out, np.float32(np.nan))
+        ok = np.isfinite(t[j])
+        total = cv2.boxFilter(np.where(ok, t[j], zero), -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        count = cv2.boxFilter(ok.astype(np.float32), -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        out[j] = np.where(ok, total / np.maximum(count, half), nan)
+    return out
 
 
 def dip_votes(spreads: np.ndarray, k: int) -> np.ndarray:
@@ -317,6 +340,19 @@ def dip_votes(spreads: np.ndarray, k: int) -> np.ndarray:
         v = np.where(local & (rel > 0), rel, 0.0)
     v = np.nan_to_num(v, nan=0.0)
     return v.reshape(n, -1).mean(axis=1)
+
+
+def strided_view(view, stride: int):
+    """The view's pixels every `stride` pixels in both directions, the grid centred in the view: a camera
+    whose pixel (i, j) is the view's pixel (o_x + stride i, o_y + stride j), exactly (no resampling)."""
+    intr = view.intrinsics
+    stride = int(stride)
+    if stride <= 1:
+        return view
+    w, h = max(1, (intr.width - 1) // stride + 1), max(1, (intr.height - 1) // stride + 1)
+    ox, oy = ((intr.width - 1) - stride * (w - 1)) // 2, ((intr.height - 1) - stride * (h - 1)) // 2
+    return type(view)(type(intr)(intr.fx / stride, intr.fy / stride, (intr.cx - ox) / stride,
+                                 (intr.cy - oy) / stride, w, h), view.T_world_camera)
 
 
 def view_frame_planes(planes, Rv: np.ndarray, cv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -404,7 +440,7 @@ def layer_sweep(images, alpha, cameras, view, view_index, u: np.ndarray, aux: di
     evaluations = n if spread_method() == "cpu" else math.ceil(n / batch) * batch
     step = abs(float(u[1] - u[0])) / du_px if n > 1 else STEP_PX
     k = max(1, int(round(DIP_PX / step)))
-    votes = dip_votes(aggregate_spreads(spreads), k)
+    votes = dip_votes(aggregate_spreads(spreads, out=spreads), k)
     sig, idx = find_layers(votes, margin=k)
     alias = aliases(cams, view, u, votes, idx, aux, kind=kind)
     idx = [i for i in idx if i not in alias]
@@ -414,9 +450,30 @@ def layer_sweep(images, alpha, cameras, view, view_index, u: np.ndarray, aux: di
     return LayerSweep(u=u, votes=votes, significance=sig, layers=layers, evaluations=evaluations)
 
 
+def surfaces(layers: tuple[Layer, ...], idx: list[int], gap_px: float = SURFACE_PX) -> list[list[int]]:
+    """The layers `idx` (indices into `layers`) grouped into surfaces, nearest first: sorted by disparity,
+    a layer joins the surface of the next nearer one when their disparities differ by at most `gap_px`
+    (full-resolution pixels).
+
+    Why: one surface dips over a range of planes (the texture's own scale, the blur and the downsampling
+    widen the dip), and noise or the surface's texture can split that range into several local maxima of the
+    vote; the farthest of them then lies behind the target (on the 100 tuning scenes at 256 x 256 evaluation
+    pixels, 10 of the 14 scenes whose target was found as a layer but not chosen had it so, 0.5-2 px off)."""
+    order = sorted(idx, key=lambda i: -layers[i].disparity_px)
+    groups: list[list[int]] = []
+    for i in order:
+        if groups and layers[groups[-1][-1]].disparity_px - layers[i].disparity_px <= gap_px:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    return groups
+
+
 def choose_layer(layers: tuple[Layer, ...], rule: str = "farthest") -> tuple[int, str]:
-    """(index into `layers` of the target, the reason). "farthest" (default): the farthest layer, the nearer
-    ones taken for occluders in front of it; "nearest": the nearest layer; "best": the most significant.
+    """(index into `layers` of the target, the reason). The layers are first grouped into surfaces
+    (`surfaces`: layers within `SURFACE_PX` of disparity of each other); a surface is represented by its most
+    significant layer. "farthest" (default): the farthest surface, the nearer ones taken for occluders in front
+    of it; "nearest": the nearest surface; "best": the most significant layer.
 
     Layers with less than `INFINITY_PX` of disparity across the aperture are chosen only when there is no
     other: with (nearly) parallel cameras, content fixed in the image (a burnt-in stamp, a watermark, dead
@@ -425,15 +482,24 @@ def choose_layer(layers: tuple[Layer, ...], rule: str = "farthest") -> tuple[int
     if not layers:
         raise ValueError("no layers")
     finite = [i for i, lay in enumerate(layers) if lay.disparity_px >= INFINITY_PX] or list(range(len(layers)))
-    dist = np.array([layers[i].distance for i in finite])
+    groups = surfaces(layers, finite)
+
+    def strongest(group):
+        return max(group, key=lambda i: layers[i].significance)
+
     if rule == "nearest":
-        pick, word = finite[int(np.argmin(dist))], "nearest"
+        group, word = groups[0], "nearest"
     elif rule == "best":
-        pick, word = finite[int(np.argmax([layers[i].significance for i in finite]))], "most significant"
+        group, word = [max(finite, key=lambda i: layers[i].significance)], "most significant"
     else:
-        pick, word = finite[int(np.argmax(dist))], "farthest"
+        group, word = groups[-1], "farthest"
+    pick = strongest(group)
     t = layers[pick]
-    nearer = [lay for lay in layers if lay.distance < t.distance]
+    n_surf = len(groups)
+    same = "" if len(group) < 2 else (
+        f"; with {len(group) - 1} other layer(s) within {SURFACE_PX:g} px of disparity (one surface, its most "
+        "significant layer taken)")
+    nearer = [lay for i, lay in enumerate(layers) if i in finite and i not in group and lay.distance < t.distance]
     occl = "" if not nearer else (
         f"; the {len(nearer)} nearer layer(s) at " + ", ".join(f"{lay.distance:.3f} m" for lay in nearer)
         + " are taken for occluders in front of it")
@@ -441,19 +507,24 @@ def choose_layer(layers: tuple[Layer, ...], rule: str = "farthest") -> tuple[int
     inf = "" if not far else (
         f"; {len(far)} layer(s) with less than {INFINITY_PX:g} px of disparity (at infinity: image-fixed content "
         "such as a stamp, or a surface beyond the depth of field) were not taken")
-    return pick, (f"the {word} of {len(finite)} consistency layer(s): {t.distance:.3f} m "
+    return pick, (f"the {word} of {n_surf} surface(s) of {len(finite)} consistency layer(s): {t.distance:.3f} m "
                   f"({t.disparity_px:.2f} px of disparity, {t.significance:.1f} robust sd above the median vote)"
-                  + occl + inf)
+                  + same + occl + inf)
 
 
 def with_roles(layers: tuple[Layer, ...], chosen: int) -> tuple[Layer, ...]:
-    """The layers with their roles: "target" for the chosen one, "occluder" nearer, "infinity" for those with
-    less than `INFINITY_PX` of disparity (unless chosen), "beyond" the other farther ones."""
+    """The layers with their roles: "target" for the chosen one, "surface" for the others of its surface
+    (`surfaces`), "occluder" nearer, "infinity" for those with less than `INFINITY_PX` of disparity (unless
+    chosen), "beyond" the other farther ones."""
     d = layers[chosen].distance
+    finite = [i for i, lay in enumerate(layers) if lay.disparity_px >= INFINITY_PX or i == chosen]
+    same = next(g for g in surfaces(layers, finite) if chosen in g)
 
     def role(i, lay):
         if i == chosen:
             return "target"
+        if i in same:
+            return "surface"
         if lay.disparity_px < INFINITY_PX:
             return "infinity"
         return "occluder" if lay.distance < d else "beyond"
@@ -463,18 +534,18 @@ def with_roles(layers: tuple[Layer, ...], chosen: int) -> tuple[Layer, ...]:
 
 def polish_layer(images, alpha, cameras, view, view_index, u0: float, aux: dict, *, kind: str, full_du_px: float,
                  half_px: float) -> tuple[float, float, int]:
-    """(u, vote, planes): the layer at `u0` located at full resolution: the vote curve of planes `STEP_PX`
+    """(u, vote, planes): the layer at `u0` located at full resolution: the vote curve of planes `POLISH_STEP_PX`
     full-resolution pixels apart within `half_px` pixels of disparity of `u0` (extended by `DIP_PX` on both
     sides), its highest interior point refined by a parabola through it and its neighbours. `u0` is kept
     when the curve has no interior maximum."""
-    step = STEP_PX * full_du_px
-    k = max(1, int(round(DIP_PX / STEP_PX)))
-    m = int(math.ceil(half_px / STEP_PX)) + k
+    step = POLISH_STEP_PX * full_du_px
+    k = max(1, int(round(DIP_PX / POLISH_STEP_PX)))
+    m = int(math.ceil(half_px / POLISH_STEP_PX)) + k
     u = u0 + step * np.arange(m, -m - 1, -1)  # near to far
     u = u[u > 0.5 * step]
     src, a, cams, h, w = _sweep_inputs(images, alpha, cameras, view_index)
     spreads = sweep_spreads(src, a, cams, view, u, aux, kind=kind, width=w, height=h, batch=len(u))
-    votes = dip_votes(aggregate_spreads(spreads), k)
+    votes = dip_votes(aggregate_spreads(spreads, out=spreads), k)
     inner = np.arange(k, len(u) - k)
     if len(inner) < 3:
         return float(u0), float("nan"), len(u)

@@ -113,8 +113,9 @@ class AutofocusResult:
             (`peeropt.image_fixed_mask`; 0 when none was found or `fixed_content` was off).
         search: "layers" or "sharpness" (`AutofocusOptions.search`).
         layers: the consistency layers found by the layers search, nearest first, each with its role
-            ("target", "occluder" or "beyond"); empty for the sharpness search. For a plane kind the peaks are
-            the layers, the sweep scores their votes and the score the chosen layer's vote.
+            ("target", "surface" (another layer of the target's surface), "occluder", "infinity" or
+            "beyond"); empty for the sharpness search. For a plane kind the peaks are the layers, the sweep
+            scores their votes and the score the chosen layer's vote.
     """
 
     surface: Surface

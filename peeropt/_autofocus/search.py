@@ -4,20 +4,23 @@ Method (docs/conventions.md for the frames). Three searches (`AutofocusOptions.s
 runs the two below and returns the farther result (`combine`: both err mostly by returning an occluder in front
 of the target; a sharpness result at infinity is not taken); the shape kinds use "sharpness".
 
-**"layers".** The scene's depth layers from cross-view consistency (`peeropt._autofocus.layers`):
-planes `layers.STEP_PX` (a quarter pixel) of disparity apart over the sweep range below, on an evaluation view
-of at most max(`layers.LAYER_PIXELS`, `max_pixels`) pixels; per pixel and plane the tight spread of a quarter
-of the views' samples (behind a partial occluder the views that see the target still agree), per pixel the
-dips of that spread along the sweep, and the mean dip vote per plane; layers are the vote curve's significant
-peaks. The rule picks a layer: "farthest" (default) the farthest with at least `layers.INFINITY_PX` of
-disparity (nearer layers are occluders in front of it; content fixed in the image agrees best at infinity),
-"nearest", or "best" (the most significant). The chosen layer is then located at full resolution by the same
-vote on a centred crop of max(`polish_pixels`, `LAYER_POLISH_PIXELS`) pixels (`layers.polish_layer`). Only the
-plane kinds ("plane", "world-plane") use it: the shape kinds ("tilted-plane", "cylinder", "half-sphere", "dem")
-keep the sharpness search (started from the layer alone, a tilt of 15 / -25 degrees ran to the tilt bound). Why:
-on the independent evaluation set (docs/autofocus_eval.md) occluders in front of the target were sharper than
-the target in three scenes of four, and the sharpness search below returned them. When no layer stands out, and
-for the shape kinds, the sharpness search runs as below.
+**"layers".** The scene's depth layers from cross-view consistency (`peeropt._autofocus.layers`): planes
+`layers.STEP_PX` (half a pixel) of disparity apart over the sweep range below, on the images that the sweep compares
+downsampled to at most `layers.LAYER_SOURCE_PIXELS` pixels, seen from a strided grid of the view's pixels
+(`layers.strided_view`, at most max(`layers.LAYER_PIXELS`, `max_pixels`) of them: the samples keep the images' fine
+detail, where a faint target's dip is, at the cost of fewer pixels); per pixel and plane the tight spread of a quarter
+of the views' samples (behind a partial occluder the views that see the target still agree), per pixel the dips of that
+spread along the sweep, and the mean dip vote per plane; layers are the vote curve's significant peaks. Layers within
+`layers.SURFACE_PX` of disparity of each other are one surface (`layers.surfaces`: one surface dips over a range of
+planes), represented by its most significant layer. The rule picks one: "farthest" (default) the farthest surface with
+at least `layers.INFINITY_PX` of disparity (nearer layers are occluders in front of it; content fixed in the image
+agrees best at infinity), "nearest", or "best" (the most significant layer). The chosen layer is then located at full
+resolution by the same vote on a centred crop of max(`polish_pixels`, `LAYER_POLISH_PIXELS`) pixels
+(`layers.polish_layer`). Only the plane kinds ("plane", "world-plane") use it: the shape kinds ("tilted-plane",
+"cylinder", "half-sphere", "dem") keep the sharpness search (started from the layer alone, a tilt of 15 / -25 degrees
+ran to the tilt bound). Why: on the independent evaluation set (docs/autofocus_eval.md) occluders in front of the target
+were sharper than the target in three scenes of four, and the sharpness search below returned them. When no layer stands
+out, and for the shape kinds, the sharpness search runs as below.
 
 **"sharpness".**
 
@@ -111,7 +114,18 @@ from .._io.recordings import Recording
 from .errors import AutofocusError
 from .evaluation import Evaluation, evaluation_setup, polish_setup, raw_view_noise
 from .geometry import centre_ray, concrete, surface_depth, sweep_geometry, view_distance
-from .layers import INFINITY_PX, LAYER_PIXELS, STEP_PX, choose_layer, layer_sweep, polish_layer, with_roles
+from .layers import (
+    INFINITY_PX,
+    LAYER_PIXELS,
+    LAYER_SOURCE_PIXELS,
+    STEP_PX,
+    choose_layer,
+    layer_sweep,
+    polish_layer,
+    strided_view,
+    sweep_views,
+    with_roles,
+)
 from .options import KINDS, LAYER_KINDS, PLANE_KINDS, RULES, AutofocusOptions
 from .parameters import dem_aux
 from .peaks import choose_peak, find_peaks, peak_starts
@@ -395,27 +409,36 @@ LAYER_POLISH_PIXELS = 256 * 256
 
 def find_target_layer(recording: Recording, prep: Prepared, view: Camera, view_index, roi, surface: str,
                       options: AutofocusOptions) -> dict:
-    """The layers search (`peeropt._autofocus.layers`) on its own evaluation view (at most
-    max(`LAYER_PIXELS`, `max_pixels`) pixels): {"sweep": LayerSweep, "layers": the layers with their roles,
-    "chosen": index of the chosen one (None when none), "reason", "planes": the SweepRange, "downsample",
-    "seconds"}."""
+    """The layers search (`peeropt._autofocus.layers`) on the images it compares (`layers.sweep_views`) downsampled
+    to at most max(`LAYER_SOURCE_PIXELS`, `max_pixels`) pixels, from a strided grid of at most max(`LAYER_PIXELS`,
+    `max_pixels`) of the view's pixels: {"sweep": LayerSweep, "layers": the layers with their roles, "chosen": index
+    of the chosen one (None when none), "reason", "planes": the SweepRange, "downsample", "seconds"}."""
     t0 = time.perf_counter()
-    images, cameras, alpha, view_s, s = evaluation_setup(recording, view, roi, max(LAYER_PIXELS, options.max_pixels),
-                                                         options.downsample)
+    n_view = max(LAYER_PIXELS, options.max_pixels)
+    # Only the images the sweep compares are downsampled (300 images of 1080 x 1080 at 360 x 360 would hold
+    # 0.47 GB of float32 for 31 of them used).
+    use = sweep_views(len(recording), view_index)
+    sub = recording if len(use) == len(recording) else recording.subset(use)
+    sub_index = None if view_index is None else int(np.flatnonzero(use == int(view_index))[0])
+    images, cameras, alpha, view_src, s = evaluation_setup(sub, view, roi, max(LAYER_SOURCE_PIXELS, n_view),
+                                                           options.downsample)
+    vi = view_src.intrinsics
+    stride = max(1, math.ceil(math.sqrt(vi.width * vi.height / n_view)))
+    view_s = strided_view(view_src, stride)
     planes = sweep_range(options.near, options.far, focal_px=prep.focal_px / s, aperture=prep.aperture,
-                         view_width=view_s.intrinsics.width, step_px=STEP_PX, max_sweep=LAYER_MAX_SWEEP)
+                         view_width=vi.width, step_px=STEP_PX, max_sweep=LAYER_MAX_SWEEP)
     kind = "world-plane" if surface == "world-plane" else "plane"
-    ls = layer_sweep(images, alpha, cameras, view_s, view_index, planes.u, prep.aux0, kind=kind,
+    ls = layer_sweep(images, alpha, cameras, view_s, sub_index, planes.u, prep.aux0, kind=kind,
                      du_px=planes.du_px, full_du_px=1.0 / (prep.focal_px * prep.aperture),
                      progress=options.progress)
     if not ls.layers:
         return {"sweep": ls, "layers": (), "chosen": None, "reason": "", "planes": planes, "downsample": s,
-                "seconds": time.perf_counter() - t0}
+                "stride": stride, "seconds": time.perf_counter() - t0}
     chosen, reason = choose_layer(ls.layers, options.rule)
     if planes.capped:
         reason += f"; the layer sweep was capped at {planes.max_sweep} planes"
     return {"sweep": ls, "layers": with_roles(ls.layers, chosen), "chosen": chosen, "reason": reason,
-            "planes": planes, "downsample": s, "seconds": time.perf_counter() - t0}
+            "planes": planes, "downsample": s, "stride": stride, "seconds": time.perf_counter() - t0}
 
 
 def _plane_of(kind: str, u: float, aux: dict):
@@ -438,7 +461,7 @@ def _layer_result(recording: Recording, view: Camera, view_index, roi, surface: 
     t_swept = time.perf_counter()
     u, score, polish, evaluations = u0, layers[chosen].vote, None, ls.evaluations
     full_du = 1.0 / (prep.focal_px * prep.aperture)
-    if opts.polish and lay["downsample"] > 1:
+    if opts.polish and (lay["downsample"] > 1 or lay["stride"] > 1):
         p_images, p_cams, p_alpha, p_view, crop = polish_setup(recording, view, roi,
                                                                max(opts.polish_pixels, LAYER_POLISH_PIXELS),
                                                                host=True)
