@@ -1,13 +1,12 @@
 """Benchmark: plane autofocus of 30 grey images of 512 x 512 after compilation.
 
 A textured plane at 10 m seen by 30 cameras on a 1 m line (exact renders, `peeropt._scenes.synthetic`), default
-autofocus settings, each search in the same run: "sharpness" (the baseline: TENV, detrended score,
-full-resolution polish on a 128 x 128 centre crop), "layers" (the consistency layers) and "combined" (the default:
-both); the layers search twice, with the tight spreads of the XLA path (the accelerators' path) and of the
-default path of the machine (on the CPU the numba kernel, `peeropt._autofocus.spread_cpu`). Prints one row per
-search and repeat: seconds (total), the integrals or planes evaluated, the sweep length
-and the error in pixels of disparity across the aperture; then each search's median and its ratio to the
-sharpness search's.
+autofocus settings, each search in the same run: "sharpness" (the baseline: TENV, detrended score, full-resolution
+polish on a 128 x 128 centre crop), "layers" (the consistency layers, the default) and "combined" (both, the farther
+result); the layers search twice, with the tight spreads of the XLA path (the accelerators' path) and of the default
+path of the machine (on the CPU the numba kernel, `peeropt._autofocus.spread_cpu`). Prints one row per search and
+repeat: seconds (total), the integrals or planes evaluated, the sweep length and the error in pixels of disparity
+across the aperture; then each search's median and its ratio to the sharpness search's.
 
     .venv/bin/python benchmarks/bench_autofocus.py [--repeat 5]
 """

@@ -52,9 +52,14 @@ FIGURES: dict[str, tuple[str, str, str]] = {
                        "sharpness search (the old default) against the layers search."),
     "autofocus_eval_heldout": ("experiments.autofocus_eval.run", "autofocus_eval_heldout",
                                "The same on the held-out seed, never tuned on."),
+    "autofocus_eval_default": ("experiments.autofocus_eval.run", "autofocus_eval_default",
+                               "The default search (layers: the farthest consistency surface) on the 100 tuning "
+                               "scenes."),
+    "autofocus_eval_heldout_default": ("experiments.autofocus_eval.run", "autofocus_eval_heldout_default",
+                                       "The default search on the 100 held-out scenes, never tuned on."),
     "autofocus_eval_combined": ("experiments.autofocus_eval.run", "autofocus_eval_combined",
-                                "The default search (combined: the farther of the layers and the sharpness "
-                                "results) on the 100 tuning scenes."),
+                                "The combined search (the farther of the layers and the sharpness results; the "
+                                "default until 2026-12-16 evening) on the 100 tuning scenes."),
     "autofocus_eval_heldout_combined": ("experiments.autofocus_eval.run", "autofocus_eval_heldout_combined",
-                                        "The default search on the 100 held-out scenes, never tuned on."),
+                                        "The combined search on the 100 held-out scenes, never tuned on."),
 }

@@ -186,18 +186,31 @@ def test_choose_layer_rules_and_roles():
 
 
 def test_layers_of_one_surface_are_grouped():
-    # Disparities 20 | 9.5, 8.0, 6.6 (chained steps of 1.5 and 1.4 px: one surface) | 1.2 (at infinity).
-    layers = (Layer(3, 1.0, 20.0, 0.3, 30.0), Layer(8, 2.1, 9.5, 0.05, 4.0), Layer(9, 2.5, 8.0, 0.1, 9.0),
-              Layer(10, 3.0, 6.6, 0.04, 3.5), Layer(14, 16.0, 1.2, 0.2, 50.0))
-    assert surfaces(layers, [0, 1, 2, 3, 4]) == [[0], [1, 2, 3], [4]]
-    assert surfaces(layers, [3, 2, 1, 0], gap_px=1.45) == [[0], [1], [2, 3]]
+    # Disparities 20 | 8.8, 8.0, 7.25 (chained steps of 0.8 and 0.75 px: one surface) | 1.2 (at infinity).
+    layers = (Layer(3, 1.0, 20.0, 0.3, 30.0), Layer(8, 2.1, 8.8, 0.05, 4.0), Layer(9, 2.5, 8.0, 0.1, 9.0),
+              Layer(10, 3.0, 7.25, 0.04, 3.5), Layer(14, 16.0, 1.2, 0.2, 50.0))
+    assert surfaces(layers, [0, 1, 2, 3, 4], gap_px=1.0) == [[0], [1, 2, 3], [4]]
+    assert surfaces(layers, [3, 2, 1, 0], gap_px=0.77) == [[0], [1], [2, 3]]
+    assert surfaces(layers, [0, 1, 2, 3], gap_px=0.5) == [[0], [1], [2], [3]]
     pick, reason = choose_layer(layers)
-    assert pick == 2  # the strongest layer of the farthest surface, not its farthest layer (6.6 px)
+    assert pick == 2  # the strongest layer of the farthest surface, not its farthest layer (7.25 px)
     assert "2 other layer(s)" in reason and "infinity" in reason
     assert choose_layer(layers, "nearest")[0] == 0
     assert choose_layer(layers, "best")[0] == 0  # the layer at infinity is not taken while others exist
     roles = [lay.role for lay in with_roles(layers, pick)]
     assert roles == ["occluder", "surface", "target", "surface", "infinity"]
+
+
+def test_marginal_layers_are_weak_and_barely_significant():
+    from peeropt._autofocus.layers import marginal
+
+    votes = np.array([0.0, 0.20, 0.0, 0.012, 0.0, 0.015, 0.0, 0.05])
+    sig = np.array([0.0, 90.0, 0.0, 3.8, 0.0, 12.0, 0.0, 3.5])
+    # 3: weak (0.06 x the strongest) and barely significant; 5: as weak but clearly significant (a faint
+    # target behind a strong occluder); 7: barely significant but a quarter of the strongest
+    assert marginal(votes, sig, [1, 3, 5, 7]) == {3}
+    assert marginal(votes, sig, [3, 7]) == set()  # beside each other neither is weak
+    assert marginal(votes, sig, []) == set()
 
 
 @pytest.fixture(scope="module")
@@ -209,7 +222,7 @@ def occluded_scene():
 
 def test_layers_search_finds_the_target_behind_occluders(occluded_scene):
     rec, truth = occluded_scene
-    r = po.autofocus(rec, search="layers")
+    r = po.autofocus(rec)  # the default search is the layers search
     err = abs(1 / r.distance - 1 / truth["distance"]) * truth["focal_px"] * truth["aperture"]
     assert err <= 1.0, (r.distance, truth["distance"], r.reason)
     assert r.search == "layers"
@@ -228,7 +241,7 @@ def test_combined_search_takes_the_farther_of_layers_and_sharpness(occluded_scen
     by_layers = po.autofocus(rec, search="layers")
     by_sharpness = po.autofocus(rec, search="sharpness")
     assert by_sharpness.search == "sharpness" and by_sharpness.layers == ()
-    combined = po.autofocus(rec)
+    combined = po.autofocus(rec, search="combined")
     assert combined.search == "combined" and combined.layers
     want = max(by_layers.distance, by_sharpness.distance)
     assert combined.distance == pytest.approx(want, rel=1e-6)

@@ -9,6 +9,9 @@ what lies at this depth? Behind a partial occluder some views still see the targ
 finds the target along rays the occluder covers in the view, and it is normalised per pixel, so a faint target
 counts as much as a bright occluder.
 
+The images are read at up to `LAYER_SOURCE_PIXELS` pixels (512 x 512) and the view's pixels on a strided grid
+(`strided_view`, at most `LAYER_PIXELS` of them): a faint target's dip is in its fine detail, which a
+downsampling to the evaluated pixels averaged away (the 100 tuning scenes: 58 -> 75 within the depth of field).
 For each sweep plane and each evaluation-view pixel, the samples of up to `MAX_VIEWS` views (grey, each view
 scaled to the middle view's median and spread: exposure changes drop out; blurred by `BLUR` px so that the
 bilinear taps do not change the noise from plane to plane) are sorted and the *tight spread* is taken: the
@@ -18,7 +21,8 @@ pixels (`aggregate_spreads`). Per pixel, a plane is a *dip* when its spread is a
 along the sweep and lower than both planes `DIP_PX` pixels of disparity away; the dip's depth relative to the
 lower of those two is the pixel's vote (0 to 1). The mean vote over the pixels is the sweep's curve; a layer is
 a local maximum of it at least `MIN_SIGNIFICANCE` robust standard deviations (1.4826 MAD) above the curve's
-median. Layers within `SURFACE_PX` of disparity of each other are one surface (`surfaces`), represented by its
+median (barely significant, weak ones are left out: `marginal`). Layers within `SURFACE_PX` of disparity of
+each other are one surface (`surfaces`), represented by its
 most significant layer. The target is the farthest surface with at least `INFINITY_PX` of disparity across the
 aperture; the nearer ones are taken for occluders. Content fixed in the image (a burnt-in stamp, a watermark,
 dead pixels) agrees best on the plane at infinity (for parallel cameras), so layers nearer to it than
@@ -44,8 +48,8 @@ from .sweep import sweep_plane
 
 __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",
            "consistency_source", "sort_rows", "tight_spread", "spread_planes", "spread_method", "sweep_spreads",
-           "aggregate_spreads", "dip_votes", "find_layers", "aliases", "strided_view", "view_frame_planes",
-           "layer_sweep", "surfaces", "choose_layer", "with_roles", "polish_layer"]
+           "aggregate_spreads", "dip_votes", "marginal", "find_layers", "aliases", "strided_view",
+           "view_frame_planes", "layer_sweep", "surfaces", "choose_layer", "with_roles", "polish_layer"]
 
 MAX_VIEWS = 30  # views whose samples are compared (evenly spaced over the recording, the view's image kept)
 FRACTION = 0.25  # the tight spread covers this fraction of a pixel's valid samples (an occluder may hide 75 %)
@@ -60,8 +64,10 @@ LAYER_SOURCE_PIXELS = 512 * 512  # the images the layer sweep samples are downsa
 AGGREGATE_PX = 5  # the spreads are averaged over windows of this many pixels square before the dips
 ALIAS_RATIO = 5.0  # a layer this many times weaker than another may be its alias (`aliases`) ...
 ALIAS_TOL_PX = 0.1  # ... when every view's shift between the two planes is this close to a half pixel multiple
+MARGINAL_SIGNIFICANCE = 4.0  # a layer below this significance ...
+MARGINAL_RATIO = 0.1  # ... and this fraction of the strongest layer's vote is left out (`marginal`)
 INFINITY_PX = 2.0  # layers with less disparity across the aperture (full-resolution px) are "at infinity"
-SURFACE_PX = 2.0  # layers this close in disparity (full-resolution px) form one surface (`surfaces`)
+SURFACE_PX = 1.0  # layers this close in disparity (full-resolution px) form one surface (`surfaces`)
 SPREAD_METHOD: str | None = None  # the spreads' path when a call names none (`sweep_spreads`); None: by backend
 
 
@@ -342,6 +348,22 @@ def dip_votes(spreads: np.ndarray, k: int) -> np.ndarray:
     return v.reshape(n, -1).mean(axis=1)
 
 
+def marginal(votes: np.ndarray, significance: np.ndarray, idx: list[int],
+             min_significance: float = MARGINAL_SIGNIFICANCE, ratio: float = MARGINAL_RATIO) -> set[int]:
+    """The layers of `idx` (plane indices) that are barely significant beside the strongest: below
+    `min_significance` robust sd and below `ratio` x the strongest layer's vote.
+
+    Why: with many sweep planes the vote curve's noise makes a few weak maxima just above the threshold; one
+    behind the target is taken by the farthest rule (the demo scene at 300 x 1080^2: a layer at 33 m, 3.8 sd,
+    0.07 x the 4 m target's vote). Real targets behind occluders can be weak beside the occluders (0.03 x on
+    the tuning scenes) but are then clearly significant; on the 100 tuning scenes' stored layers the rule
+    leaves the count within 1 px before the polish unchanged (73; with 0.05 x: 72, with 6 sd: 69)."""
+    if not idx:
+        return set()
+    top = max(float(votes[i]) for i in idx)
+    return {i for i in idx if significance[i] < min_significance and votes[i] < ratio * top}
+
+
 def strided_view(view, stride: int):
     """The view's pixels every `stride` pixels in both directions, the grid centred in the view: a camera
     whose pixel (i, j) is the view's pixel (o_x + stride i, o_y + stride j), exactly (no resampling)."""
@@ -444,6 +466,8 @@ def layer_sweep(images, alpha, cameras, view, view_index, u: np.ndarray, aux: di
     sig, idx = find_layers(votes, margin=k)
     alias = aliases(cams, view, u, votes, idx, aux, kind=kind)
     idx = [i for i in idx if i not in alias]
+    weak = marginal(votes, sig, idx, MARGINAL_SIGNIFICANCE, MARGINAL_RATIO)
+    idx = [i for i in idx if i not in weak]
     depth = 1.0 / np.asarray(u, np.float64)  # both plane families: u is the inverse depth at the ROI centre
     layers = tuple(Layer(index=int(i), distance=float(depth[i]), disparity_px=float(u[i] / full_du_px),
                          vote=float(votes[i]), significance=float(sig[i])) for i in idx)
@@ -458,7 +482,12 @@ def surfaces(layers: tuple[Layer, ...], idx: list[int], gap_px: float = SURFACE_
     Why: one surface dips over a range of planes (the texture's own scale, the blur and the downsampling
     widen the dip), and noise or the surface's texture can split that range into several local maxima of the
     vote; the farthest of them then lies behind the target (on the 100 tuning scenes at 256 x 256 evaluation
-    pixels, 10 of the 14 scenes whose target was found as a layer but not chosen had it so, 0.5-2 px off)."""
+    pixels, 10 of the 14 scenes whose target was found as a layer but not chosen had it so, 0.5-2 px off).
+    The gap, `SURFACE_PX` = 1 px (half the dip test's reach, `DIP_PX`), is a compromise: 2 px took the 100
+    tuning scenes' layer chosen before the polish from 72 to 75 within the depth of field and 1 px to 73, but
+    on peeropt's own 50 small scenes (96 x 64, targets 2.6-8 px of disparity, foliage 1-1.5 px in front of
+    them) 2 px merged the foliage with the target and took the foliage in 2 scenes (46 of 50 within the depth
+    of field), 1 px in none (48)."""
     order = sorted(idx, key=lambda i: -layers[i].disparity_px)
     groups: list[list[int]] = []
     for i in order:
@@ -482,7 +511,7 @@ def choose_layer(layers: tuple[Layer, ...], rule: str = "farthest") -> tuple[int
     if not layers:
         raise ValueError("no layers")
     finite = [i for i, lay in enumerate(layers) if lay.disparity_px >= INFINITY_PX] or list(range(len(layers)))
-    groups = surfaces(layers, finite)
+    groups = surfaces(layers, finite, SURFACE_PX)
 
     def strongest(group):
         return max(group, key=lambda i: layers[i].significance)
@@ -518,7 +547,7 @@ def with_roles(layers: tuple[Layer, ...], chosen: int) -> tuple[Layer, ...]:
     chosen), "beyond" the other farther ones."""
     d = layers[chosen].distance
     finite = [i for i, lay in enumerate(layers) if lay.disparity_px >= INFINITY_PX or i == chosen]
-    same = next(g for g in surfaces(layers, finite) if chosen in g)
+    same = next(g for g in surfaces(layers, finite, SURFACE_PX) if chosen in g)
 
     def role(i, lay):
         if i == chosen:

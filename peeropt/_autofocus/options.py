@@ -89,9 +89,10 @@ class AutofocusOptions:
     aperture at the resolution being scored (see `peeropt._autofocus.search` for the method).
     """
 
-    # "combined" (the farther of the two below), "layers" (cross-view consistency layers) or "sharpness" (the
-    # sharpness sweep's peaks); the shape kinds always use "sharpness"
-    search: str = "combined"
+    # "layers" (cross-view consistency layers; the sharpness search when no layer stands out), "combined" (the
+    # farther of the layers and the sharpness searches' results) or "sharpness" (the sharpness sweep's peaks);
+    # the shape kinds always use "sharpness"
+    search: str = "layers"
     measure: str | None = None  # focus measure (`MEASURES` or "tenengrad"); None: "tenv" for planes, else "tenengrad"
     near: float | None = None  # nearest sweep distance (m); None: half a view width of disparity
     far: float | None = None  # farthest sweep distance (m); None: `step_px` of disparity

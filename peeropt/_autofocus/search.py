@@ -1,8 +1,10 @@
 """Autofocus: find the focal surface that makes the target sharpest.
 
-Method (docs/conventions.md for the frames). Three searches (`AutofocusOptions.search`): "combined" (default)
-runs the two below and returns the farther result (`combine`: both err mostly by returning an occluder in front
-of the target; a sharpness result at infinity is not taken); the shape kinds use "sharpness".
+Method (docs/conventions.md for the frames). Three searches (`AutofocusOptions.search`): "layers" (default; the
+sharpness search when no layer stands out), "sharpness", and "combined", which runs the two below and returns the
+farther result (`combine`: both err mostly by returning an occluder in front of the target; a sharpness result at
+infinity is not taken; the default until the layers search sampled the images at up to 512 x 512, when it became
+the better of the two alone: 76 against 74 of the 100 tuning scenes); the shape kinds use "sharpness".
 
 **"layers".** The scene's depth layers from cross-view consistency (`peeropt._autofocus.layers`): planes
 `layers.STEP_PX` (half a pixel) of disparity apart over the sweep range below, on the images that the sweep compares
@@ -401,7 +403,7 @@ def combine(by_layers: AutofocusResult, by_sharpness: AutofocusResult, f_a: floa
 
 
 # Plane steps of the layers search: at most this many (a longer sweep gets a coarser step).
-LAYER_MAX_SWEEP = 512
+LAYER_MAX_SWEEP = 384
 # Pixels of the layers polish's centred crop at least (a 128 x 128 crop of the 300 x 1080^2 demo recording
 # held too little of the target: 1.41 px off, against 0.09 px with 256 x 256).
 LAYER_POLISH_PIXELS = 256 * 256

@@ -69,67 +69,96 @@ def _row_samples(values, alpha, masked, m, hit_row, r, width, height, min_alpha,
         ok[c] = good
 
 
+@_inline
+def _tight_row(rows, count, hit_row, frac, kbuf, best, out_row):
+    """Per pixel of a sorted row block `rows` (S, Wv) (invalid samples +inf at the end): the tightest window
+    of k = max(3, ceil(frac x count)) samples into `out_row`, NaN where fewer than 3 are valid or the ray
+    misses the plane. Vectorised across the row: one pass per distinct k in the row (usually one; a pass
+    over the pixels of another k changes nothing), its windows over every start j (a window reaching into
+    the +inf tail is +inf or NaN and never the least)."""
+    size, wv = rows.shape
+    inf = np.float32(np.inf)
+    kmin, kmax = size + 1, 0
+    for c in range(wv):
+        n = count[c]
+        k = max(3, int(np.ceil(frac * np.float32(n))))
+        kbuf[c] = k
+        best[c] = inf
+        if n >= 3 and hit_row[c]:
+            kmin = min(kmin, k)
+            kmax = max(kmax, k)
+    for k in range(kmin, kmax + 1):
+        present = False
+        for c in range(wv):
+            present |= kbuf[c] == k
+        if not present:
+            continue
+        for j in range(size - k + 1):
+            top, bottom = rows[j + k - 1], rows[j]
+            for c in range(wv):
+                d = top[c] - bottom[c]
+                best[c] = d if (kbuf[c] == k) & (d < best[c]) else best[c]
+    nan = np.float32(np.nan)
+    for c in range(wv):
+        out_row[c] = best[c] if (count[c] >= 3) & hit_row[c] else nan
+
+
 @_jit
-def _spread_kernel(values, alpha, masked, maps, hit, width, height, fraction, min_alpha, out):
+def _spread_kernel(values, alpha, masked, maps, hit, width, height, fraction, min_alpha, n_chunks, out):
     """Tight spreads into `out` (B, Hv, Wv) of `values` (M, H * W) float32 sampled through `maps` (B, M, 4, 3)
     float32 plane maps where `hit` (B, Hv, Wv) holds; NaN where fewer than 3 samples count. Per (plane, view
     row): every image's samples of the row (`_row_samples`; invalid ones +inf), sorted along the image axis by
     a bitonic network of elementwise minima and maxima over the whole row (vectorised across the row's pixels;
     an insertion sort per pixel was 2.5 x slower), then per pixel the tightest window of
-    max(3, ceil(fraction x count)) of its valid samples."""
+    max(3, ceil(fraction x count)) of its valid samples (`_tight_row`). The (plane, row) jobs are cut into
+    contiguous chunks (`n_chunks`, a few per core), each with its own scratch buffers."""
     n_planes, m_images = maps.shape[0], maps.shape[1]
     hv, wv = hit.shape[1], hit.shape[2]
-    nan = np.float32(np.nan)
     inf = np.float32(np.inf)
     frac = np.float32(fraction)
     size = 1
     while size < m_images:
         size *= 2
-    for job in prange(n_planes * hv):
-        b = job // hv
-        r = job - b * hv
+    n_jobs = n_planes * hv
+    n_chunks = max(1, min(n_jobs, n_chunks))
+    for chunk in prange(n_chunks):
         rows = np.empty((size, wv), np.float32)
         valid = np.empty((m_images, wv), np.bool_)
-        count = np.zeros(wv, np.int32)
+        count = np.empty(wv, np.int32)
         idx = np.empty(wv, np.uint32)
         fus = np.empty(wv, np.float32)
         fvs = np.empty(wv, np.float32)
         ms = np.empty(wv, np.float32)
-        for i in range(m_images):
-            _row_samples(values[i], alpha[i if masked else 0], masked, maps[b, i], hit[b, r], r, width, height,
-                         min_alpha, idx, fus, fvs, ms, valid[i], rows[i])
-            row, ok = rows[i], valid[i]
-            for c in range(wv):
-                row[c] = row[c] if ok[c] else inf
-                count[c] += np.int32(ok[c])
-        for i in range(m_images, size):
-            rows[i, :] = inf
-        kk = 2
-        while kk <= size:
-            j = kk // 2
-            while j > 0:
-                for i in range(size):
-                    partner = i ^ j
-                    if partner > i:
-                        lo_row, hi_row = (rows[i], rows[partner]) if (i & kk) == 0 else (rows[partner], rows[i])
-                        for c in range(wv):
-                            x, y = lo_row[c], hi_row[c]
-                            lo_row[c] = min(x, y)
-                            hi_row[c] = max(x, y)
-                j //= 2
-            kk *= 2
-        for c in range(wv):
-            n = count[c]
-            if not hit[b, r, c] or n < 3:
-                out[b, r, c] = nan
-                continue
-            k = max(3, int(np.ceil(frac * np.float32(n))))
-            best = inf
-            for j in range(n - k + 1):
-                d = rows[j + k - 1, c] - rows[j, c]
-                if d < best:
-                    best = d
-            out[b, r, c] = best
+        kbuf = np.empty(wv, np.int32)
+        best = np.empty(wv, np.float32)
+        for job in range(chunk * n_jobs // n_chunks, (chunk + 1) * n_jobs // n_chunks):
+            b = job // hv
+            r = job - b * hv
+            count[:] = 0
+            for i in range(m_images):
+                _row_samples(values[i], alpha[i if masked else 0], masked, maps[b, i], hit[b, r], r, width,
+                             height, min_alpha, idx, fus, fvs, ms, valid[i], rows[i])
+                row, ok = rows[i], valid[i]
+                for c in range(wv):
+                    row[c] = row[c] if ok[c] else inf
+                    count[c] += np.int32(ok[c])
+            for i in range(m_images, size):
+                rows[i, :] = inf
+            kk = 2
+            while kk <= size:
+                j = kk // 2
+                while j > 0:
+                    for i in range(size):
+                        partner = i ^ j
+                        if partner > i:
+                            lo_row, hi_row = (rows[i], rows[partner]) if (i & kk) == 0 else (rows[partner], rows[i])
+                            for c in range(wv):
+                                x, y = lo_row[c], hi_row[c]
+                                lo_row[c] = min(x, y)
+                                hi_row[c] = max(x, y)
+                    j //= 2
+                kk *= 2
+            _tight_row(rows, count, hit[b, r], frac, kbuf, best, out[b, r])
 
 
 def plane_spreads(values: np.ndarray, alpha: np.ndarray | None, maps: np.ndarray, hit: np.ndarray, width: int,
@@ -153,7 +182,7 @@ def plane_spreads(values: np.ndarray, alpha: np.ndarray | None, maps: np.ndarray
     if not math.isfinite(fraction) or not 0 < fraction <= 1:
         raise ValueError(f"fraction must be in (0, 1], got {fraction!r}")
     _spread_kernel(values, a, masked, maps, hit, int(width), int(height), float(fraction), np.float32(MIN_ALPHA),
-                   out)
+                   8 * numba.get_num_threads(), out)
     return out
 
 

@@ -123,9 +123,10 @@ def register(subparsers) -> None:
                    "is fitted (a GeoTIFF, or a PNG with a JSON sidecar: docs/dem.md)")
     add_dem_args(p, offset=False)
     p.add_argument("--roi", metavar="X,Y,W,H", help="score only this view region (pixels; X = column)")
-    p.add_argument("--search", default="combined", choices=SEARCHES,
-                   help="combined (default: the farther of the two others), layers (the farthest consistency layer) "
-                   "or sharpness (the sharpness sweep's peaks); shape kinds use sharpness")
+    p.add_argument("--search", default="layers", choices=SEARCHES,
+                   help="layers (default: the farthest consistency layer; the sharpness search when none stands "
+                   "out), combined (the farther of the layers and the sharpness results) or sharpness (the "
+                   "sharpness sweep's peaks); shape kinds use sharpness")
     p.add_argument("--measure", default=None, choices=sorted([*MEASURES, "tenengrad"]),
                    help="focus measure (default: tenv for plane and world-plane, tenengrad for the shape fits)")
     p.add_argument("--near", type=distance, help="nearest sweep distance along the view axis (m)")
