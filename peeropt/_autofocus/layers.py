@@ -57,7 +57,10 @@ BLUR = 0.7  # Gaussian blur (px) of the consistency images
 DIP_PX = 2.0  # a dip is lower than the planes this many pixels of disparity away on both sides
 STEP_PX = 0.5  # plane step of the layer sweep (px of disparity across the aperture at the source's resolution)
 POLISH_STEP_PX = 0.25  # plane step of the polish (full-resolution px)
-MIN_SIGNIFICANCE = 3.0  # a layer's vote peak above the curve's median, in robust standard deviations
+MIN_SIGNIFICANCE = 3.7  # a layer's vote peak above the curve's median, in robust standard deviations
+# (3 until the sweep sampled the images at up to 512 x 512 with more planes: false layers at 3.4-3.6 sd behind
+# the demo's target with VDVI masks and on F0; 3.7 leaves the 100 tuning scenes' choices before the polish
+# at 73, 4 took them to 72)
 MIN_VOTE_RATIO = 1.25  # ... and at least this multiple of the median vote
 LAYER_PIXELS = 128 * 128  # evaluation-view pixels of the layer sweep (a strided grid of the source's, below)
 LAYER_SOURCE_PIXELS = 512 * 512  # the images the layer sweep samples are downsampled to at most this many pixels
