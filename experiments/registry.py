@@ -57,6 +57,10 @@ FIGURES: dict[str, tuple[str, str, str]] = {
                                "scenes."),
     "autofocus_eval_heldout_default": ("experiments.autofocus_eval.run", "autofocus_eval_heldout_default",
                                        "The default search on the 100 held-out scenes, never tuned on."),
+    "autofocus_eval_heldout_compare": ("experiments.autofocus_eval.run", "autofocus_eval_heldout_compare",
+                                       "The old default (the sharpness search) against the new (the layers "
+                                       "search) on the 100 held-out scenes: accuracy by occluder density, by the "
+                                       "densest occluder's distance ratio and by band."),
     "autofocus_eval_combined": ("experiments.autofocus_eval.run", "autofocus_eval_combined",
                                 "The combined search (the farther of the layers and the sharpness results; the "
                                 "default until 2026-12-16 evening) on the 100 tuning scenes."),
