@@ -11,12 +11,17 @@ taps are alpha-weighted and the weight is the blended alpha.
 Work order: the output rows are cut into bands of a few rows, the bands are shared among the cores (`prange`),
 and for each band the loop runs over the images, then over tiles of the band's columns, then over its rows, so
 that one image's source rows stay in cache while they are read and the band's accumulators stay in L2 across
-all images. Before a tile is sampled, the bounding box of its footprint in the image is read row after row, a
-word per cache line: the taps alone walk the image along slanted lines, which the hardware prefetcher does not
+all images. Before a tile is sampled, the bounding box of its footprint in the image is prefetched row after
+row, a line at a time: the taps alone walk the image along slanted lines, which the hardware prefetcher does not
 follow, and each miss would then stall the tap loads. Each row of a tile is done in three passes over small
 buffers, so that the compiler vectorises the two that have no gathers: (1) coordinates, tap index, fractions
 and coverage; (2) the four taps fetched (scalar loads, one per tap of a packed pixel); (3) the blend added into
-the accumulators. Pure translations (`xla.is_shift`) take `_shift_kernel`, with the arithmetic of
+the accumulators. A tile row whose pixels all land inside the image (`_row_inside`, tested at its two ends)
+takes a pass (1) without the coverage tests and clamps, which cannot change its result there. What keeps the
+passes vectorised (each checked in the generated code, BENCHMARKS.md has the times): inlined helpers
+take and return scalars (one that wrote the buffers itself left pass (1) scalar), and packed bytes are
+converted to float from int32 (`_byte`: numba widens integer arithmetic to int64, whose conversions took the
+blend twice as long). Pure translations (`xla.is_shift`) take `_shift_kernel`, with the arithmetic of
 `xla.accumulate_shift` and no per-pixel coordinates: each image's taps are contiguous runs of pixels.
 
 numba is imported with this module, which `_integrate` imports only when the CPU path first runs; `cache=True`
@@ -29,7 +34,10 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
+from llvmlite import ir
 from numba import prange
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 from .._geometry.cameras import MIN_DEPTH
 
@@ -39,7 +47,7 @@ __all__ = ["Source", "source", "plane_sums", "shift_sums", "point_sums", "normal
 # inside L2; a tile's footprint in one image is a few kB.
 BAND = 16
 TILE = 128
-# Read each tile's footprint in order before sampling it (see above): 6.1 -> 5.0 ns per sample on one core.
+# Prefetch each tile's footprint before sampling it (see above): without, 1.5 x the time for 100 x 512^2.
 TOUCH = True
 
 # "contract" only (no other fast-math): multiply-adds fused like XLA's, so the coverage tests round alike;
@@ -47,10 +55,45 @@ TOUCH = True
 _jit = numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 
 
+@intrinsic
+def _prefetch(typingctx, arr, index):
+    """Ask for the cache line of `arr[index]` (a 1-d array) to be read into the cache (`llvm.prefetch`: read,
+    highest locality); no load waits on it."""
+    sig = types.void(arr, index)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]], wraparound=False)
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0")
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _load_pair(typingctx, arr, index):
+    """The words `arr[index]` and `arr[index + 1]` of a 1-d int32 array as one int64 (the first in the low half,
+    little-endian), by one unaligned load: the two horizontal taps of a pixel in one load instead of two."""
+    sig = types.int64(arr, index)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]], wraparound=False)
+        return builder.load(builder.bitcast(ptr, ir.IntType(64).as_pointer()), align=4)
+
+    return sig, codegen
+
+
 @numba.njit(inline="always", error_model="numpy")
-def _touch(img, m, ca, cb, ra, rb, width, height, out):
-    """Read one word per cache line of the bounding box of where the view pixels [ca, cb] x [ra, rb] land in
-    the image, row after row, when all four corners lie in front (the box then holds the whole footprint)."""
+def _prefetch_box(img, m, ca, cb, ra, rb, width, height):
+    """Prefetch one word per cache line of the bounding box of where the view pixels [ca, cb] x [ra, rb] land
+    in the image, row after row, when all four corners lie in front (the box then holds the whole footprint).
+    Prefetches rather than loads: nothing waits for them (a pass of loads, as before, took 5 % longer)."""
     umin, umax, vmin, vmax = 1e30, -1e30, 1e30, -1e30
     for corner in range(4):
         uc = float(ca if corner % 2 == 0 else cb)
@@ -66,12 +109,10 @@ def _touch(img, m, ca, cb, ra, rb, width, height, out):
     x1 = min(int(np.floor(umax)) + 1, width - 1)
     y0 = max(int(np.floor(vmin)), 0)
     y1 = min(int(np.floor(vmax)) + 1, height - 1)
-    t = np.int32(0)
     for y in range(y0, y1 + 1):
         base = y * width
         for x in range(x0, x1 + 16, 16):
-            t += img[base + min(x, x1)]
-    out[0] += t
+            _prefetch(img, base + min(x, x1))
 
 
 class Source(NamedTuple):
@@ -107,18 +148,26 @@ _inline = numba.njit(inline="always", error_model="numpy", fastmath={"contract"}
 
 
 @_inline
-def _tap(u, v, inside, col, width, height, idx, fus, fvs, ms):
-    """Pass (1)'s end for one view pixel: the image point (u, v) clamped into the hull of pixel centres when
-    `inside`, its top-left tap index, fractions and coverage written at `col`."""
+def _byte(word, shift):
+    """Byte `shift / 8` of a packed pixel word as float32. Converted from int32: numba's integer arithmetic
+    widens to int64, and int64-to-float conversions took the blend loops twice as long (they vectorise to half
+    as many lanes)."""
+    return np.float32(np.int32((word >> shift) & 255))
+
+
+@_inline
+def _tap(u, v, inside, width, height):
+    """Pass (1)'s end for one view pixel: (fraction u, fraction v, top-left tap index, coverage) of the image
+    point (u, v) clamped into the hull of pixel centres when `inside`. Scalars in and out: the callers write the
+    buffers (an inlined helper that wrote them itself kept LLVM from vectorising the loop: one scalar division
+    per pixel)."""
     zero = np.float32(0.0)
     u = u if inside else zero
     v = v if inside else zero
     u0 = min(max(np.floor(u), zero), np.float32(width - 2))
     v0 = min(max(np.floor(v), zero), np.float32(height - 2))
-    fus[col] = u - u0
-    fvs[col] = v - v0
-    idx[col] = np.uint32(np.int32(v0) * np.int32(width) + np.int32(u0))
-    ms[col] = np.float32(1.0) if inside else zero
+    return (u - u0, v - v0, np.uint32(np.int32(v0) * np.int32(width) + np.int32(u0)),
+            np.float32(1.0) if inside else zero)
 
 
 @_inline
@@ -136,8 +185,48 @@ def _plane_coords(mt, r, c0, nc, hrow, width, height, idx, fus, fvs, ms):
         u = ((m02 + m00 * uf) + m01 * vf) * rz
         v = ((m12 + m10 * uf) + m11 * vf) * rz
         inside = ok & (u >= zero) & (u <= umax) & (v >= zero) & (v <= vmax)
-        _tap(u, v, inside, col, width, height, idx, fus, fvs, ms)
+        fus[col], fvs[col], idx[col], ms[col] = _tap(u, v, inside, width, height)
 
+
+@_inline
+def _plane_coords_inside(mt, r, c0, nc, width, idx, fus, fvs):
+    """Pass (1) for a tile row that lies wholly inside the image (`_row_inside`): the arithmetic of
+    `_plane_coords` without the coverage tests and clamps, which cannot change its result there."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22, m30, m31, m32 = mt
+    one = np.float32(1.0)
+    vf = np.float32(r)
+    for col in range(nc):
+        uf = np.float32(c0 + col)
+        rz = one / ((m22 + m20 * uf) + m21 * vf)
+        u = ((m02 + m00 * uf) + m01 * vf) * rz
+        v = ((m12 + m10 * uf) + m11 * vf) * rz
+        u0 = np.floor(u)
+        v0 = np.floor(v)
+        fus[col] = u - u0
+        fvs[col] = v - v0
+        idx[col] = np.uint32(np.int32(v0) * np.int32(width) + np.int32(u0))
+
+
+@_inline
+def _row_inside(mt, r, ca, cb, width, height):
+    """Whether every view pixel (ca .. cb, r) lands inside the image, in front of it, away from its last row and
+    column by a margin: the map is projective along the row, so its image of the row is a segment, and the
+    tests at both ends (with a margin far above float32 rounding) hold for every pixel between."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22, m30, m31, m32 = mt
+    zero = np.float32(0.0)
+    lo = np.float32(0.01)
+    umax, vmax = np.float32(width - 1) - lo, np.float32(height - 1) - lo
+    vf = np.float32(r)
+    for uf in (np.float32(ca), np.float32(cb)):
+        front = (m32 + m30 * uf) + m31 * vf
+        z = (m22 + m20 * uf) + m21 * vf
+        if not (front > zero and z > zero):
+            return False
+        u = ((m02 + m00 * uf) + m01 * vf) / z
+        v = ((m12 + m10 * uf) + m11 * vf) / z
+        if not (u >= lo and u <= umax and v >= lo and v <= vmax):
+            return False
+    return True
 
 @_inline
 def _point_coords(at, xs, ys, zs, hrow, nc, width, height, min_depth, idx, fus, fvs, ms):
@@ -154,17 +243,17 @@ def _point_coords(at, xs, ys, zs, hrow, nc, width, height, min_depth, idx, fus, 
         u = (((a03 + a00 * px) + a01 * py) + a02 * pz) * rz
         v = (((a13 + a10 * px) + a11 * py) + a12 * pz) * rz
         inside = ok & (u >= zero) & (u <= umax) & (v >= zero) & (v <= vmax)
-        _tap(u, v, inside, col, width, height, idx, fus, fvs, ms)
+        fus[col], fvs[col], idx[col], ms[col] = _tap(u, v, inside, width, height)
 
 
 @_inline
 def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g01, g10, g11, b00, b01, b10, b11,
-               acc):
+               t0, t1, acc):
     """Passes (2) and (3) for view pixels (c0 .. c0 + nc - 1, r) of image i, after pass (1) filled `idx`, `fus`,
     `fvs` and `ms`: the weight (1 per covered view, or the blended alpha) and the taps, blended horizontally
     first, added into `acc` (C + 1, Hv, Wv); the other buffers are scratch for the taps (`q` packed, `g` values,
-    `b` alpha). The inner loops of the kernels, one straight loop per pass and kind of pixel so that the
-    compiler vectorises each; hence its length."""
+    `b` alpha, `t` the top and bottom pairs of packed RGB taps). The inner loops of the kernels, one straight
+    loop per pass and kind of pixel so that the compiler vectorises each; hence its length."""
     channels = acc.shape[0] - 1
     wu = np.uint64(src.width)
     one_u = np.uint64(1)
@@ -188,14 +277,16 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
     if src.packed:
         # (2) one load per tap fetches every channel of a packed pixel.
         img = src.words[i]
-        for col in range(nc):
-            k = np.uint64(idx[col])
-            q00[col] = img[k]
-            q01[col] = img[k + one_u]
-            q10[col] = img[k + wu]
-            q11[col] = img[k + wu + one_u]
         if channels == 3 and not src.masked:
-            # (3) RGB: unpack, blend and accumulate the three channels in one pass (vectorised).
+            # (2) RGB: each row's two taps in one load (`_load_pair`), kept as pairs of int32 words.
+            w64 = np.int64(src.width)
+            for col in range(nc):
+                k = np.int64(idx[col])
+                t0[col] = _load_pair(img, k)
+                t1[col] = _load_pair(img, k + w64)
+            # (3) unpack, blend and accumulate the three channels in one pass (vectorised).
+            top_pairs = t0.view(np.int32)
+            bottom_pairs = t1.view(np.int32)
             a0 = acc[0, r, c0:c0 + nc]
             a1 = acc[1, r, c0:c0 + nc]
             a2 = acc[2, r, c0:c0 + nc]
@@ -203,29 +294,36 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
                 fu = fus[col]
                 fv = fvs[col]
                 m = ms[col]
-                x00, x01, x10, x11 = q00[col], q01[col], q10[col], q11[col]
-                p00 = np.float32(x00 & 255)
-                p01 = np.float32(x01 & 255)
-                p10 = np.float32(x10 & 255)
-                p11 = np.float32(x11 & 255)
+                x00, x01 = top_pairs[2 * col], top_pairs[2 * col + 1]
+                x10, x11 = bottom_pairs[2 * col], bottom_pairs[2 * col + 1]
+                p00 = _byte(x00, 0)
+                p01 = _byte(x01, 0)
+                p10 = _byte(x10, 0)
+                p11 = _byte(x11, 0)
                 top = p00 + fu * (p01 - p00)
                 bottom = p10 + fu * (p11 - p10)
                 a0[col] += (top + fv * (bottom - top)) * m
-                p00 = np.float32((x00 >> 8) & 255)
-                p01 = np.float32((x01 >> 8) & 255)
-                p10 = np.float32((x10 >> 8) & 255)
-                p11 = np.float32((x11 >> 8) & 255)
+                p00 = _byte(x00, 8)
+                p01 = _byte(x01, 8)
+                p10 = _byte(x10, 8)
+                p11 = _byte(x11, 8)
                 top = p00 + fu * (p01 - p00)
                 bottom = p10 + fu * (p11 - p10)
                 a1[col] += (top + fv * (bottom - top)) * m
-                p00 = np.float32((x00 >> 16) & 255)
-                p01 = np.float32((x01 >> 16) & 255)
-                p10 = np.float32((x10 >> 16) & 255)
-                p11 = np.float32((x11 >> 16) & 255)
+                p00 = _byte(x00, 16)
+                p01 = _byte(x01, 16)
+                p10 = _byte(x10, 16)
+                p11 = _byte(x11, 16)
                 top = p00 + fu * (p01 - p00)
                 bottom = p10 + fu * (p11 - p10)
                 a2[col] += (top + fv * (bottom - top)) * m
             return
+        for col in range(nc):
+            k = np.uint64(idx[col])
+            q00[col] = img[k]
+            q01[col] = img[k + one_u]
+            q10[col] = img[k + wu]
+            q11[col] = img[k + wu + one_u]
         # (3) any channel count: per channel, unpack, blend and accumulate (vectorised).
         for c in range(channels):
             sh = np.int32(8 * c)
@@ -233,20 +331,20 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
             if src.masked:
                 for col in range(nc):
                     fu = fus[col]
-                    p00 = np.float32((q00[col] >> sh) & 255) * b00[col]
-                    p01 = np.float32((q01[col] >> sh) & 255) * b01[col]
-                    p10 = np.float32((q10[col] >> sh) & 255) * b10[col]
-                    p11 = np.float32((q11[col] >> sh) & 255) * b11[col]
+                    p00 = _byte(q00[col], sh) * b00[col]
+                    p01 = _byte(q01[col], sh) * b01[col]
+                    p10 = _byte(q10[col], sh) * b10[col]
+                    p11 = _byte(q11[col], sh) * b11[col]
                     top = p00 + fu * (p01 - p00)
                     bottom = p10 + fu * (p11 - p10)
                     a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
             else:
                 for col in range(nc):
                     fu = fus[col]
-                    p00 = np.float32((q00[col] >> sh) & 255)
-                    p01 = np.float32((q01[col] >> sh) & 255)
-                    p10 = np.float32((q10[col] >> sh) & 255)
-                    p11 = np.float32((q11[col] >> sh) & 255)
+                    p00 = _byte(q00[col], sh)
+                    p01 = _byte(q01[col], sh)
+                    p10 = _byte(q10[col], sh)
+                    p11 = _byte(q11[col], sh)
                     top = p00 + fu * (p01 - p00)
                     bottom = p10 + fu * (p11 - p10)
                     a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
@@ -305,7 +403,13 @@ def _plane_kernel(src, maps, hit, band, tile, acc):
         b01 = np.empty(tile, np.float32)
         b10 = np.empty(tile, np.float32)
         b11 = np.empty(tile, np.float32)
-        touched = np.zeros(1, np.int32)
+        t0 = np.empty(tile, np.int64)
+        t1 = np.empty(tile, np.int64)
+        n_tiles = (wv + tile - 1) // tile
+        full = np.empty((r1 - r0, n_tiles), np.bool_)  # rows of a tile that the view's rays all hit
+        for r in range(r0, r1):
+            for t in range(n_tiles):
+                full[r - r0, t] = np.all(hit[r, t * tile:min(wv, (t + 1) * tile)])
         for i in range(n):
             m = maps[i]
             mt = (m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2], m[3, 0], m[3, 1],
@@ -313,11 +417,15 @@ def _plane_kernel(src, maps, hit, band, tile, acc):
             for c0 in range(0, wv, tile):
                 nc = min(wv, c0 + tile) - c0
                 if src.packed and TOUCH:
-                    _touch(src.words[i], m, c0, c0 + nc - 1, r0, r1 - 1, src.width, src.height, touched)
+                    _prefetch_box(src.words[i], m, c0, c0 + nc - 1, r0, r1 - 1, src.width, src.height)
                 for r in range(r0, r1):
-                    _plane_coords(mt, r, c0, nc, hit[r, c0:c0 + nc], src.width, src.height, idx, fus, fvs, ms)
+                    if full[r - r0, c0 // tile] and _row_inside(mt, r, c0, c0 + nc - 1, src.width, src.height):
+                        _plane_coords_inside(mt, r, c0, nc, src.width, idx, fus, fvs)
+                        ms[:nc] = np.float32(1.0)
+                    else:
+                        _plane_coords(mt, r, c0, nc, hit[r, c0:c0 + nc], src.width, src.height, idx, fus, fvs, ms)
                     _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g01, g10, g11,
-                               b00, b01, b10, b11, acc)
+                               b00, b01, b10, b11, t0, t1, acc)
 
 
 @_jit
@@ -347,6 +455,8 @@ def _point_kernel(src, maps, pts, hit, min_depth, band, tile, acc):
         b01 = np.empty(tile, np.float32)
         b10 = np.empty(tile, np.float32)
         b11 = np.empty(tile, np.float32)
+        t0 = np.empty(tile, np.int64)
+        t1 = np.empty(tile, np.int64)
         for i in range(n):
             a = maps[i]
             at = (a[0, 0], a[0, 1], a[0, 2], a[0, 3], a[1, 0], a[1, 1], a[1, 2], a[1, 3], a[2, 0], a[2, 1], a[2, 2],
@@ -357,7 +467,7 @@ def _point_kernel(src, maps, pts, hit, min_depth, band, tile, acc):
                     _point_coords(at, pts[0, r, c0:c0 + nc], pts[1, r, c0:c0 + nc], pts[2, r, c0:c0 + nc],
                                   hit[r, c0:c0 + nc], nc, src.width, src.height, min_depth, idx, fus, fvs, ms)
                     _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g01, g10, g11,
-                               b00, b01, b10, b11, acc)
+                               b00, b01, b10, b11, t0, t1, acc)
 
 
 @_jit
@@ -417,18 +527,18 @@ def _shift_kernel(src, maps, band, acc):
                     a0, a1, a2 = acc[0, r, lo:hi], acc[1, r, lo:hi], acc[2, r, lo:hi]
                     for j in range(m):
                         x00, x01, x10, x11 = q00[j], q01[j], q10[j], q11[j]
-                        p00, p01 = np.float32(x00 & 255), np.float32(x01 & 255)
-                        p10, p11 = np.float32(x10 & 255), np.float32(x11 & 255)
+                        p00, p01 = _byte(x00, 0), _byte(x01, 0)
+                        p10, p11 = _byte(x10, 0), _byte(x11, 0)
                         top = p00 + fu * (p01 - p00)
                         bottom = p10 + fu * (p11 - p10)
                         a0[j] += top + fv * (bottom - top)
-                        p00, p01 = np.float32((x00 >> 8) & 255), np.float32((x01 >> 8) & 255)
-                        p10, p11 = np.float32((x10 >> 8) & 255), np.float32((x11 >> 8) & 255)
+                        p00, p01 = _byte(x00, 8), _byte(x01, 8)
+                        p10, p11 = _byte(x10, 8), _byte(x11, 8)
                         top = p00 + fu * (p01 - p00)
                         bottom = p10 + fu * (p11 - p10)
                         a1[j] += top + fv * (bottom - top)
-                        p00, p01 = np.float32((x00 >> 16) & 255), np.float32((x01 >> 16) & 255)
-                        p10, p11 = np.float32((x10 >> 16) & 255), np.float32((x11 >> 16) & 255)
+                        p00, p01 = _byte(x00, 16), _byte(x01, 16)
+                        p10, p11 = _byte(x10, 16), _byte(x11, 16)
                         top = p00 + fu * (p01 - p00)
                         bottom = p10 + fu * (p11 - p10)
                         a2[j] += top + fv * (bottom - top)
@@ -441,19 +551,19 @@ def _shift_kernel(src, maps, band, acc):
                         sh = np.int32(8 * c)
                         if masked:
                             for j in range(m):
-                                p00 = np.float32((q00[j] >> sh) & 255) * a00[j]
-                                p01 = np.float32((q01[j] >> sh) & 255) * a01[j]
-                                p10 = np.float32((q10[j] >> sh) & 255) * a10[j]
-                                p11 = np.float32((q11[j] >> sh) & 255) * a11[j]
+                                p00 = _byte(q00[j], sh) * a00[j]
+                                p01 = _byte(q01[j], sh) * a01[j]
+                                p10 = _byte(q10[j], sh) * a10[j]
+                                p11 = _byte(q11[j], sh) * a11[j]
                                 top = p00 + fu * (p01 - p00)
                                 bottom = p10 + fu * (p11 - p10)
                                 a[j] += top + fv * (bottom - top)
                         else:
                             for j in range(m):
-                                p00 = np.float32((q00[j] >> sh) & 255)
-                                p01 = np.float32((q01[j] >> sh) & 255)
-                                p10 = np.float32((q10[j] >> sh) & 255)
-                                p11 = np.float32((q11[j] >> sh) & 255)
+                                p00 = _byte(q00[j], sh)
+                                p01 = _byte(q01[j], sh)
+                                p10 = _byte(q10[j], sh)
+                                p11 = _byte(q11[j], sh)
                                 top = p00 + fu * (p01 - p00)
                                 bottom = p10 + fu * (p11 - p10)
                                 a[j] += top + fv * (bottom - top)
