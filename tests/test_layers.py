@@ -18,6 +18,7 @@ from peeropt._autofocus.layers import (
     find_layers,
     sort_rows,
     surfaces,
+    sweep_views,
     tight_spread,
     with_roles,
 )
@@ -173,6 +174,21 @@ def test_dip_votes_match_their_definition(k, numba, monkeypatch):
     spreads = rng.uniform(size=(23, 5, 7)).astype(np.float32)
     spreads[rng.uniform(size=spreads.shape) < 0.1] = np.nan  # pixels with too few samples
     np.testing.assert_allclose(dip_votes(spreads, k), _dip_votes_reference(spreads, k), rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("n, view", [(300, 7), (300, None), (31, 30), (100, 99), (12, 3)])
+def test_sweep_views_keep_the_view_and_a_second_choice_keeps_them_all(n, view):
+    use = sweep_views(n, view, max_views=30)
+    ref = n // 2 if view is None else view
+    assert ref in use and len(use) <= 31 and np.all(np.diff(use) > 0)
+    if n > 31:
+        assert use[0] == 0 and use[-1] == n - 1  # spread over the whole recording
+        assert np.max(np.diff(use)) <= np.ceil((n - 1) / 29)
+    else:
+        np.testing.assert_array_equal(use, np.arange(n))
+    # The layers search subsets the recording to `use`, whose consistency images choose again among them.
+    sub_ref = int(np.flatnonzero(use == ref)[0])
+    np.testing.assert_array_equal(sweep_views(len(use), sub_ref, max_views=30), np.arange(len(use)))
 
 
 def test_choose_layer_rules_and_roles():

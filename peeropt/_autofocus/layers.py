@@ -120,10 +120,11 @@ class LayerSweep:
 
 
 def sweep_views(n: int, view_index: int | None, max_views: int = MAX_VIEWS) -> np.ndarray:
-    """The indices of the images a consistency sweep compares: all `n` when at most `max_views`, else
+    """The indices of the images a consistency sweep compares: all `n` when at most `max_views` + 1, else
     `max_views` evenly spaced over the recording and the view's own image (`view_index`; the middle one when
-    None)."""
-    if n <= max_views:
+    None). A selection is kept whole when chosen again (`sweep_views(len(use), ...)` of its own `use`, as the
+    layers search's subset is): it has at most `max_views` + 1 images."""
+    if n <= max_views + 1:
         return np.arange(n)
     ref = n // 2 if view_index is None else int(view_index)
     return np.unique(np.concatenate([np.round(np.linspace(0, n - 1, max_views)).astype(int), [ref]]))
