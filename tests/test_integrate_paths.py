@@ -354,3 +354,33 @@ def test_cpu_shift_kernel_equals_shift_path():
                 scale = float(np.abs(np.asarray(want.image)).max())
                 np.testing.assert_allclose(np.asarray(got.image), np.asarray(want.image), rtol=CPU_REL,
                                            atol=CPU_REL * scale)
+
+
+def _numba_features(env: dict) -> str:
+    """numba's code-generation features after the CPU kernels' module is imported in a fresh process."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import peeropt._integrate.cpu, numba; from numba.core import codegen; "
+            "print(numba.config.CPU_FEATURES or 'host:' + codegen.get_host_cpu_features())")
+    full = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_CPU", "PEEROPT_NUMBA"))}
+    out = subprocess.run([sys.executable, "-c", code], env={**full, **env}, capture_output=True, text=True,
+                         check=True)
+    return out.stdout.strip().splitlines()[-1]
+
+
+def test_numba_kernels_use_wide_vectors_on_avx512_unless_told_otherwise():
+    pytest.importorskip("numba")
+    from peeropt._numba_target import AVX512
+
+    default = _numba_features({})
+    host = _numba_features({"PEEROPT_NUMBA_WIDE": "0"})
+    assert host.startswith("host:")  # switched off: numba's own choice
+    has_avx512 = all(f"+{f}" in host.split(",") or f"host:+{f}" in host.split(",") for f in AVX512)
+    if has_avx512:
+        assert default == host[len("host:"):] + ",-prefer-256-bit"
+    else:
+        assert default == host
+    # The user's own numba target is kept.
+    assert _numba_features({"NUMBA_CPU_FEATURES": "+avx2,+fma"}) == "+avx2,+fma"

@@ -30,6 +30,9 @@ from numba import prange
 
 from .._integrate.cpu import _plane_coords
 from .._integrate.robust import MIN_ALPHA
+from .._numba_target import use_wide_vectors
+
+use_wide_vectors()  # before the first compilation: 512-bit vectors on AVX-512 CPUs
 
 __all__ = ["plane_spreads", "sweep_planes_np", "dip_votes_cpu"]
 
