@@ -372,7 +372,7 @@ def _numba_features(env: dict) -> str:
 
 def test_numba_kernels_use_wide_vectors_on_avx512_unless_told_otherwise():
     pytest.importorskip("numba")
-    from peeropt._numba_target import AVX512
+    from peeropt._integrate.numba_target import AVX512
 
     default = _numba_features({})
     host = _numba_features({"PEEROPT_NUMBA_WIDE": "0"})

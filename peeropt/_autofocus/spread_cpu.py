@@ -29,8 +29,8 @@ import numpy as np
 from numba import prange
 
 from .._integrate.cpu import _plane_coords
+from .._integrate.numba_target import use_wide_vectors
 from .._integrate.robust import MIN_ALPHA
-from .._numba_target import use_wide_vectors
 
 use_wide_vectors()  # before the first compilation: 512-bit vectors on AVX-512 CPUs
 

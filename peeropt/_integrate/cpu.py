@@ -40,7 +40,7 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic
 
 from .._geometry.cameras import MIN_DEPTH
-from .._numba_target import use_wide_vectors
+from .numba_target import use_wide_vectors
 
 use_wide_vectors()  # before the first compilation: 512-bit vectors on AVX-512 CPUs
 
