@@ -144,8 +144,8 @@ def test_adaptive_plan_adds_views_where_the_scan_left_gaps():
 def test_cli_plan(tmp_path, monkeypatch):
     import jax
 
+    from peeropt._cli.compile_cache import enable_compile_cache
     from peeropt._cli.main import main
-    from peeropt._cli.plan import enable_compile_cache
 
     monkeypatch.setenv("PEEROPT_COMPILE_CACHE", "off")
     suite_cache = jax.config.jax_compilation_cache_dir  # the suite's own (tests/conftest.py)

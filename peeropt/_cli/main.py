@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import OptionError, PeeroptError
+from .compile_cache import enable_compile_cache
 from .options import (
     IMAGE_OUTPUTS,
     check_memory,
@@ -483,6 +484,7 @@ def main(argv=None) -> int:
         return exc.code if isinstance(exc.code, int) else 2
     with sigterm_as_interrupt():
         try:
+            enable_compile_cache(args.command)  # compiled programs kept on disk for later runs (compile_cache)
             return int(args.func(args) or 0)
         except PeeroptError as exc:
             print(f"peeropt {args.command}: error: {exc}", file=sys.stderr)

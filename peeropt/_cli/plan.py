@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import sys
 from pathlib import Path
 
 from .._errors import OptionError
+from .compile_cache import enable_compile_cache
 
-__all__ = ["register", "run_plan", "enable_compile_cache"]
+__all__ = ["register", "run_plan"]
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -60,34 +59,6 @@ def register(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def enable_compile_cache() -> str | None:
-    """Keep JAX's compiled programs on disk, so that a later `peeropt plan` loads the planner's compilations
-    (the robot's inverse kinematics, the refinement) instead of redoing them.
-
-    The directory is $PEEROPT_COMPILE_CACHE, else $XDG_CACHE_HOME/peeropt/jax (default ~/.cache/peeropt/jax);
-    PEEROPT_COMPILE_CACHE=off turns it off. A cache JAX is already configured with is kept. Returns the
-    directory in use, or None.
-    """
-    import jax
-
-    current = jax.config.jax_compilation_cache_dir
-    if current:
-        return current
-    choice = os.environ.get("PEEROPT_COMPILE_CACHE", "")
-    if choice.lower() in ("off", "0", "none"):
-        return None
-    root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    path = Path(choice) if choice else root / "peeropt" / "jax"
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(f"peeropt plan: no compilation cache ({path}: {exc})", file=sys.stderr)
-        return None
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # the many small ones add up too
-    return str(path)
-
-
 def run_plan(args) -> int:
     from .._planning.plan import plan, write_plan
     from .._plots import plan_figure
@@ -106,7 +77,7 @@ def run_plan(args) -> int:
         from .._io.recordings import load_recording
 
         target = load_recording(src, fov_deg=args.fov)
-    enable_compile_cache()
+    enable_compile_cache("plan")
     p = plan(target, args.robot, samples=args.samples, duration=args.duration, objective=args.objective,
              focal_distance=args.focus, occluder_distance=args.occluder_distance, refine=not args.no_refine,
              grid=tuple(args.grid), width=args.width, mean_floor=args.mean_floor, progress=True)
