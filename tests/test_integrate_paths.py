@@ -384,3 +384,26 @@ def test_numba_kernels_use_wide_vectors_on_avx512_unless_told_otherwise():
         assert default == host
     # The user's own numba target is kept.
     assert _numba_features({"NUMBA_CPU_FEATURES": "+avx2,+fma"}) == "+avx2,+fma"
+
+
+def test_cpu_kernel_rows_inside_the_image_take_the_shortcut_with_the_same_sums():
+    from peeropt._integrate import cpu as _cpu
+
+    rec = _recording(seed=21)
+    # A view wider than two kernel tiles whose rows run off the images on both sides: in each image some tile
+    # rows land wholly inside (the coordinate pass without coverage tests) and some do not.
+    view = po.view_camera(po.Pose(po.rotation_xyz(0.01, 0.02, 0.0), jnp.array([0.05, 0.0, 0.0])),
+                          2 * _cpu.TILE + 45, 9, fov_deg=66.0)
+    plane = po.Plane.at_distance(6.0)
+    out, maps, hit = _assert_cpu_equals_plane(rec, plane, view)
+    lo, wv = 0.01, view.intrinsics.width
+    kinds = set()
+    for m in np.asarray(maps, np.float64):
+        for r in range(hit.shape[0]):
+            for c0 in range(0, wv, _cpu.TILE):
+                ends = np.array([[c0, r, 1.0], [min(wv, c0 + _cpu.TILE) - 1, r, 1.0]]) @ m.T
+                u, v = ends[:, 0] / ends[:, 2], ends[:, 1] / ends[:, 2]
+                kinds.add(bool(np.all(ends[:, 2:] > 0) and np.all((u >= lo) & (u <= W - 1 - lo))
+                               and np.all((v >= lo) & (v <= H - 1 - lo))))
+    assert kinds == {True, False}
+    assert 0 < (np.asarray(out.weight) > 0).mean() < 1
