@@ -28,7 +28,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from .._integrate.cpu import _plane_coords
+from .._integrate.cpu import _plane_coords, _taps
 from .._integrate.numba_target import use_wide_vectors
 from .._integrate.robust import MIN_ALPHA
 
@@ -50,16 +50,13 @@ def _row_samples(values, alpha, masked, m, hit_row, r, width, height, min_alpha,
     wv = out_row.shape[0]
     _plane_coords(mt, r, 0, wv, hit_row, width, height, idx, fus, fvs, ms)
     wu = np.uint64(width)
-    one_u = np.uint64(1)
     for c in range(wv):
         k = np.uint64(idx[c])
         fu, fv = fus[c], fvs[c]
-        g00, g01 = values[k], values[k + one_u]
-        g10, g11 = values[k + wu], values[k + wu + one_u]
+        g00, g01, g10, g11 = _taps(values, k, wu)
         good = ms[c] > np.float32(0.0)
         if masked:
-            a00, a01 = alpha[k], alpha[k + one_u]
-            a10, a11 = alpha[k + wu], alpha[k + wu + one_u]
+            a00, a01, a10, a11 = _taps(alpha, k, wu)
             at = a00 + fu * (a01 - a00)
             ab = a10 + fu * (a11 - a10)
             a = at + fv * (ab - at)

@@ -151,6 +151,14 @@ _inline = numba.njit(inline="always", error_model="numpy", fastmath={"contract"}
 
 
 @_inline
+def _taps(img, k, wu):
+    """The four bilinear taps (top left, top right, bottom left, bottom right) of the pixel whose top-left tap is
+    `img[k]` in a 1-d image of rows `wu` (uint64) long."""
+    one = np.uint64(1)
+    return img[k], img[k + one], img[k + wu], img[k + wu + one]
+
+
+@_inline
 def _byte(word, shift):
     """Byte `shift / 8` of a packed pixel word as float32. Converted from int32: numba's integer arithmetic
     widens to int64, and int64-to-float conversions took the blend loops twice as long (they vectorise to half
@@ -259,16 +267,11 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
     loop per pass and kind of pixel so that the compiler vectorises each; hence its length."""
     channels = acc.shape[0] - 1
     wu = np.uint64(src.width)
-    one_u = np.uint64(1)
     aw = acc[channels, r, c0:c0 + nc]
     if src.masked:
         a_i = src.alpha[i]
         for col in range(nc):
-            k = np.uint64(idx[col])
-            b00[col] = a_i[k]
-            b01[col] = a_i[k + one_u]
-            b10[col] = a_i[k + wu]
-            b11[col] = a_i[k + wu + one_u]
+            b00[col], b01[col], b10[col], b11[col] = _taps(a_i, np.uint64(idx[col]), wu)
         for col in range(nc):
             fu = fus[col]
             top = b00[col] + fu * (b01[col] - b00[col])
@@ -322,11 +325,7 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
                 a2[col] += (top + fv * (bottom - top)) * m
             return
         for col in range(nc):
-            k = np.uint64(idx[col])
-            q00[col] = img[k]
-            q01[col] = img[k + one_u]
-            q10[col] = img[k + wu]
-            q11[col] = img[k + wu + one_u]
+            q00[col], q01[col], q10[col], q11[col] = _taps(img, np.uint64(idx[col]), wu)
         # (3) any channel count: per channel, unpack, blend and accumulate (vectorised).
         for c in range(channels):
             sh = np.int32(8 * c)
@@ -356,11 +355,7 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
         # (2) the taps of one channel; (3) blend and accumulate.
         img_c = src.values[i, :, c]
         for col in range(nc):
-            k = np.uint64(idx[col])
-            g00[col] = np.float32(img_c[k])
-            g01[col] = np.float32(img_c[k + one_u])
-            g10[col] = np.float32(img_c[k + wu])
-            g11[col] = np.float32(img_c[k + wu + one_u])
+            g00[col], g01[col], g10[col], g11[col] = _taps(img_c, np.uint64(idx[col]), wu)  # as float32
         a = acc[c, r, c0:c0 + nc]
         if src.masked:
             for col in range(nc):
