@@ -167,6 +167,16 @@ def _byte(word, shift):
 
 
 @_inline
+def _blend_bytes(x00, x01, x10, x11, shift, fu, fv):
+    """The bilinear blend (horizontal first) of byte `shift / 8` of four packed tap words (`_byte`), at the
+    fractions `fu`, `fv`: the arithmetic of `xla._taps`, term by term."""
+    p00, p01, p10, p11 = _byte(x00, shift), _byte(x01, shift), _byte(x10, shift), _byte(x11, shift)
+    top = p00 + fu * (p01 - p00)
+    bottom = p10 + fu * (p11 - p10)
+    return top + fv * (bottom - top)
+
+
+@_inline
 def _tap(u, v, inside, width, height):
     """Pass (1)'s end for one view pixel: (fraction u, fraction v, top-left tap index, coverage) of the image
     point (u, v) clamped into the hull of pixel centres when `inside`. Scalars in and out: the callers write the
@@ -302,27 +312,9 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
                 m = ms[col]
                 x00, x01 = top_pairs[2 * col], top_pairs[2 * col + 1]
                 x10, x11 = bottom_pairs[2 * col], bottom_pairs[2 * col + 1]
-                p00 = _byte(x00, 0)
-                p01 = _byte(x01, 0)
-                p10 = _byte(x10, 0)
-                p11 = _byte(x11, 0)
-                top = p00 + fu * (p01 - p00)
-                bottom = p10 + fu * (p11 - p10)
-                a0[col] += (top + fv * (bottom - top)) * m
-                p00 = _byte(x00, 8)
-                p01 = _byte(x01, 8)
-                p10 = _byte(x10, 8)
-                p11 = _byte(x11, 8)
-                top = p00 + fu * (p01 - p00)
-                bottom = p10 + fu * (p11 - p10)
-                a1[col] += (top + fv * (bottom - top)) * m
-                p00 = _byte(x00, 16)
-                p01 = _byte(x01, 16)
-                p10 = _byte(x10, 16)
-                p11 = _byte(x11, 16)
-                top = p00 + fu * (p01 - p00)
-                bottom = p10 + fu * (p11 - p10)
-                a2[col] += (top + fv * (bottom - top)) * m
+                a0[col] += _blend_bytes(x00, x01, x10, x11, 0, fu, fv) * m
+                a1[col] += _blend_bytes(x00, x01, x10, x11, 8, fu, fv) * m
+                a2[col] += _blend_bytes(x00, x01, x10, x11, 16, fu, fv) * m
             return
         for col in range(nc):
             q00[col], q01[col], q10[col], q11[col] = _taps(img, np.uint64(idx[col]), wu)
@@ -342,14 +334,7 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
                     a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
             else:
                 for col in range(nc):
-                    fu = fus[col]
-                    p00 = _byte(q00[col], sh)
-                    p01 = _byte(q01[col], sh)
-                    p10 = _byte(q10[col], sh)
-                    p11 = _byte(q11[col], sh)
-                    top = p00 + fu * (p01 - p00)
-                    bottom = p10 + fu * (p11 - p10)
-                    a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+                    a[col] += _blend_bytes(q00[col], q01[col], q10[col], q11[col], sh, fus[col], fvs[col]) * ms[col]
         return
     for c in range(channels):
         # (2) the taps of one channel; (3) blend and accumulate.
@@ -525,21 +510,9 @@ def _shift_kernel(src, maps, band, acc):
                     a0, a1, a2 = acc[0, r, lo:hi], acc[1, r, lo:hi], acc[2, r, lo:hi]
                     for j in range(m):
                         x00, x01, x10, x11 = q00[j], q01[j], q10[j], q11[j]
-                        p00, p01 = _byte(x00, 0), _byte(x01, 0)
-                        p10, p11 = _byte(x10, 0), _byte(x11, 0)
-                        top = p00 + fu * (p01 - p00)
-                        bottom = p10 + fu * (p11 - p10)
-                        a0[j] += top + fv * (bottom - top)
-                        p00, p01 = _byte(x00, 8), _byte(x01, 8)
-                        p10, p11 = _byte(x10, 8), _byte(x11, 8)
-                        top = p00 + fu * (p01 - p00)
-                        bottom = p10 + fu * (p11 - p10)
-                        a1[j] += top + fv * (bottom - top)
-                        p00, p01 = _byte(x00, 16), _byte(x01, 16)
-                        p10, p11 = _byte(x10, 16), _byte(x11, 16)
-                        top = p00 + fu * (p01 - p00)
-                        bottom = p10 + fu * (p11 - p10)
-                        a2[j] += top + fv * (bottom - top)
+                        a0[j] += _blend_bytes(x00, x01, x10, x11, 0, fu, fv)
+                        a1[j] += _blend_bytes(x00, x01, x10, x11, 8, fu, fv)
+                        a2[j] += _blend_bytes(x00, x01, x10, x11, 16, fu, fv)
                     continue
                 for c in range(channels):
                     a = acc[c, r, lo:hi]
@@ -558,13 +531,7 @@ def _shift_kernel(src, maps, band, acc):
                                 a[j] += top + fv * (bottom - top)
                         else:
                             for j in range(m):
-                                p00 = _byte(q00[j], sh)
-                                p01 = _byte(q01[j], sh)
-                                p10 = _byte(q10[j], sh)
-                                p11 = _byte(q11[j], sh)
-                                top = p00 + fu * (p01 - p00)
-                                bottom = p10 + fu * (p11 - p10)
-                                a[j] += top + fv * (bottom - top)
+                                a[j] += _blend_bytes(q00[j], q01[j], q10[j], q11[j], sh, fu, fv)
                     else:
                         g00, g01 = values[i, k:k + m, c], values[i, k + dx:k + dx + m, c]
                         g10, g11 = values[i, k + dy:k + dy + m, c], values[i, k + dy + dx:k + dy + dx + m, c]
