@@ -36,8 +36,8 @@ def enable_compile_cache(command: str = "") -> str | None:
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        print(f"peeropt {command}: no compilation cache ({path}: {exc})".replace("peeropt :", "peeropt:"),
-              file=sys.stderr)
+        name = f"peeropt {command}" if command else "peeropt"
+        print(f"{name}: no compilation cache ({path}: {exc})", file=sys.stderr)
         return None
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # the many small ones add up too

@@ -7,7 +7,6 @@ import math
 from pathlib import Path
 
 from .._errors import OptionError
-from .compile_cache import enable_compile_cache
 
 __all__ = ["register", "run_plan"]
 
@@ -77,7 +76,6 @@ def run_plan(args) -> int:
         from .._io.recordings import load_recording
 
         target = load_recording(src, fov_deg=args.fov)
-    enable_compile_cache("plan")
     p = plan(target, args.robot, samples=args.samples, duration=args.duration, objective=args.objective,
              focal_distance=args.focus, occluder_distance=args.occluder_distance, refine=not args.no_refine,
              grid=tuple(args.grid), width=args.width, mean_floor=args.mean_floor, progress=True)
