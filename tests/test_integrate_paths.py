@@ -304,7 +304,7 @@ def test_cpu_kernel_equals_points_path_on_curved_surfaces(kind):
     stack = po.stack_surfaces([surf, surf])
     cam = _integrate.resolve_view(rec, 2)
     one = po.integrate(rec, surf, 2, method="cpu")
-    both = _integrate._integrate_cpu(*_integrate._device_arrays(rec)[:2], W, H, rec.cameras(), cam, stack, None)
+    both = _integrate._integrate_cpu(rec.images, rec.cameras(), cam, stack, None)
     # A batch of surfaces computes its points under vmap, which may round border samples otherwise.
     assert np.mean(np.asarray(both.weight[1]) == np.asarray(one.weight)) >= 0.98
 
@@ -407,3 +407,58 @@ def test_cpu_kernel_rows_inside_the_image_take_the_shortcut_with_the_same_sums()
                                and np.all((v >= lo) & (v <= H - 1 - lo))))
     assert kinds == {True, False}
     assert 0 < (np.asarray(out.weight) > 0).mean() < 1
+
+
+def _packed_source(images, alpha):
+    """The CPU kernels' source of packed int32 words (one pixel per word, channel c in bits 8c), made here."""
+    from peeropt._integrate import cpu as _cpu
+
+    n, h, w, c = images.shape
+    words = np.zeros((n, h * w), np.uint32)
+    for k in range(c):
+        words |= images[..., k].reshape(n, h * w).astype(np.uint32) << np.uint32(8 * k)
+    a = np.zeros((1, 1), np.float32) if alpha is None else alpha
+    return _cpu.Source(words.view(np.int32), np.zeros((1, 1, 1), np.float32), a, True, alpha is not None, w, h,
+                       np.zeros((1, 8), np.uint8), False)
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_cpu_kernels_read_uint8_rgb_as_stored_with_the_sums_of_packed_words(masked):
+    from peeropt._integrate import api as _integrate
+    from peeropt._integrate import cpu as _cpu
+
+    rec = _recording(n=5, seed=23)
+    alpha = np.random.default_rng(3).uniform(0, 1, (5, H * W)).astype(np.float32) if masked else None
+    raw = _cpu.source(rec.images, alpha)
+    assert raw.raw and np.shares_memory(raw.rgb, rec.images)  # no copy of the pixels
+    packed = _packed_source(rec.images, alpha)
+    cam = _integrate.resolve_view(rec, _views(rec)[2])
+    plane = po.Plane.at_distance(5.0, 0.1, -0.05)
+    maps, hit = (np.asarray(x) for x in _integrate._plane_inputs(rec.cameras(), cam, plane))
+    got = _cpu.plane_sums(raw, 3, maps, hit)
+    assert got[3].mean() > 0.3 * len(rec)
+    np.testing.assert_array_equal(got, _cpu.plane_sums(packed, 3, maps, hit))
+    np.testing.assert_array_equal(_cpu.shift_sums(raw, 3, maps, hit), _cpu.shift_sums(packed, 3, maps, hit))
+    sphere = po.HalfSphere.create(6.0, sx=5.0, sy=4.0, sz=1.0)
+    pmaps, pts, phit = (np.asarray(x) for x in _integrate._point_inputs(rec.cameras(), cam, sphere))
+    np.testing.assert_array_equal(_cpu.point_sums(raw, 3, pmaps, pts, phit),
+                                  _cpu.point_sums(packed, 3, pmaps, pts, phit))
+    # RGBA is read as stored too (one little-endian word per pixel).
+    rgba = np.concatenate([rec.images, rec.images[..., :1] // 2], axis=-1)
+    src = _cpu.source(rgba, alpha)
+    assert src.packed and np.shares_memory(src.words, rgba)
+    np.testing.assert_array_equal(_cpu.plane_sums(src, 4, maps, hit), _cpu.plane_sums(_packed_source(rgba, alpha), 4,
+                                                                                      maps, hit))
+
+
+def test_cpu_kernels_sample_the_last_pixels_of_the_last_rgb_image():
+    # The kernels load two RGB pixels in eight bytes; at the very end of the images those loads are kept
+    # inside the array. A view that is the last image's own camera samples every pixel of it exactly, its
+    # bottom-right corner too, and with one image nothing follows it in memory.
+    rec = _recording(n=3, seed=24, rotate=False, z_jitter=False)
+    one = rec.subset([2])
+    for method in ("cpu", "plane"):
+        out = po.integrate(one, po.Plane.at_distance(4.0), 0, method=method)
+        image, weight = np.asarray(out.image), np.asarray(out.weight)
+        assert weight[-1, -1] == 1 and weight[-1].mean() > 0.9  # (pixels on the hull's border may round out)
+        np.testing.assert_allclose(image[-1][weight[-1] > 0], one.images[0, -1][weight[-1] > 0], atol=1e-3)

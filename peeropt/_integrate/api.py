@@ -443,10 +443,10 @@ def integrate_arrays(
         Integral with image (Hv, Wv, C) and weight (Hv, Wv), or (K, Hv, Wv, ...) for a batch of surfaces.
     """
     n, h, w, c = images.shape
-    src, packed = _source(jnp.asarray(images))
+    sampled = functools.cache(lambda: _source(jnp.asarray(images)))  # not made for the CPU kernels
     facts = Facts(
         plane=isinstance(surface, Plane),
-        pallas_applies=lambda: (_pallas.available(src, packed, alpha)
+        pallas_applies=lambda: (jax.default_backend() == "gpu" and _pallas.available(*sampled(), alpha)
                                 and is_concrete((images, cameras, view, surface, alpha))),
         cpu_applies=lambda: is_concrete(images) and _cpu_applies(images.shape, cameras, view, surface, alpha),
         check_cpu=lambda: _check_cpu(images, cameras, view, surface, alpha, h, w),
@@ -455,7 +455,9 @@ def integrate_arrays(
     backend = pick(method, facts, type(surface).__name__)
     if backend is Backend.REFERENCE:
         return _integrate_reference(images, cameras, view, surface, alpha, chunk)
-    return _run(backend, src, packed, w, h, cameras, view, surface, alpha, chunk)
+    if backend in (Backend.CPU, Backend.CPU_SHIFT):
+        return _integrate_cpu(images, cameras, view, surface, alpha, backend is Backend.CPU_SHIFT)
+    return _integrate_core(*sampled(), w, h, cameras, view, surface, alpha, chunk, backend.value)
 
 
 @functools.cache
@@ -527,17 +529,17 @@ def _point_inputs(cameras: Camera, view: Camera, surface: Surface):
     return maps, pts.astype(jnp.float32), hit
 
 
-def _integrate_cpu(src, packed_channels: int, width: int, height: int, cameras: Camera, view: Camera,
-                   surface: Surface, alpha, shift: bool = False) -> Integral:
-    """The "cpu" backends: `cpu.plane_sums` (numba, every core) on the host copies of concrete arrays; `shift`
-    (every image a pure translation of the view, see `choose_method`) takes the gather-free `cpu.shift_sums`,
-    and a curved surface `cpu.point_sums` on its per-pixel points."""
+def _integrate_cpu(images, cameras: Camera, view: Camera, surface: Surface, alpha, shift: bool = False) -> Integral:
+    """The "cpu" backends: `cpu.plane_sums` (numba, every core) on the host images (N, H, W, C) as they are
+    stored (`cpu.source` copies none of uint8 RGB, RGBA or values); `shift` (every image a pure translation of
+    the view, see `choose_method`) takes the gather-free `cpu.shift_sums`, and a curved surface
+    `cpu.point_sums` on its per-pixel points."""
     from . import cpu as _cpu  # imports numba: only when this path runs
 
-    src_host = np.asarray(src)
-    a = None if alpha is None else np.asarray(alpha, np.float32).reshape(src_host.shape[0], -1)
-    images = _cpu.source(src_host, packed_channels, width, height, a)
-    channels = packed_channels or src_host.shape[-1]
+    host = np.asarray(images)
+    a = None if alpha is None else np.asarray(alpha, np.float32).reshape(host.shape[0], -1)
+    images = _cpu.source(host, a)
+    channels = host.shape[-1]
     if isinstance(surface, Plane):
         maps, hit = _plane_inputs(cameras, view, surface)
         batched = maps.ndim == 4
@@ -589,9 +591,13 @@ def stack_surfaces(surfaces: Sequence[Surface]) -> Surface:
 _DEVICE_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _device_arrays(recording: Recording):
-    """Device copies of a recording's pixels, as the sampler reads them, and its cameras, kept while the
-    recording lives: (source, packed channels or 0, cameras). uint8 images are kept packed only."""
+_CAMERA_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _device_pixels(recording: Recording):
+    """Device copies of a recording's pixels, as the XLA and Pallas samplers read them, kept while the recording
+    lives: (source, packed channels or 0). uint8 images are kept packed only. Made on first use: the CPU kernels
+    read the host images and never ask for them."""
     got = _DEVICE_CACHE.get(recording)
     if got is None:
         images = recording.images
@@ -599,9 +605,22 @@ def _device_arrays(recording: Recording):
             src, packed = _pack_to_device(images), images.shape[-1]
         else:
             src, packed = _source(jnp.asarray(images))
-        got = (src, int(packed), recording.cameras())
+        got = (src, int(packed))
         _DEVICE_CACHE[recording] = got
     return got
+
+
+def _device_cameras(recording: Recording) -> Camera:
+    """`recording.cameras()`, kept while the recording lives."""
+    got = _CAMERA_CACHE.get(recording)
+    if got is None:
+        got = _CAMERA_CACHE[recording] = recording.cameras()
+    return got
+
+
+def _device_arrays(recording: Recording):
+    """(source, packed channels or 0, cameras): `_device_pixels` and `_device_cameras`."""
+    return _device_pixels(recording) + (_device_cameras(recording),)
 
 
 def _pack_to_device(images: np.ndarray, block: int = 4):
@@ -756,14 +775,16 @@ def integrate(
     _check_surface(surface, cam_view)
     a = _resolve_alpha(recording, alpha)
     chunk = chunk or _default_chunk()
-    src, packed, cameras = _device_arrays(recording)
+    cameras = _device_cameras(recording)
     h, w = recording.height, recording.width
     if reduce != "mean":
+        src, packed = _device_pixels(recording)
         return _integrate_robust(src, packed, w, h, cameras, cam_view, surface, a, jnp.float32(trim),
                                  reduce=reduce, tile_rows=ROBUST_TILE_ROWS)
     facts = Facts(
         plane=isinstance(surface, Plane),
-        pallas_applies=lambda: _pallas.available(src, packed, a) and is_concrete((surface, cam_view, a)),
+        pallas_applies=lambda: (jax.default_backend() == "gpu" and _pallas.available(*_device_pixels(recording), a)
+                                and is_concrete((surface, cam_view, a))),
         cpu_applies=lambda: _cpu_applies(recording.images.shape, cameras, cam_view, surface, a),
         check_cpu=lambda: _check_cpu(None, cameras, cam_view, surface, a, h, w),
         is_shift=lambda: _is_shift(recording, surface, cam_view),
@@ -771,15 +792,11 @@ def integrate(
     backend = pick(method, facts, type(surface).__name__)
     if backend is Backend.REFERENCE:
         return _integrate_reference(jnp.asarray(recording.images), recording.cameras(), cam_view, surface, a, chunk)
-    return _run(backend, src, packed, w, h, cameras, cam_view, surface, a, chunk)
-
-
-def _run(backend: Backend, src, packed: int, width: int, height: int, cameras: Camera, view: Camera,
-         surface: Surface, alpha, chunk: int) -> Integral:
-    """Run one of the backends but "reference" on the sampler's source (`_source`)."""
     if backend in (Backend.CPU, Backend.CPU_SHIFT):
-        return _integrate_cpu(src, packed, width, height, cameras, view, surface, alpha, backend is Backend.CPU_SHIFT)
-    return _integrate_core(src, packed, width, height, cameras, view, surface, alpha, chunk, backend.value)
+        # The host images as they are: no device copy of the pixels is made for the CPU kernels.
+        return _integrate_cpu(recording.images, cameras, cam_view, surface, a, backend is Backend.CPU_SHIFT)
+    src, packed = _device_pixels(recording)
+    return _integrate_core(src, packed, w, h, cameras, cam_view, surface, a, chunk, backend.value)
 
 
 def focal_stack(

@@ -24,12 +24,18 @@ converted to float from int32 (`_byte`: numba widens integer arithmetic to int64
 blend twice as long). Pure translations (`xla.is_shift`) take `_shift_kernel`, with the arithmetic of
 `xla.accumulate_shift` and no per-pixel coordinates: each image's taps are contiguous runs of pixels.
 
+The kernels read the images as they are stored (`source`), so that an integral allocates little beyond its
+output: uint8 RGB as bytes (two horizontal taps in one unaligned 8-byte load, spread to the packed words of
+`xla.pack_pixels`; the shift kernel packs each run of taps into a small buffer first), uint8 RGBA as its own
+int32 words, any other type as values. The sums are bitwise those of packed words (the blend is the same).
+
 numba is imported with this module, which `_integrate` imports only when the CPU path first runs; `cache=True`
 keeps the compiled kernels on disk, so later processes load them instead of compiling.
 """
 
 from __future__ import annotations
 
+import sys
 from typing import NamedTuple
 
 import numba
@@ -92,11 +98,43 @@ def _load_pair(typingctx, arr, index):
     return sig, codegen
 
 
+@intrinsic
+def _load_bytes8(typingctx, arr, index):
+    """The eight bytes `arr[index:index + 8]` of a 1-d uint8 array as one int64 (little-endian), by one unaligned
+    load; the caller keeps `index + 8` within the array."""
+    sig = types.int64(arr, index)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]], wraparound=False)
+        return builder.load(builder.bitcast(ptr, ir.IntType(64).as_pointer()), align=1)
+
+    return sig, codegen
+
+
+@intrinsic
+def _load_bytes4(typingctx, arr, index):
+    """The four bytes `arr[index:index + 4]` of a 1-d uint8 array as one int32 (little-endian), by one unaligned
+    load; the caller keeps `index + 4` within the array."""
+    sig = types.int32(arr, index)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]], wraparound=False)
+        return builder.load(builder.bitcast(ptr, ir.IntType(32).as_pointer()), align=1)
+
+    return sig, codegen
+
+
 @numba.njit(inline="always", error_model="numpy")
-def _prefetch_box(img, m, ca, cb, ra, rb, width, height):
+def _prefetch_box(img, m, ca, cb, ra, rb, width, height, step, per_line):
     """Prefetch one word per cache line of the bounding box of where the view pixels [ca, cb] x [ra, rb] land
     in the image, row after row, when all four corners lie in front (the box then holds the whole footprint).
-    Prefetches rather than loads: nothing waits for them (a pass of loads, as before, took 5 % longer)."""
+    Prefetches rather than loads: nothing waits for them (a pass of loads, as before, took 5 % longer). `step`:
+    elements of `img` per pixel, `per_line` pixels per 64-byte line (1, 16 for packed words; 3, 21 for RGB
+    bytes)."""
     umin, umax, vmin, vmax = 1e30, -1e30, 1e30, -1e30
     for corner in range(4):
         uc = float(ca if corner % 2 == 0 else cb)
@@ -114,8 +152,8 @@ def _prefetch_box(img, m, ca, cb, ra, rb, width, height):
     y1 = min(int(np.floor(vmax)) + 1, height - 1)
     for y in range(y0, y1 + 1):
         base = y * width
-        for x in range(x0, x1 + 16, 16):
-            _prefetch(img, base + min(x, x1))
+        for x in range(x0, x1 + per_line, per_line):
+            _prefetch(img, (base + min(x, x1)) * step)
 
 
 class Source(NamedTuple):
@@ -126,9 +164,12 @@ class Source(NamedTuple):
         words: (N, H * W) int32 packed pixels (`xla.pack_pixels`), or a (1, 1) dummy.
         values: (N, H * W, C) pixel values of any real type, or a (1, 1, 1) dummy.
         alpha: (N, H * W) float32 alpha in [0, 1], or a (1, 1) dummy.
-        packed: whether `words` holds the pixels (else `values`).
+        packed: whether `words` holds the pixels (else `values`, or `rgb`).
         masked: whether `alpha` weights the taps.
         width, height: W, H of the images, in pixels (>= 2).
+        rgb: (N, H * W * 3) uint8 RGB pixels as stored (no copy), or a (1, 8) dummy; when `raw`, `values` holds
+            the same bytes as (N, H * W, 3), which the shift kernel reads.
+        raw: whether the plane and point kernels read `rgb`.
     """
 
     words: np.ndarray
@@ -138,6 +179,8 @@ class Source(NamedTuple):
     masked: bool
     width: int
     height: int
+    rgb: np.ndarray
+    raw: bool
 
 
 # Each kernel allocates its scratch of one row of a tile per band, as separate (tile,) arrays (numba mishandles
@@ -174,6 +217,55 @@ def _blend_bytes(x00, x01, x10, x11, shift, fu, fv):
     top = p00 + fu * (p01 - p00)
     bottom = p10 + fu * (p11 - p10)
     return top + fv * (bottom - top)
+
+
+@_inline
+def _blend_masked(x00, x01, x10, x11, shift, b00, b01, b10, b11, fu, fv):
+    """`_blend_bytes` of alpha-weighted taps (alpha `b..` per tap)."""
+    p00 = _byte(x00, shift) * b00
+    p01 = _byte(x01, shift) * b01
+    p10 = _byte(x10, shift) * b10
+    p11 = _byte(x11, shift) * b11
+    top = p00 + fu * (p01 - p00)
+    bottom = p10 + fu * (p11 - p10)
+    return top + fv * (bottom - top)
+
+
+@_inline
+def _rgb_pair(img, k3, last):
+    """Bytes `img[k3:k3 + 6]` (two neighbouring RGB pixels, `k3` = 3 x the left one's index) as a pair of packed
+    words in one int64 (the left pixel in the low word), by one 8-byte load at `k3`, or at `last` =
+    len(img) - 8 and shifted down where the load would run past the image's end (its last pixel pair;
+    branch-free)."""
+    at = min(k3, last)
+    return _spread_pair(_load_bytes8(img, at) >> ((k3 - at) * np.int64(8)))
+
+
+@_inline
+def _pack_run(img, k, m, out):
+    """`out[:m]` = the RGB pixels k .. k + m - 1 of a 1-d byte image packed into words (`xla.pack_pixels`)."""
+    base = np.int64(3 * k)
+    groups = m // 4
+    mask = np.int32(0xFFFFFF)
+    for g in range(groups):
+        o = base + np.int64(12 * g)
+        a = _load_bytes4(img, o)
+        b = _load_bytes4(img, o + np.int64(4))
+        c = _load_bytes4(img, o + np.int64(8))
+        out[4 * g] = a & mask
+        out[4 * g + 1] = ((a >> np.int32(24)) & np.int32(0xFF)) | ((b & np.int32(0xFFFF)) << np.int32(8))
+        out[4 * g + 2] = ((b >> np.int32(16)) & np.int32(0xFFFF)) | ((c & np.int32(0xFF)) << np.int32(16))
+        out[4 * g + 3] = (c >> np.int32(8)) & mask
+    for j in range(4 * groups, m):
+        o = base + np.int64(3 * j)
+        out[j] = np.int32(img[o]) | (np.int32(img[o + 1]) << np.int32(8)) | (np.int32(img[o + 2]) << np.int32(16))
+
+
+@_inline
+def _spread_pair(six):
+    """Two RGB pixels in bytes 0-5 of an int64 as a pair of packed words: the first pixel to the low int32
+    word, the second (bytes 3-5) to the high word."""
+    return (six & np.int64(0xFFFFFF)) | ((six << np.int64(8)) & np.int64(0xFFFFFF00000000))
 
 
 @_inline
@@ -268,6 +360,39 @@ def _point_coords(at, xs, ys, zs, hrow, nc, width, height, min_depth, idx, fus, 
 
 
 @_inline
+def _blend_pairs(top_pairs, bottom_pairs, r, c0, nc, fus, fvs, ms, acc):
+    """Pass (3) of RGB pixels whose taps are pairs of packed words (the top pair of view pixel `col` in
+    `top_pairs[2 col], top_pairs[2 col + 1]`, the bottom one likewise): unpack, blend and accumulate the three
+    channels in one pass (vectorised)."""
+    a0 = acc[0, r, c0:c0 + nc]
+    a1 = acc[1, r, c0:c0 + nc]
+    a2 = acc[2, r, c0:c0 + nc]
+    for col in range(nc):
+        fu, fv, m = fus[col], fvs[col], ms[col]
+        x00, x01 = top_pairs[2 * col], top_pairs[2 * col + 1]
+        x10, x11 = bottom_pairs[2 * col], bottom_pairs[2 * col + 1]
+        a0[col] += _blend_bytes(x00, x01, x10, x11, 0, fu, fv) * m
+        a1[col] += _blend_bytes(x00, x01, x10, x11, 8, fu, fv) * m
+        a2[col] += _blend_bytes(x00, x01, x10, x11, 16, fu, fv) * m
+
+
+@_inline
+def _blend_pairs_masked(top_pairs, bottom_pairs, r, c0, nc, fus, fvs, ms, b00, b01, b10, b11, acc):
+    """`_blend_pairs` with the taps alpha-weighted by `b`."""
+    a0 = acc[0, r, c0:c0 + nc]
+    a1 = acc[1, r, c0:c0 + nc]
+    a2 = acc[2, r, c0:c0 + nc]
+    for col in range(nc):
+        fu, fv, m = fus[col], fvs[col], ms[col]
+        x00, x01 = top_pairs[2 * col], top_pairs[2 * col + 1]
+        x10, x11 = bottom_pairs[2 * col], bottom_pairs[2 * col + 1]
+        w00, w01, w10, w11 = b00[col], b01[col], b10[col], b11[col]
+        a0[col] += _blend_masked(x00, x01, x10, x11, 0, w00, w01, w10, w11, fu, fv) * m
+        a1[col] += _blend_masked(x00, x01, x10, x11, 8, w00, w01, w10, w11, fu, fv) * m
+        a2[col] += _blend_masked(x00, x01, x10, x11, 16, w00, w01, w10, w11, fu, fv) * m
+
+
+@_inline
 def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g01, g10, g11, b00, b01, b10, b11,
                t0, t1, acc):
     """Passes (2) and (3) for view pixels (c0 .. c0 + nc - 1, r) of image i, after pass (1) filled `idx`, `fus`,
@@ -290,6 +415,30 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
     else:
         for col in range(nc):
             aw[col] += ms[col]
+    if src.raw:
+        # (2) RGB bytes as stored: each row's two taps (six bytes) in one unaligned 8-byte load (`_rgb_pair`),
+        # spread to a pair of int32 words as the packed path loads them.
+        # A load runs at most two bytes past the image's end (its last pixel pair), into the next image: only
+        # the last image's loads are kept inside it (`last`), which costs that loop a third more time.
+        img = src.rgb[i]
+        w3 = np.int64(3 * src.width)
+        if i < src.rgb.shape[0] - 1:
+            for col in range(nc):
+                k3 = np.int64(idx[col]) * np.int64(3)
+                t0[col] = _spread_pair(_load_bytes8(img, k3))
+                t1[col] = _spread_pair(_load_bytes8(img, k3 + w3))
+        else:
+            last = np.int64(img.shape[0] - 8)
+            for col in range(nc):
+                k3 = np.int64(idx[col]) * np.int64(3)
+                t0[col] = _rgb_pair(img, k3, last)
+                t1[col] = _rgb_pair(img, k3 + w3, last)
+        if src.masked:
+            _blend_pairs_masked(t0.view(np.int32), t1.view(np.int32), r, c0, nc, fus, fvs, ms, b00, b01, b10, b11,
+                                acc)
+        else:
+            _blend_pairs(t0.view(np.int32), t1.view(np.int32), r, c0, nc, fus, fvs, ms, acc)
+        return
     if src.packed:
         # (2) one load per tap fetches every channel of a packed pixel.
         img = src.words[i]
@@ -300,21 +449,7 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
                 k = np.int64(idx[col])
                 t0[col] = _load_pair(img, k)
                 t1[col] = _load_pair(img, k + w64)
-            # (3) unpack, blend and accumulate the three channels in one pass (vectorised).
-            top_pairs = t0.view(np.int32)
-            bottom_pairs = t1.view(np.int32)
-            a0 = acc[0, r, c0:c0 + nc]
-            a1 = acc[1, r, c0:c0 + nc]
-            a2 = acc[2, r, c0:c0 + nc]
-            for col in range(nc):
-                fu = fus[col]
-                fv = fvs[col]
-                m = ms[col]
-                x00, x01 = top_pairs[2 * col], top_pairs[2 * col + 1]
-                x10, x11 = bottom_pairs[2 * col], bottom_pairs[2 * col + 1]
-                a0[col] += _blend_bytes(x00, x01, x10, x11, 0, fu, fv) * m
-                a1[col] += _blend_bytes(x00, x01, x10, x11, 8, fu, fv) * m
-                a2[col] += _blend_bytes(x00, x01, x10, x11, 16, fu, fv) * m
+            _blend_pairs(t0.view(np.int32), t1.view(np.int32), r, c0, nc, fus, fvs, ms, acc)
             return
         for col in range(nc):
             q00[col], q01[col], q10[col], q11[col] = _taps(img, np.uint64(idx[col]), wu)
@@ -324,14 +459,8 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
             a = acc[c, r, c0:c0 + nc]
             if src.masked:
                 for col in range(nc):
-                    fu = fus[col]
-                    p00 = _byte(q00[col], sh) * b00[col]
-                    p01 = _byte(q01[col], sh) * b01[col]
-                    p10 = _byte(q10[col], sh) * b10[col]
-                    p11 = _byte(q11[col], sh) * b11[col]
-                    top = p00 + fu * (p01 - p00)
-                    bottom = p10 + fu * (p11 - p10)
-                    a[col] += (top + fvs[col] * (bottom - top)) * ms[col]
+                    a[col] += _blend_masked(q00[col], q01[col], q10[col], q11[col], sh, b00[col], b01[col],
+                                            b10[col], b11[col], fus[col], fvs[col]) * ms[col]
             else:
                 for col in range(nc):
                     a[col] += _blend_bytes(q00[col], q01[col], q10[col], q11[col], sh, fus[col], fvs[col]) * ms[col]
@@ -400,7 +529,9 @@ def _plane_kernel(src, maps, hit, band, tile, acc):
             for c0 in range(0, wv, tile):
                 nc = min(wv, c0 + tile) - c0
                 if src.packed and TOUCH:
-                    _prefetch_box(src.words[i], m, c0, c0 + nc - 1, r0, r1 - 1, src.width, src.height)
+                    _prefetch_box(src.words[i], m, c0, c0 + nc - 1, r0, r1 - 1, src.width, src.height, 1, 16)
+                elif src.raw and TOUCH:
+                    _prefetch_box(src.rgb[i], m, c0, c0 + nc - 1, r0, r1 - 1, src.width, src.height, 3, 21)
                 for r in range(r0, r1):
                     if full[r - r0, c0 // tile] and _row_inside(mt, r, c0, c0 + nc - 1, src.width, src.height):
                         _plane_coords_inside(mt, r, c0, nc, src.width, idx, fus, fvs)
@@ -460,7 +591,7 @@ def _shift_kernel(src, maps, band, acc):
     pixels at one sub-pixel offset (no gathers, no per-pixel coordinates; vectorised). One kernel, not helpers
     per channel kind, so that each run of taps is sliced once and its loops stay in the compiler's view: hence
     its length."""
-    words, values, alpha, packed, masked, width, height = src
+    words, values, alpha, packed, masked, width, height, rgb, raw = src
     n = maps.shape[0]
     channels = acc.shape[0] - 1
     hv, wv = acc.shape[1], acc.shape[2]
@@ -469,6 +600,9 @@ def _shift_kernel(src, maps, band, acc):
     for b in prange(bands):
         r0 = b * band
         r1 = min(hv, r0 + band)
+        # RGB bytes (`raw`): a run's two rows of taps packed into words here first (`_pack_run`).
+        s0 = np.empty(wv + 1, np.int32)
+        s1 = np.empty(wv + 1, np.int32)
         for i in range(n):
             tx = maps[i, 0, 2] / maps[i, 2, 2]
             ty = maps[i, 1, 2] / maps[i, 2, 2]
@@ -503,6 +637,26 @@ def _shift_kernel(src, maps, band, acc):
                 else:
                     for j in range(m):
                         aw[j] += np.float32(1.0)
+                if raw:
+                    # RGB bytes: the run's top and bottom taps packed into words, then as packed RGB below.
+                    _pack_run(rgb[i], k, m + dx, s0)
+                    _pack_run(rgb[i], k + dy, m + dx, s1)
+                    q00, q01, q10, q11 = s0[:m], s0[dx:dx + m], s1[:m], s1[dx:dx + m]
+                    a0, a1, a2 = acc[0, r, lo:hi], acc[1, r, lo:hi], acc[2, r, lo:hi]
+                    if masked:
+                        for j in range(m):
+                            x00, x01, x10, x11 = q00[j], q01[j], q10[j], q11[j]
+                            w00, w01, w10, w11 = a00[j], a01[j], a10[j], a11[j]
+                            a0[j] += _blend_masked(x00, x01, x10, x11, 0, w00, w01, w10, w11, fu, fv)
+                            a1[j] += _blend_masked(x00, x01, x10, x11, 8, w00, w01, w10, w11, fu, fv)
+                            a2[j] += _blend_masked(x00, x01, x10, x11, 16, w00, w01, w10, w11, fu, fv)
+                    else:
+                        for j in range(m):
+                            x00, x01, x10, x11 = q00[j], q01[j], q10[j], q11[j]
+                            a0[j] += _blend_bytes(x00, x01, x10, x11, 0, fu, fv)
+                            a1[j] += _blend_bytes(x00, x01, x10, x11, 8, fu, fv)
+                            a2[j] += _blend_bytes(x00, x01, x10, x11, 16, fu, fv)
+                    continue
                 if packed and channels == 3 and not masked:
                     # RGB: the three channels in one pass.
                     q00, q01 = words[i, k:k + m], words[i, k + dx:k + dx + m]
@@ -565,21 +719,29 @@ def _normalise(acc, image, weight):
                 image[r, col, c] = acc[c, r, col] / wsum if covered else zero
 
 
-def source(src: np.ndarray, packed_channels: int, width: int, height: int, alpha: np.ndarray | None) -> Source:
-    """The images as the kernels read them.
+def source(images: np.ndarray, alpha: np.ndarray | None) -> Source:
+    """The images as the kernels read them, without copying the pixels where their layout allows.
+
+    uint8 RGB is read as stored (`raw`), uint8 RGBA as one little-endian int32 word per pixel (the packing of
+    `xla.pack_pixels`), anything else as values of its own type (grey uint8 too: packed into words it took four
+    times the memory and was no faster). Only images that are not C-contiguous are copied.
 
     Args:
-        src: (N, H * W) int32 packed pixels (`packed_channels` = C, see `xla.pack_pixels`) or (N, H * W, C)
-            values of any real type (`packed_channels` = 0), host arrays.
-        width, height: W, H of the images, in pixels (>= 2).
+        images: (N, H, W, C) host pixels of any real type, H, W >= 2.
         alpha: (N, H * W) alpha in [0, 1], or None.
     """
-    packed = packed_channels > 0
-    # The other kind of source is a dummy of the same rank, so that each kind compiles once.
-    words = np.asarray(src) if packed else np.zeros((1, 1), np.int32)
-    values = np.zeros((1, 1, 1), np.float32) if packed else np.asarray(src)
+    n, h, w, c = images.shape
+    x = np.ascontiguousarray(images)
     a = np.zeros((1, 1), np.float32) if alpha is None else np.asarray(alpha, np.float32)
-    return Source(words, values, a, packed, alpha is not None, int(width), int(height))
+    # The unused kinds are dummies of the same rank, so that each kind of source compiles once.
+    no_words, no_values = np.zeros((1, 1), np.int32), np.zeros((1, 1, 1), np.float32)
+    no_rgb = np.zeros((1, 8), np.uint8)
+    common = dict(alpha=a, masked=alpha is not None, width=int(w), height=int(h))
+    if x.dtype == np.uint8 and c == 3:
+        return Source(no_words, x.reshape(n, h * w, 3), packed=False, rgb=x.reshape(n, h * w * 3), raw=True, **common)
+    if x.dtype == np.uint8 and c == 4 and sys.byteorder == "little":
+        return Source(x.reshape(n, h * w * 4).view(np.int32), no_values, packed=True, rgb=no_rgb, raw=False, **common)
+    return Source(no_words, x.reshape(n, h * w, c), packed=False, rgb=no_rgb, raw=False, **common)
 
 
 def plane_sums(src: Source, channels: int, maps: np.ndarray, hit: np.ndarray) -> np.ndarray:
