@@ -233,12 +233,11 @@ def _blend_masked(x00, x01, x10, x11, shift, b00, b01, b10, b11, fu, fv):
 
 @_inline
 def _rgb_pair(img, k3, last):
-    """Bytes `img[k3:k3 + 6]` (two neighbouring RGB pixels, `k3` = 3 x the left one's index) as a pair of packed
-    words in one int64 (the left pixel in the low word), by one 8-byte load at `k3`, or at `last` =
-    len(img) - 8 and shifted down where the load would run past the image's end (its last pixel pair;
-    branch-free)."""
+    """Bytes `img[k3:k3 + 6]` (two neighbouring RGB pixels, `k3` = 3 x the left one's index) in bits 0-47 of an
+    int64, by one 8-byte load at `k3`, or at `last` = len(img) - 8 and shifted down where the load would run past
+    the image's end (its last pixel pair; branch-free)."""
     at = min(k3, last)
-    return _spread_pair(_load_bytes8(img, at) >> ((k3 - at) * np.int64(8)))
+    return _load_bytes8(img, at) >> ((k3 - at) * np.int64(8))
 
 
 @_inline
@@ -259,13 +258,6 @@ def _pack_run(img, k, m, out):
     for j in range(4 * groups, m):
         o = base + np.int64(3 * j)
         out[j] = np.int32(img[o]) | (np.int32(img[o + 1]) << np.int32(8)) | (np.int32(img[o + 2]) << np.int32(16))
-
-
-@_inline
-def _spread_pair(six):
-    """Two RGB pixels in bytes 0-5 of an int64 as a pair of packed words: the first pixel to the low int32
-    word, the second (bytes 3-5) to the high word."""
-    return (six & np.int64(0xFFFFFF)) | ((six << np.int64(8)) & np.int64(0xFFFFFF00000000))
 
 
 @_inline
@@ -377,22 +369,6 @@ def _blend_pairs(top_pairs, bottom_pairs, r, c0, nc, fus, fvs, ms, acc):
 
 
 @_inline
-def _blend_pairs_masked(top_pairs, bottom_pairs, r, c0, nc, fus, fvs, ms, b00, b01, b10, b11, acc):
-    """`_blend_pairs` with the taps alpha-weighted by `b`."""
-    a0 = acc[0, r, c0:c0 + nc]
-    a1 = acc[1, r, c0:c0 + nc]
-    a2 = acc[2, r, c0:c0 + nc]
-    for col in range(nc):
-        fu, fv, m = fus[col], fvs[col], ms[col]
-        x00, x01 = top_pairs[2 * col], top_pairs[2 * col + 1]
-        x10, x11 = bottom_pairs[2 * col], bottom_pairs[2 * col + 1]
-        w00, w01, w10, w11 = b00[col], b01[col], b10[col], b11[col]
-        a0[col] += _blend_masked(x00, x01, x10, x11, 0, w00, w01, w10, w11, fu, fv) * m
-        a1[col] += _blend_masked(x00, x01, x10, x11, 8, w00, w01, w10, w11, fu, fv) * m
-        a2[col] += _blend_masked(x00, x01, x10, x11, 16, w00, w01, w10, w11, fu, fv) * m
-
-
-@_inline
 def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g01, g10, g11, b00, b01, b10, b11,
                t0, t1, acc):
     """Passes (2) and (3) for view pixels (c0 .. c0 + nc - 1, r) of image i, after pass (1) filled `idx`, `fus`,
@@ -416,8 +392,7 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
         for col in range(nc):
             aw[col] += ms[col]
     if src.raw:
-        # (2) RGB bytes as stored: each row's two taps (six bytes) in one unaligned 8-byte load (`_rgb_pair`),
-        # spread to a pair of int32 words as the packed path loads them.
+        # (2) RGB bytes as stored: each row's two taps (six bytes) in one unaligned 8-byte load.
         # A load runs at most two bytes past the image's end (its last pixel pair), into the next image: only
         # the last image's loads are kept inside it (`last`), which costs that loop a third more time.
         img = src.rgb[i]
@@ -425,19 +400,40 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
         if i < src.rgb.shape[0] - 1:
             for col in range(nc):
                 k3 = np.int64(idx[col]) * np.int64(3)
-                t0[col] = _spread_pair(_load_bytes8(img, k3))
-                t1[col] = _spread_pair(_load_bytes8(img, k3 + w3))
+                t0[col] = _load_bytes8(img, k3)
+                t1[col] = _load_bytes8(img, k3 + w3)
         else:
             last = np.int64(img.shape[0] - 8)
             for col in range(nc):
                 k3 = np.int64(idx[col]) * np.int64(3)
                 t0[col] = _rgb_pair(img, k3, last)
                 t1[col] = _rgb_pair(img, k3 + w3, last)
+        # (3) as for packed pairs: the left tap is the low int32 word (bytes 0-3, the blend reads 0-2), the right
+        # one bytes 3-5, put together from both words with int32 shifts (int64 ones run at half the lanes).
+        h0, h1 = t0.view(np.int32), t1.view(np.int32)
+        a0 = acc[0, r, c0:c0 + nc]
+        a1 = acc[1, r, c0:c0 + nc]
+        a2 = acc[2, r, c0:c0 + nc]
+        e24, e8, e255 = np.int32(24), np.int32(8), np.int32(255)
         if src.masked:
-            _blend_pairs_masked(t0.view(np.int32), t1.view(np.int32), r, c0, nc, fus, fvs, ms, b00, b01, b10, b11,
-                                acc)
+            for col in range(nc):
+                fu, fv, m = fus[col], fvs[col], ms[col]
+                x00, x10 = h0[2 * col], h1[2 * col]
+                x01 = ((x00 >> e24) & e255) | (h0[2 * col + 1] << e8)
+                x11 = ((x10 >> e24) & e255) | (h1[2 * col + 1] << e8)
+                w00, w01, w10, w11 = b00[col], b01[col], b10[col], b11[col]
+                a0[col] += _blend_masked(x00, x01, x10, x11, 0, w00, w01, w10, w11, fu, fv) * m
+                a1[col] += _blend_masked(x00, x01, x10, x11, 8, w00, w01, w10, w11, fu, fv) * m
+                a2[col] += _blend_masked(x00, x01, x10, x11, 16, w00, w01, w10, w11, fu, fv) * m
         else:
-            _blend_pairs(t0.view(np.int32), t1.view(np.int32), r, c0, nc, fus, fvs, ms, acc)
+            for col in range(nc):
+                fu, fv, m = fus[col], fvs[col], ms[col]
+                x00, x10 = h0[2 * col], h1[2 * col]
+                x01 = ((x00 >> e24) & e255) | (h0[2 * col + 1] << e8)
+                x11 = ((x10 >> e24) & e255) | (h1[2 * col + 1] << e8)
+                a0[col] += _blend_bytes(x00, x01, x10, x11, 0, fu, fv) * m
+                a1[col] += _blend_bytes(x00, x01, x10, x11, 8, fu, fv) * m
+                a2[col] += _blend_bytes(x00, x01, x10, x11, 16, fu, fv) * m
         return
     if src.packed:
         # (2) one load per tap fetches every channel of a packed pixel.
