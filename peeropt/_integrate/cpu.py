@@ -733,9 +733,10 @@ def source(images: np.ndarray, alpha: np.ndarray | None) -> Source:
     no_words, no_values = np.zeros((1, 1), np.int32), np.zeros((1, 1, 1), np.float32)
     no_rgb = np.zeros((1, 8), np.uint8)
     common = dict(alpha=a, masked=alpha is not None, width=int(w), height=int(h))
-    if x.dtype == np.uint8 and c == 3:
+    little = sys.byteorder == "little"  # the byte loads and word views assume it
+    if x.dtype == np.uint8 and c == 3 and little:
         return Source(no_words, x.reshape(n, h * w, 3), packed=False, rgb=x.reshape(n, h * w * 3), raw=True, **common)
-    if x.dtype == np.uint8 and c == 4 and sys.byteorder == "little":
+    if x.dtype == np.uint8 and c == 4 and little:
         return Source(x.reshape(n, h * w * 4).view(np.int32), no_values, packed=True, rgb=no_rgb, raw=False, **common)
     return Source(no_words, x.reshape(n, h * w, c), packed=False, rgb=no_rgb, raw=False, **common)
 
