@@ -83,49 +83,38 @@ def _prefetch(typingctx, arr, index):
     return sig, codegen
 
 
-@intrinsic
-def _load_pair(typingctx, arr, index):
-    """The words `arr[index]` and `arr[index + 1]` of a 1-d int32 array as one int64 (the first in the low half,
-    little-endian), by one unaligned load: the two horizontal taps of a pixel in one load instead of two."""
-    sig = types.int64(arr, index)
+def _load_at(bits: int, align: int):
+    """The code generator of an intrinsic that loads the `bits`-bit integer at the address of `arr[index]` (a 1-d
+    array), whatever the element type, assuming `align` bytes of alignment."""
 
     def codegen(context, builder, signature, args):
         aryty = signature.args[0]
         ary = context.make_array(aryty)(context, builder, args[0])
         ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]], wraparound=False)
-        return builder.load(builder.bitcast(ptr, ir.IntType(64).as_pointer()), align=4)
+        return builder.load(builder.bitcast(ptr, ir.IntType(bits).as_pointer()), align=align)
 
-    return sig, codegen
+    return codegen
+
+
+@intrinsic
+def _load_pair(typingctx, arr, index):
+    """The words `arr[index]` and `arr[index + 1]` of a 1-d int32 array as one int64 (the first in the low half,
+    little-endian), by one unaligned load: the two horizontal taps of a pixel in one load instead of two."""
+    return types.int64(arr, index), _load_at(64, 4)
 
 
 @intrinsic
 def _load_bytes8(typingctx, arr, index):
     """The eight bytes `arr[index:index + 8]` of a 1-d uint8 array as one int64 (little-endian), by one unaligned
     load; the caller keeps `index + 8` within the array."""
-    sig = types.int64(arr, index)
-
-    def codegen(context, builder, signature, args):
-        aryty = signature.args[0]
-        ary = context.make_array(aryty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]], wraparound=False)
-        return builder.load(builder.bitcast(ptr, ir.IntType(64).as_pointer()), align=1)
-
-    return sig, codegen
+    return types.int64(arr, index), _load_at(64, 1)
 
 
 @intrinsic
 def _load_bytes4(typingctx, arr, index):
     """The four bytes `arr[index:index + 4]` of a 1-d uint8 array as one int32 (little-endian), by one unaligned
     load; the caller keeps `index + 4` within the array."""
-    sig = types.int32(arr, index)
-
-    def codegen(context, builder, signature, args):
-        aryty = signature.args[0]
-        ary = context.make_array(aryty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]], wraparound=False)
-        return builder.load(builder.bitcast(ptr, ir.IntType(32).as_pointer()), align=1)
-
-    return sig, codegen
+    return types.int32(arr, index), _load_at(32, 1)
 
 
 @numba.njit(inline="always", error_model="numpy")
