@@ -604,6 +604,7 @@ def _shift_kernel(src, maps, band, acc):
             hi = min(wv, width - 1 - ox + (1 - dx))
             if hi <= lo:
                 continue
+            packed_below = -1  # RGB bytes: the image row whose run `s1` holds (the next view row's top row)
             for r in range(r0, r1):
                 y = r + oy
                 if y < 0 or y > height - 1 or (y == height - 1 and dy != 0):
@@ -623,9 +624,14 @@ def _shift_kernel(src, maps, band, acc):
                     for j in range(m):
                         aw[j] += np.float32(1.0)
                 if raw:
-                    # RGB bytes: the run's top and bottom taps packed into words, then as packed RGB below.
-                    _pack_run(rgb[i], k, m + dx, s0)
+                    # RGB bytes: the run's top and bottom taps packed into words (the top row reused from the
+                    # view row above, whose bottom row it was), then as packed RGB below.
+                    if packed_below == y and dy != 0:
+                        s0, s1 = s1, s0
+                    else:
+                        _pack_run(rgb[i], k, m + dx, s0)
                     _pack_run(rgb[i], k + dy, m + dx, s1)
+                    packed_below = y + 1
                     q00, q01, q10, q11 = s0[:m], s0[dx:dx + m], s1[:m], s1[dx:dx + m]
                     a0, a1, a2 = acc[0, r, lo:hi], acc[1, r, lo:hi], acc[2, r, lo:hi]
                     if masked:
