@@ -2,8 +2,9 @@
 
 Runs one integral in this process and reports the growth of the resident set (peak during the call, above
 what the process held once the recording existed and everything was compiled on another recording of the same
-shapes), which is what `integrate` itself allocates: its packed device copy of the images, the accumulators, the
-output. The resident set is an upper bound: freed memory that the allocator keeps counts too.
+shapes), which is what `integrate` itself allocates: the accumulators and the output on the CPU, where the
+kernels read the images as stored (the XLA and Pallas paths add their packed copy of the images). The
+resident set is an upper bound: freed memory that the allocator keeps counts too.
 
     .venv/bin/python benchmarks/mem_integrate.py 300 1080 1080 [--rotate 3]
 """
