@@ -462,3 +462,19 @@ def test_cpu_kernels_sample_the_last_pixels_of_the_last_rgb_image():
         image, weight = np.asarray(out.image), np.asarray(out.weight)
         assert weight[-1, -1] == 1 and weight[-1].mean() > 0.9  # (pixels on the hull's border may round out)
         np.testing.assert_allclose(image[-1][weight[-1] > 0], one.images[0, -1][weight[-1] > 0], atol=1e-3)
+
+
+def test_cpu_integrals_make_no_copy_of_the_images():
+    # On the CPU the kernels read the recording's own arrays: neither an integral nor a focal stack may leave
+    # the packed device copy behind (it took 1.33 x the memory of RGB images, 4 x of grey ones).
+    from peeropt._integrate import api as _integrate
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the CPU kernels are the CPU backend's choice")
+    for channels in (3, 1):
+        rec = _recording(n=4, seed=25, channels=channels)
+        po.integrate(rec, po.Plane.at_distance(4.0), 1)
+        po.focal_stack(rec, [3.0, 5.0], 1)
+        assert rec not in _integrate._DEVICE_CACHE
+        po.integrate(rec, po.Plane.at_distance(4.0), 1, method="plane")  # the XLA path packs them, and keeps it
+        assert rec in _integrate._DEVICE_CACHE
