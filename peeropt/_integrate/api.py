@@ -387,6 +387,12 @@ def _check_reduce(reduce: str, trim: float, method, surface) -> None:
         raise OptionError(f"reduce={reduce!r} takes one surface, not a batch (integrate each layer)")
 
 
+def _pallas_available(pixels, alpha) -> bool:
+    """`pallas.available` for the sampler's source that `pixels()` makes (packed on first use): asked for only on
+    a GPU, so that the CPU backend never packs the images to find out."""
+    return jax.default_backend() == "gpu" and _pallas.available(*pixels(), alpha)
+
+
 def _source(images):
     """The images as the sampler reads them: packed int32 pixels (uint8, C <= 4) or (N, H * W, C) values."""
     n, h, w, c = images.shape
@@ -446,7 +452,7 @@ def integrate_arrays(
     sampled = functools.cache(lambda: _source(jnp.asarray(images)))  # not made for the CPU kernels
     facts = Facts(
         plane=isinstance(surface, Plane),
-        pallas_applies=lambda: (jax.default_backend() == "gpu" and _pallas.available(*sampled(), alpha)
+        pallas_applies=lambda: (_pallas_available(sampled, alpha)
                                 and is_concrete((images, cameras, view, surface, alpha))),
         cpu_applies=lambda: is_concrete(images) and _cpu_applies(images.shape, cameras, view, surface, alpha),
         check_cpu=lambda: _check_cpu(images, cameras, view, surface, alpha, h, w),
@@ -783,7 +789,7 @@ def integrate(
                                  reduce=reduce, tile_rows=ROBUST_TILE_ROWS)
     facts = Facts(
         plane=isinstance(surface, Plane),
-        pallas_applies=lambda: (jax.default_backend() == "gpu" and _pallas.available(*_device_pixels(recording), a)
+        pallas_applies=lambda: (_pallas_available(lambda: _device_pixels(recording), a)
                                 and is_concrete((surface, cam_view, a))),
         cpu_applies=lambda: _cpu_applies(recording.images.shape, cameras, cam_view, surface, a),
         check_cpu=lambda: _check_cpu(None, cameras, cam_view, surface, a, h, w),

@@ -25,7 +25,7 @@ blend twice as long). Pure translations (`xla.is_shift`) take `_shift_kernel`, w
 `xla.accumulate_shift` and no per-pixel coordinates: each image's taps are contiguous runs of pixels.
 
 The kernels read the images as they are stored (`source`), so that an integral allocates little beyond its
-output: uint8 RGB as bytes (two horizontal taps in one unaligned 8-byte load, spread to the packed words of
+output: uint8 RGB as bytes (two horizontal taps in one unaligned 8-byte load, blended as the packed words of
 `xla.pack_pixels`; the shift kernel packs each run of taps into a small buffer first), uint8 RGBA as its own
 int32 words, any other type as values. The sums are bitwise those of packed words (the blend is the same).
 
@@ -153,12 +153,11 @@ class Source(NamedTuple):
         words: (N, H * W) int32 packed pixels (`xla.pack_pixels`), or a (1, 1) dummy.
         values: (N, H * W, C) pixel values of any real type, or a (1, 1, 1) dummy.
         alpha: (N, H * W) float32 alpha in [0, 1], or a (1, 1) dummy.
-        packed: whether `words` holds the pixels (else `values`, or `rgb`).
+        packed: whether `words` holds the pixels (else `rgb` when `raw`, else `values`).
         masked: whether `alpha` weights the taps.
         width, height: W, H of the images, in pixels (>= 2).
-        rgb: (N, H * W * 3) uint8 RGB pixels as stored (no copy), or a (1, 8) dummy; when `raw`, `values` holds
-            the same bytes as (N, H * W, 3), which the shift kernel reads.
-        raw: whether the plane and point kernels read `rgb`.
+        rgb: (N, H * W * 3) uint8 RGB pixels as stored (no copy), or a (1, 8) dummy.
+        raw: whether `rgb` holds the pixels.
     """
 
     words: np.ndarray
@@ -227,6 +226,13 @@ def _rgb_pair(img, k3, last):
     the image's end (its last pixel pair; branch-free)."""
     at = min(k3, last)
     return _load_bytes8(img, at) >> ((k3 - at) * np.int64(8))
+
+
+@_inline
+def _right_tap(low, high):
+    """The right pixel of an RGB byte pair loaded as two int32 words (`low` bytes 0-3, `high` bytes 4-7): bytes
+    3-5 in bits 0-23, by int32 shifts (int64 ones run at half the lanes)."""
+    return ((low >> np.int32(24)) & np.int32(255)) | (high << np.int32(8))
 
 
 @_inline
@@ -398,18 +404,16 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
                 t0[col] = _rgb_pair(img, k3, last)
                 t1[col] = _rgb_pair(img, k3 + w3, last)
         # (3) as for packed pairs: the left tap is the low int32 word (bytes 0-3, the blend reads 0-2), the right
-        # one bytes 3-5, put together from both words with int32 shifts (int64 ones run at half the lanes).
+        # one bytes 3-5 (`_right_tap`).
         h0, h1 = t0.view(np.int32), t1.view(np.int32)
         a0 = acc[0, r, c0:c0 + nc]
         a1 = acc[1, r, c0:c0 + nc]
         a2 = acc[2, r, c0:c0 + nc]
-        e24, e8, e255 = np.int32(24), np.int32(8), np.int32(255)
         if src.masked:
             for col in range(nc):
                 fu, fv, m = fus[col], fvs[col], ms[col]
                 x00, x10 = h0[2 * col], h1[2 * col]
-                x01 = ((x00 >> e24) & e255) | (h0[2 * col + 1] << e8)
-                x11 = ((x10 >> e24) & e255) | (h1[2 * col + 1] << e8)
+                x01, x11 = _right_tap(x00, h0[2 * col + 1]), _right_tap(x10, h1[2 * col + 1])
                 w00, w01, w10, w11 = b00[col], b01[col], b10[col], b11[col]
                 a0[col] += _blend_masked(x00, x01, x10, x11, 0, w00, w01, w10, w11, fu, fv) * m
                 a1[col] += _blend_masked(x00, x01, x10, x11, 8, w00, w01, w10, w11, fu, fv) * m
@@ -418,8 +422,7 @@ def _blend_row(src, i, r, c0, nc, idx, fus, fvs, ms, q00, q01, q10, q11, g00, g0
             for col in range(nc):
                 fu, fv, m = fus[col], fvs[col], ms[col]
                 x00, x10 = h0[2 * col], h1[2 * col]
-                x01 = ((x00 >> e24) & e255) | (h0[2 * col + 1] << e8)
-                x11 = ((x10 >> e24) & e255) | (h1[2 * col + 1] << e8)
+                x01, x11 = _right_tap(x00, h0[2 * col + 1]), _right_tap(x10, h1[2 * col + 1])
                 a0[col] += _blend_bytes(x00, x01, x10, x11, 0, fu, fv) * m
                 a1[col] += _blend_bytes(x00, x01, x10, x11, 8, fu, fv) * m
                 a2[col] += _blend_bytes(x00, x01, x10, x11, 16, fu, fv) * m
@@ -623,16 +626,21 @@ def _shift_kernel(src, maps, band, acc):
                 else:
                     for j in range(m):
                         aw[j] += np.float32(1.0)
-                if raw:
-                    # RGB bytes: the run's top and bottom taps packed into words (the top row reused from the
-                    # view row above, whose bottom row it was), then as packed RGB below.
-                    if packed_below == y and dy != 0:
-                        s0, s1 = s1, s0
+                if raw or (packed and channels == 3 and not masked):
+                    # RGB: the three channels in one pass, from packed words or from RGB bytes whose run of top
+                    # and bottom taps is packed into words first (the top row reused from the view row above,
+                    # whose bottom row it was).
+                    if raw:
+                        if packed_below == y and dy != 0:
+                            s0, s1 = s1, s0
+                        else:
+                            _pack_run(rgb[i], k, m + dx, s0)
+                        _pack_run(rgb[i], k + dy, m + dx, s1)
+                        packed_below = y + 1
+                        q00, q01, q10, q11 = s0[:m], s0[dx:dx + m], s1[:m], s1[dx:dx + m]
                     else:
-                        _pack_run(rgb[i], k, m + dx, s0)
-                    _pack_run(rgb[i], k + dy, m + dx, s1)
-                    packed_below = y + 1
-                    q00, q01, q10, q11 = s0[:m], s0[dx:dx + m], s1[:m], s1[dx:dx + m]
+                        q00, q01 = words[i, k:k + m], words[i, k + dx:k + dx + m]
+                        q10, q11 = words[i, k + dy:k + dy + m], words[i, k + dy + dx:k + dy + dx + m]
                     a0, a1, a2 = acc[0, r, lo:hi], acc[1, r, lo:hi], acc[2, r, lo:hi]
                     if masked:
                         for j in range(m):
@@ -648,17 +656,6 @@ def _shift_kernel(src, maps, band, acc):
                             a1[j] += _blend_bytes(x00, x01, x10, x11, 8, fu, fv)
                             a2[j] += _blend_bytes(x00, x01, x10, x11, 16, fu, fv)
                     continue
-                if packed and channels == 3 and not masked:
-                    # RGB: the three channels in one pass.
-                    q00, q01 = words[i, k:k + m], words[i, k + dx:k + dx + m]
-                    q10, q11 = words[i, k + dy:k + dy + m], words[i, k + dy + dx:k + dy + dx + m]
-                    a0, a1, a2 = acc[0, r, lo:hi], acc[1, r, lo:hi], acc[2, r, lo:hi]
-                    for j in range(m):
-                        x00, x01, x10, x11 = q00[j], q01[j], q10[j], q11[j]
-                        a0[j] += _blend_bytes(x00, x01, x10, x11, 0, fu, fv)
-                        a1[j] += _blend_bytes(x00, x01, x10, x11, 8, fu, fv)
-                        a2[j] += _blend_bytes(x00, x01, x10, x11, 16, fu, fv)
-                    continue
                 for c in range(channels):
                     a = acc[c, r, lo:hi]
                     if packed:
@@ -667,13 +664,8 @@ def _shift_kernel(src, maps, band, acc):
                         sh = np.int32(8 * c)
                         if masked:
                             for j in range(m):
-                                p00 = _byte(q00[j], sh) * a00[j]
-                                p01 = _byte(q01[j], sh) * a01[j]
-                                p10 = _byte(q10[j], sh) * a10[j]
-                                p11 = _byte(q11[j], sh) * a11[j]
-                                top = p00 + fu * (p01 - p00)
-                                bottom = p10 + fu * (p11 - p10)
-                                a[j] += top + fv * (bottom - top)
+                                a[j] += _blend_masked(q00[j], q01[j], q10[j], q11[j], sh, a00[j], a01[j], a10[j],
+                                                      a11[j], fu, fv)
                         else:
                             for j in range(m):
                                 a[j] += _blend_bytes(q00[j], q01[j], q10[j], q11[j], sh, fu, fv)
@@ -730,7 +722,7 @@ def source(images: np.ndarray, alpha: np.ndarray | None) -> Source:
     common = dict(alpha=a, masked=alpha is not None, width=int(w), height=int(h))
     little = sys.byteorder == "little"  # the byte loads and word views assume it
     if x.dtype == np.uint8 and c == 3 and little:
-        return Source(no_words, x.reshape(n, h * w, 3), packed=False, rgb=x.reshape(n, h * w * 3), raw=True, **common)
+        return Source(no_words, no_values, packed=False, rgb=x.reshape(n, h * w * 3), raw=True, **common)
     if x.dtype == np.uint8 and c == 4 and little:
         return Source(x.reshape(n, h * w * 4).view(np.int32), no_values, packed=True, rgb=no_rgb, raw=False, **common)
     return Source(no_words, x.reshape(n, h * w, c), packed=False, rgb=no_rgb, raw=False, **common)
