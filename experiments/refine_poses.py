@@ -5,8 +5,10 @@ views but the middle one (the view, held fixed by the "view" gauge) are perturbe
 sigma from 1 to 5 cm and rotation sigma from 0.1 to 0.5 degrees spread over the runs, and refined on the target
 plane (its true distance). Measured per run: the RMS translation error and the mean rotation error of the
 perturbed views before and after, and the SSIM of the integral (no masks) against the clean reference on the
-target pixels every view covers, before, after and with the true poses. With `masks = ["truth", "none"]` each
-run is refined twice: with the ground-truth occluder masks in the recording, and without masks.
+target pixels every view covers, before, after and with the true poses. Each run is refined once per entry of
+`masks` (`MASK_MODES`): with the ground-truth occluder masks in the recording ("truth"), with VDVI masks from
+the images ("vdvi"), without masks and the default options (each view pixel at its own depth, "none"), and
+without masks with every pixel on the plane ("none-surface").
 
 F0 (real): every `f0_every`-th image on the floor plane; known noise added to the recorded poses and refined
 back (the residual against the recorded poses), and the recorded poses refined as they are (the change of the
@@ -84,6 +86,27 @@ def _options(config: dict, prefix: str = ""):
                                  rounds=int(config["rounds"]))
 
 
+MASK_MODES = ("truth", "vdvi", "none", "none-surface")
+
+
+def _start(noisy, mode: str):
+    """The perturbed recording as refined in mask mode `mode`: "truth" keeps the renderer's occluder masks,
+    "vdvi" replaces them with masks computed from the images (the vegetation index and the demo's ramp, as
+    `peeropt demo` and `--vdvi` use), "none" drops them (the default options then place each view pixel at
+    its own depth, `depth="sweep"`), "none-surface" drops them and keeps every pixel on the surface
+    (`depth="surface"`: the robust loss alone)."""
+    import peeropt as po
+    from peeropt._demo import VDVI_RAMP
+
+    if mode == "truth":
+        return noisy
+    if mode == "vdvi":
+        return noisy.with_masks(np.asarray(po.vdvi_alpha(noisy.images, *VDVI_RAMP), np.float32))
+    if mode in ("none", "none-surface"):
+        return noisy.with_masks(None)
+    raise ValueError(f"masks: unknown mode {mode!r}; expected one of {', '.join(MASK_MODES)}")
+
+
 def _sim_run(config: dict, k: int) -> tuple[list[dict], dict]:
     """Every mask mode of run k: (rows, images for the figure)."""
     import peeropt as po
@@ -101,9 +124,12 @@ def _sim_run(config: dict, k: int) -> tuple[list[dict], dict]:
     rows, shown = [], {"true poses": true_img, "before": before_img}
     e0 = _errors(noisy, rec, view)
     for mode in config["masks"]:
-        start = noisy if mode == "truth" else noisy.with_masks(None)
+        start = _start(noisy, mode)
         t0 = time.perf_counter()
-        out, rep = po.refine_poses(start, plane, options=_options(config))
+        opts = _options(config)
+        if mode == "none-surface":
+            opts = dataclasses.replace(opts, depth="surface")
+        out, rep = po.refine_poses(start, plane, options=opts)
         seconds = time.perf_counter() - t0
         out = out.with_masks(None)
         after_img, _ = _integral(out, plane, view)
@@ -114,7 +140,8 @@ def _sim_run(config: dict, k: int) -> tuple[list[dict], dict]:
                      "ssim_true": qm.ssim(true_img, gt.reference, region, full),
                      "ssim_before": qm.ssim(before_img, gt.reference, region, full),
                      "ssim_after": qm.ssim(after_img, gt.reference, region, full),
-                     "at_bound": len(rep.at_bound), "not_converged": len(rep.not_converged), "seconds": seconds})
+                     "at_bound": len(rep.at_bound), "not_converged": len(rep.not_converged), "seconds": seconds,
+                     "depth": rep.depth, "off_surface": list(rep.off_surface)})
         shown[f"after ({mode} masks)"] = after_img
         shown[f"errors {mode}"] = e1[2]
     shown["errors before"] = e0[2]

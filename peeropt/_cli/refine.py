@@ -36,7 +36,7 @@ def _options(args):
 
     return RefinePosesOptions(dof=args.dof, objective=args.objective, gauge=args.gauge, levels=args.levels,
                               max_translation=args.max_translation, max_rotation=math.radians(args.max_rotation_deg),
-                              view=args.view, refine_surface=args.refine_surface)
+                              view=args.view, refine_surface=args.refine_surface, depth=args.depth)
 
 
 def cmd_refine_poses(args) -> int:
@@ -66,7 +66,8 @@ def cmd_refine_poses(args) -> int:
             tmp.write_text(json.dumps(doc, indent=2))
     save_poses(refined, args.out, force=args.force)
     moved = np.linalg.norm(report.translation_m, axis=1)
-    print(f"refined {len(rec)} poses ({report.objective}, dof {report.dof}, gauge {report.gauge}) in "
+    print(f"refined {len(rec)} poses ({report.objective}, dof {report.dof}, gauge {report.gauge}, depth "
+          f"{report.depth}) in "
           f"{report.seconds:.1f} s: objective {report.objective_before[-1]:.4g} -> {report.objective_after[-1]:.4g}"
           f" at the finest level; moves up to {moved.max() * 100:.2f} cm and "
           f"{math.degrees(float(report.rotation.max())):.3f} deg; {len(report.at_bound)} at a bound, "
@@ -75,7 +76,7 @@ def cmd_refine_poses(args) -> int:
 
 
 def register(subparsers) -> None:
-    from .._refine.options import DOFS, GAUGES, OBJECTIVES
+    from .._refine.options import DEPTHS, DOFS, GAUGES, OBJECTIVES
     from .main import add_recording_args, add_surface_args, add_view_arg
     from .options import positive_float
 
@@ -103,6 +104,10 @@ def register(subparsers) -> None:
     p.add_argument("--max-rotation-deg", type=positive_float, default=math.degrees(0.02),
                    help="bound on each rotation component of a correction (degrees, below 90; default 1.146)")
     p.add_argument("--refine-surface", action="store_true", help="also refine the plane's offset")
+    p.add_argument("--depth", default="auto", choices=DEPTHS,
+                   help="where the view's pixels lie: surface (on the focal surface), sweep (each at its own depth "
+                        "from a plane sweep where that fits clearly better: occluders agree at their own depths) or "
+                        "auto (sweep without masks, surface with them; default)")
     p.add_argument("--report", type=Path, help="also write the report (per level and image) as JSON")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_refine_poses)

@@ -7,7 +7,7 @@ import math
 
 from .._errors import OptionError
 
-__all__ = ["RefinePosesOptions", "DOFS", "OBJECTIVES", "GAUGES", "SOLVERS"]
+__all__ = ["RefinePosesOptions", "DOFS", "OBJECTIVES", "GAUGES", "SOLVERS", "DEPTHS"]
 
 DOFS = ("all", "translation", "in-plane")
 OBJECTIVES = ("consistency", "sharpness")
@@ -15,6 +15,7 @@ GAUGES = ("view", "mean")
 SOLVERS = ("gauss-newton", "levenberg-marquardt")
 LOSSES = ("charbonnier", "geman-mcclure")
 TEMPLATES = ("mean", "median")
+DEPTHS = ("auto", "surface", "sweep")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +59,16 @@ class RefinePosesOptions:
         refine_surface: also refine the focal surface's offset along its normal (planes only). The distance of a
             plane and the scale of the camera translations trade off; use it with the "view" gauge.
         bound_fraction: a correction component beyond this fraction of its bound is reported as at the bound.
+        depth: where each view pixel's point lies: "surface" (on the focal surface), "sweep" (at its own depth
+            from a plane sweep of the views once per level, where that fits clearly better than the surface:
+            occluders then agree at their own depths instead of pulling the cameras until they line up on the
+            surface; `peeropt._refine.depth`) or "auto" (the default: "sweep" when the recording has no masks,
+            at least 20 images and a single surface, "surface" otherwise: masks already keep the occluders out,
+            and with few views chance agreements at wrong depths cost more than the sweep gains).
+        depth_range: the sweep's near and far end, as fractions of the surface's depth at the view's centre.
+        depth_step_px: the sweep's plane step, pixels of disparity across the aperture at each level.
+        depth_margin: a pixel leaves the surface only where a sweep plane's cost is below this fraction of the
+            cost on the surface (texture-less pixels and the target stay on it).
     """
 
     dof: str = "all"
@@ -80,6 +91,10 @@ class RefinePosesOptions:
     prior: float = 0.01
     refine_surface: bool = False
     bound_fraction: float = 0.95
+    depth: str = "auto"
+    depth_range: tuple[float, float] = (0.1, 1.0)
+    depth_step_px: float = 1.0
+    depth_margin: float = 0.7
 
     def __post_init__(self):
         object.__setattr__(self, "levels", tuple(self.levels) if not isinstance(self.levels, int)
@@ -90,6 +105,20 @@ class RefinePosesOptions:
         _choice(self.solver, SOLVERS, "solver")
         _choice(self.loss, LOSSES, "loss")
         _choice(self.template, TEMPLATES, "template")
+        _choice(self.depth, DEPTHS, "depth")
+        try:
+            near, far = (float(v) for v in self.depth_range)
+        except (TypeError, ValueError):
+            raise OptionError(f"depth_range must be two numbers (near, far), got {self.depth_range!r}") from None
+        if not (math.isfinite(near) and math.isfinite(far) and 0.0 < near < far):
+            raise OptionError(f"depth_range must satisfy 0 < near < far, got {self.depth_range!r}")
+        object.__setattr__(self, "depth_range", (near, far))
+        _positive(self.depth_step_px, "depth_step_px")
+        if not 0.0 < float(self.depth_margin) <= 1.0:
+            raise OptionError(f"depth_margin must be in (0, 1], got {self.depth_margin!r}")
+        if self.depth == "sweep" and self.refine_surface:
+            raise OptionError("depth='sweep' places pixels off the surface; it cannot refine the surface as well "
+                              "(refine_surface=True): use depth='surface'")
         if not self.levels or any(not isinstance(f, int) or isinstance(f, bool) or f < 1 for f in self.levels):
             raise OptionError(f"levels must be integer downsampling factors >= 1, got {self.levels!r}")
         for name in ("max_translation", "max_rotation", "robust_scale", "rtol", "atol"):

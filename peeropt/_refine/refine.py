@@ -18,6 +18,7 @@ from .._errors import OptionError, RecordingError, SurfaceError
 from .._geometry.surfaces import Plane, Surface
 from .._io.recordings import Recording
 from .corrections import apply_corrections, bounds
+from .depth import depth_points
 from .objective import Fit, Level, consistency, grey_images, level_factors, make_level, sample_views, view_points
 from .options import RefinePosesOptions
 from .report import RefineReport
@@ -52,18 +53,20 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
         raise OptionError(f"options must be a RefinePosesOptions, got {type(opts).__name__}")
     view = _check_inputs(recording, opts)
     surface = _resolve_surface(recording, surface, view, opts)
+    depth = _depth_mode(recording, surface, opts)
     bound = bounds(opts.max_translation, opts.max_rotation, opts.components)
     free = np.ones(len(recording), bool)  # the consistency solves every image; the gauge fixes the common part
     if opts.gauge == "view" and opts.objective == "sharpness":
         free[view] = False
     z = np.zeros((len(recording), 6))
     grey = grey_images(recording)
-    before, after, converged, steps = [], [], np.ones(len(recording), bool), 0
+    before, after, converged, steps, off_surface = [], [], np.ones(len(recording), bool), 0, []
     factors = level_factors(recording, opts.levels)
     for k, factor in enumerate(_progress(factors, progress)):
         # The finest level is not blurred: its detail sets the precision.
         level = make_level(recording, grey, view, factor, opts.blur_px if k < len(factors) - 1 else 0.0)
-        z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts)
+        z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts, depth)
+        off_surface.append(stats[4])
         before.append(stats[0])
         after.append(stats[1])
         converged, steps = stats[2], steps + stats[3]
@@ -71,7 +74,7 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
     R, t = apply_corrections(recording.rotation, recording.translation, corr)
     out = dataclasses.replace(recording, rotation=R, translation=t)
     report = _report(recording, opts, view, factors, before, after, corr, t - recording.translation, bound,
-                     converged, steps, surface, time.perf_counter() - t0)
+                     converged, steps, surface, time.perf_counter() - t0, depth, off_surface)
     return out, report
 
 
@@ -83,6 +86,27 @@ def _check_inputs(recording: Recording, opts: RefinePosesOptions) -> int:
         raise RecordingError(f"{recording.source or 'recording'}: pose refinement needs at least 3 images, "
                              f"got {len(recording)}")
     return recording._index(len(recording) // 2 if opts.view is None else opts.view)
+
+
+AUTO_SWEEP_VIEWS = 20  # depth "auto" sweeps only recordings of at least this many images (see `_depth_mode`)
+
+
+def _depth_mode(recording: Recording, surface: Surface, opts: RefinePosesOptions) -> str:
+    """The depth mode run: "auto" resolved: "sweep" for a recording of at least `AUTO_SWEEP_VIEWS` images without
+    masks on a single surface, else "surface". The sweep's cost compares half of the views per pixel; with few
+    views, chance agreements at a wrong depth are common (8 views of a block texture on one plane, no occluders:
+    the RMS translation error after refinement 1.2 -> 3.7-4.1 cm with the sweep; with 21 views 1.06-1.47 on the
+    plane against 1.26-1.33 cm), while masks already keep the occluders out."""
+    from .._integrate.api import _surface_batch
+
+    stack = _surface_batch(surface) is not None
+    if opts.depth == "sweep" and stack:
+        raise OptionError("depth='sweep' takes one focal surface, not a stack (its layers are depths already): "
+                          "use depth='surface'")
+    if opts.depth != "auto":
+        return opts.depth
+    unmasked = recording.masks is None and not stack and not opts.refine_surface
+    return "sweep" if unmasked and len(recording) >= AUTO_SWEEP_VIEWS else "surface"
 
 
 def _resolve_surface(recording: Recording, surface, view: int, opts: RefinePosesOptions) -> Surface:
@@ -100,8 +124,10 @@ def _resolve_surface(recording: Recording, surface, view: int, opts: RefinePoses
     return surface
 
 
-def _run_level(z, bound, free, level: Level, recording: Recording, view: int, surface: Surface, opts):
-    """One level: (z, surface, (objective before, after, converged (N,), steps))."""
+def _run_level(z, bound, free, level: Level, recording: Recording, view: int, surface: Surface, opts,
+               depth: str = "surface"):
+    """One level: (z, surface, (objective before, after, converged (N,), steps, the fraction of the surface's
+    pixels the depth sweep moved off it (0 for depth "surface")))."""
     from .._integrate.api import _surface_batch
 
     R_v, c_v = recording.rotation[view], recording.translation[view]
@@ -110,6 +136,10 @@ def _run_level(z, bound, free, level: Level, recording: Recording, view: int, su
     if not bool(np.asarray(hit).any()):
         raise SurfaceError(f"the view (image {view}) does not see the focal surface {surface!r}")
     b = jnp.asarray(bound, jnp.float32)
+    off = 0.0
+    if depth == "sweep":
+        pts, hit, off = depth_points(z, b, level, pts, hit, view, opts.depth_range, float(opts.depth_step_px),
+                                     float(opts.depth_margin))
     free_j = jnp.asarray(free)
     objective = lambda zz, p, h: _objective(zz, b, level, p, h, opts)  # noqa: E731
     before = objective(z, pts, hit)
@@ -130,7 +160,7 @@ def _run_level(z, bound, free, level: Level, recording: Recording, view: int, su
                                - float(surface.offset))
                 surface = refine_offset(z, b, level, surface, R_v, c_v, max(distance, 1e-3), _fit(opts))
                 pts, hit = view_points(surface, level, R_v, c_v)
-    return z, surface, (before, objective(z, pts, hit), converged, steps)
+    return z, surface, (before, objective(z, pts, hit), converged, steps, off)
 
 
 def _objective(z, bound, level: Level, pts, hit, opts) -> float:
@@ -164,7 +194,7 @@ def _progress(factors, progress: bool):
 
 
 def _report(recording, opts, view, factors, before, after, corr, moved, bound, converged, steps, surface,
-            seconds) -> RefineReport:
+            seconds, depth="surface", off_surface=()) -> RefineReport:
     safe = np.where(bound > 0, bound, np.inf)
     at_bound = np.any(np.abs(corr) > opts.bound_fraction * safe[None, :], axis=1)
     not_conv = tuple(int(i) for i in np.flatnonzero(~np.asarray(converged)))
@@ -175,5 +205,6 @@ def _report(recording, opts, view, factors, before, after, corr, moved, bound, c
         rotation=np.linalg.norm(corr[:, 3:], axis=1), at_bound=tuple(int(i) for i in np.flatnonzero(at_bound)),
         not_converged=not_conv,
         solver="successful" if not not_conv else f"{len(not_conv)} of {len(recording)} images did not converge",
-        steps=int(steps), surface=surface, names=recording.names, seconds=float(seconds),
+        steps=int(steps), surface=surface, names=recording.names, seconds=float(seconds), depth=depth,
+        off_surface=tuple(float(v) for v in off_surface),
     )

@@ -30,6 +30,9 @@ class RefineReport:
         steps: total solver steps over every level and round.
         surface: the focal surface used (refined when `refine_surface`).
         names: the images' names; seconds: wall time.
+        depth: where the view's pixels lay: "surface" or "sweep" (each at its own depth where a plane sweep
+            fitted it clearly better, `RefinePosesOptions.depth`); off_surface: per level, the fraction of the
+            surface's pixels the sweep moved off it (0 with "surface").
     """
 
     objective: str
@@ -49,6 +52,8 @@ class RefineReport:
     surface: Surface
     names: tuple[str, ...]
     seconds: float
+    depth: str = "surface"
+    off_surface: tuple[float, ...] = ()
 
     def to_dict(self) -> dict:
         """A JSON-ready description; `RefineReport.from_dict` reads it back."""
@@ -62,6 +67,7 @@ class RefineReport:
                                              strict=True)],
             "at_bound": list(self.at_bound), "not_converged": list(self.not_converged), "solver": self.solver,
             "steps": self.steps, "surface": surface_to_dict(self.surface), "seconds": self.seconds,
+            "depth": self.depth, "off_surface": list(self.off_surface),
         }
 
     @classmethod
@@ -79,6 +85,7 @@ class RefineReport:
             at_bound=tuple(int(i) for i in d["at_bound"]), not_converged=tuple(int(i) for i in d["not_converged"]),
             solver=d["solver"], steps=int(d["steps"]), surface=surface_from_dict(d["surface"]),
             names=tuple(e["name"] for e in images), seconds=float(d["seconds"]),
+            depth=str(d.get("depth", "surface")), off_surface=tuple(float(v) for v in d.get("off_surface", ())),
         )
 
     @property

@@ -1,0 +1,96 @@
+"""The view's depth map of pose refinement without masks (`RefinePosesOptions.depth = "sweep"`): occluder pixels
+are put in front of the surface on their own rays and target pixels stay on it; "auto" sweeps only unmasked
+recordings with enough views; the report says what ran; bad depth options are named."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import peeropt as po
+from peeropt._refine import depth as depth_map
+from peeropt._refine.corrections import bounds
+from peeropt._refine.objective import grey_images, make_level, view_points
+
+SCENES = Path(__file__).resolve().parents[1] / "configs" / "scenes"
+
+
+@pytest.fixture(scope="module")
+def foliage():
+    """21 views of 128 x 96 of leaves (density 0.45, 0.8-2.4 m) in front of a target plane at 4 m, true poses."""
+    import dataclasses
+
+    scene = po.load_scene(SCENES / "dense_foliage.toml")
+    scene = scene.replace(foliage=dataclasses.replace(scene.foliage, density=0.45))
+    return po.simulate(scene, "horizontal", samples=21, aperture=0.25, size=(128, 96), seed=3, with_masks=True)
+
+
+def test_depth_sweep_puts_occluder_pixels_in_front_and_leaves_the_target_on_its_plane(foliage):
+    rec, gt = foliage
+    v, target = len(rec) // 2, float(gt.target_distance)
+    level = make_level(rec, grey_images(rec), v, 1, 0.0)
+    b = jnp.asarray(bounds(0.1, 0.02, (True,) * 6), jnp.float32)
+    pts, hit = view_points(po.Plane.at_distance(target), level, rec.rotation[v], rec.translation[v])
+    (X, Y, Z), hit2, frac = depth_map.depth_points(jnp.zeros((len(rec), 6), jnp.float32), b, level, pts, hit, v,
+                                                   (0.1, 1.0), 1.0, 0.7)
+    X, Y, Z = (np.asarray(a) for a in (X, Y, Z))
+    np.testing.assert_array_equal(np.asarray(hit2), np.asarray(hit))
+    moved = Z < target * (1 - 1e-5)
+    assert abs(moved.mean() - frac) < 1e-9 and frac > 0.04, frac
+    occluder = cv2.resize(gt.masks[v].astype(np.float32), (level.width, level.height),
+                          interpolation=cv2.INTER_AREA) > 0.5
+    # Mostly leaf pixels leave the plane (0.45 of the view is leaves: chance would give about that) ...
+    assert (moved & occluder).sum() / moved.sum() > 0.7
+    # ... the target's pixels stay on it ...
+    assert (moved & ~occluder).sum() / (~occluder).sum() < 0.05
+    # ... and every moved point lies in front of the surface, inside the range, on its own pixel's ray.
+    fA = float(level.view[0]) * depth_map.aperture_extent(level)
+    assert Z[moved].max() <= 1.0 / (1.0 / target + depth_map.GAP_PX / fA) * (1 + 1e-5)
+    assert Z[moved].min() >= 0.1 * target * (1 - 1e-5)
+    fx, fy, cx, cy = (float(c) for c in np.asarray(level.view))
+    u, w = np.meshgrid(np.arange(level.width), np.arange(level.height))
+    np.testing.assert_allclose(X[moved] / Z[moved], (u[moved] - cx) / fx, atol=1e-5)
+    np.testing.assert_allclose(Y[moved] / Z[moved], (w[moved] - cy) / fy, atol=1e-5)
+    np.testing.assert_array_equal(Z[~moved], np.asarray(pts[2])[~moved])
+
+
+def test_depth_auto_sweeps_only_unmasked_recordings_with_enough_views():
+    import dataclasses
+
+    from peeropt._refine.refine import AUTO_SWEEP_VIEWS, _depth_mode
+
+    rec, _ = po.plane_recording(width=64, height=48, samples=AUTO_SWEEP_VIEWS, aperture=0.25, distance=2.0,
+                                texture=po.random_texture(5, cell=0.05))
+    plane, opts = po.Plane.at_distance(2.0), po.RefinePosesOptions(levels=(4, 2), rounds=1, max_steps=2)
+    _, rep = po.refine_poses(rec, plane, options=opts)
+    assert rep.depth == "sweep" and len(rep.off_surface) == 2 and all(0 <= f <= 1 for f in rep.off_surface)
+    back = po.RefineReport.from_dict(json.loads(json.dumps(rep.to_dict())))
+    assert back.depth == "sweep" and back.off_surface == rep.off_surface
+    masked = rec.with_masks(np.ones(rec.images.shape[:3], np.float32))
+    stack = po.stack_surfaces([plane, po.Plane.at_distance(1.0)])
+    few = rec.subset(slice(0, AUTO_SWEEP_VIEWS - 1))
+    assert _depth_mode(masked, plane, opts) == "surface"  # masks keep the occluders out already
+    assert _depth_mode(few, plane, opts) == "surface"
+    assert _depth_mode(rec, stack, opts) == "surface"
+    assert _depth_mode(rec, plane, dataclasses.replace(opts, refine_surface=True)) == "surface"
+    assert _depth_mode(few, plane, dataclasses.replace(opts, depth="sweep")) == "sweep"
+    assert _depth_mode(rec, plane, dataclasses.replace(opts, depth="surface")) == "surface"
+    with pytest.raises(po.OptionError, match="stack"):
+        _depth_mode(rec, stack, dataclasses.replace(opts, depth="sweep"))
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"depth": "dense"}, "depth must be one of"),
+    ({"depth_range": (1.0, 0.5)}, "depth_range"),
+    ({"depth_step_px": 0.0}, "depth_step_px"),
+    ({"depth_margin": 0.0}, "depth_margin"),
+    ({"depth": "sweep", "refine_surface": True}, "refine the surface"),
+])
+def test_bad_depth_options_are_named(bad, match):
+    with pytest.raises(po.OptionError, match=match):
+        po.RefinePosesOptions(**bad)
