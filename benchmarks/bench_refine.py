@@ -38,6 +38,8 @@ def main() -> None:
     ap.add_argument("--images", type=int, default=30)
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--levels", default="8,4,2")
+    ap.add_argument("--depth", default="auto", choices=("auto", "surface", "sweep"),
+                    help="RefinePosesOptions.depth (auto: the sweep here, the recording has no masks)")
     args = ap.parse_args()
     rec, _ = plane_recording(width=args.size, height=args.size, samples=args.images, aperture=0.25, distance=4.0,
                              texture=random_texture(0, cell=0.02))
@@ -46,7 +48,7 @@ def main() -> None:
     dt, dr = rng.normal(0, 0.03, (n, 3)), rng.normal(0, math.radians(0.3), (n, 3))
     dt[v], dr[v] = 0.0, 0.0
     noisy = dataclasses.replace(rec, rotation=rec.rotation @ _rodrigues(dr), translation=rec.translation + dt)
-    opts = RefinePosesOptions(levels=tuple(int(f) for f in args.levels.split(",")))
+    opts = RefinePosesOptions(levels=tuple(int(f) for f in args.levels.split(",")), depth=args.depth)
     plane = Plane.at_distance(4.0)
     t0 = time.perf_counter()
     out, rep = refine_poses(noisy, plane, options=opts)
@@ -58,7 +60,7 @@ def main() -> None:
         times.append(time.perf_counter() - t0)
     rms = lambda r: float(np.sqrt(np.mean(np.sum((r.translation - rec.translation) ** 2, axis=1))))  # noqa: E731
     print(f"# {platform.machine()}, jax {jax.__version__} on {jax.default_backend()}, {args.images} x "
-          f"{args.size}^2 grey float32, levels {opts.levels}, best of {args.repeat}")
+          f"{args.size}^2 grey float32, levels {opts.levels}, depth {rep.depth}, best of {args.repeat}")
     print("| first call (s) | warm (s) | RMS translation error before / after (cm) | solver steps |")
     print("|---|---|---|---|")
     print(f"| {first:.1f} | {min(times):.1f} | {rms(noisy) * 100:.2f} / {rms(out) * 100:.2f} | {rep.steps} |")

@@ -87,6 +87,8 @@ def _options(config: dict, prefix: str = ""):
 
 
 MASK_MODES = ("truth", "vdvi", "none", "none-surface")
+MODE_LABELS = {"truth": "true masks", "vdvi": "VDVI masks", "none": "no masks, depth sweep",
+               "none-surface": "no masks, plane only"}
 
 
 def _start(noisy, mode: str):
@@ -142,8 +144,8 @@ def _sim_run(config: dict, k: int) -> tuple[list[dict], dict]:
                      "ssim_after": qm.ssim(after_img, gt.reference, region, full),
                      "at_bound": len(rep.at_bound), "not_converged": len(rep.not_converged), "seconds": seconds,
                      "depth": rep.depth, "off_surface": list(rep.off_surface)})
-        shown[f"after ({mode} masks)"] = after_img
-        shown[f"errors {mode}"] = e1[2]
+        shown[f"after ({MODE_LABELS[mode]})"] = after_img
+        shown[f"errors {MODE_LABELS[mode]}"] = e1[2]
     shown["errors before"] = e0[2]
     return rows, {**shown, "full": full}
 

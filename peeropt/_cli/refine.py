@@ -107,7 +107,7 @@ def register(subparsers) -> None:
     p.add_argument("--depth", default="auto", choices=DEPTHS,
                    help="where the view's pixels lie: surface (on the focal surface), sweep (each at its own depth "
                         "from a plane sweep where that fits clearly better: occluders agree at their own depths) or "
-                        "auto (sweep without masks, surface with them; default)")
+                        "auto (sweep for 20 or more images without masks, else surface; default)")
     p.add_argument("--report", type=Path, help="also write the report (per level and image) as JSON")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_refine_poses)
