@@ -31,8 +31,8 @@ from .._autofocus.layers import aggregate_spreads, sweep_views, tight_spread
 from .._geometry.cameras import Intrinsics
 from .objective import Level, sample_views
 
-__all__ = ["SWEEP_FRACTION", "SWEEP_WINDOW", "MAX_PLANES", "MAX_VIEWS", "aperture_extent", "plane_depths",
-           "depth_points"]
+__all__ = ["SWEEP_FRACTION", "SWEEP_WINDOW", "MAX_PLANES", "GAP_PX", "MAX_VIEWS", "aperture_extent",
+           "plane_depths", "depth_points"]
 
 SWEEP_FRACTION = 0.5  # the tight spread covers this fraction of a pixel's valid samples
 SWEEP_WINDOW = 5  # the costs are averaged over windows of this many pixels square
@@ -119,8 +119,8 @@ def depth_points(z, bound, level: Level, pts, hit, view: int, depth_range: tuple
     surface_cost = np.where(np.isfinite(on_surface), on_surface, np.inf)
     # A pixel leaves the surface where a plane fits it better by the margin, relatively and by at least the
     # margin's share of the surface's median cost: texture-less pixels (tiny costs everywhere) stay.
-    typical = float(np.median(surface_cost[ok & np.isfinite(surface_cost)])) if np.isfinite(surface_cost).any() \
-        else 0.0
+    scored = ok & np.isfinite(surface_cost)
+    typical = float(np.median(surface_cost[scored])) if scored.any() else 0.0
     with np.errstate(invalid="ignore"):  # inf - inf where nothing fits: no gain there
         gain = np.where(np.isfinite(cost), surface_cost - cost, 0.0)
     moved = ok & np.isfinite(cost) & (cost < margin * surface_cost) & (gain > (1.0 - margin) * typical)
