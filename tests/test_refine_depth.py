@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import peeropt as po
+from peeropt._autofocus.geometry import sweep_geometry
 from peeropt._refine import depth as depth_map
 from peeropt._refine.corrections import bounds
 from peeropt._refine.objective import grey_images, make_level, view_points
@@ -36,8 +37,9 @@ def test_depth_sweep_puts_occluder_pixels_in_front_and_leaves_the_target_on_its_
     level = make_level(rec, grey_images(rec), v, 1, 0.0)
     b = jnp.asarray(bounds(0.1, 0.02, (True,) * 6), jnp.float32)
     pts, hit = view_points(po.Plane.at_distance(target), level, rec.rotation[v], rec.translation[v])
+    aperture = sweep_geometry(rec, rec.camera(v))[0]
     (X, Y, Z), hit2, frac = depth_map.depth_points(jnp.zeros((len(rec), 6), jnp.float32), b, level, pts, hit, v,
-                                                   (0.1, 1.0), 1.0, 0.7)
+                                                   aperture, (0.1, 1.0), 1.0, 0.7)
     X, Y, Z = (np.asarray(a) for a in (X, Y, Z))
     np.testing.assert_array_equal(np.asarray(hit2), np.asarray(hit))
     moved = Z < target * (1 - 1e-5)
@@ -49,7 +51,7 @@ def test_depth_sweep_puts_occluder_pixels_in_front_and_leaves_the_target_on_its_
     # ... the target's pixels stay on it ...
     assert (moved & ~occluder).sum() / (~occluder).sum() < 0.05
     # ... and every moved point lies in front of the surface, inside the range, on its own pixel's ray.
-    fA = float(level.view[0]) * depth_map.aperture_extent(level)
+    fA = float(level.view[0]) * aperture
     assert Z[moved].max() <= 1.0 / (1.0 / target + depth_map.GAP_PX / fA) * (1 + 1e-5)
     assert Z[moved].min() >= 0.1 * target * (1 - 1e-5)
     fx, fy, cx, cy = (float(c) for c in np.asarray(level.view))

@@ -31,8 +31,7 @@ from .._autofocus.layers import aggregate_spreads, sweep_views, tight_spread
 from .._geometry.cameras import Intrinsics
 from .objective import Level, sample_views
 
-__all__ = ["SWEEP_FRACTION", "SWEEP_WINDOW", "MAX_PLANES", "GAP_PX", "MAX_VIEWS", "aperture_extent",
-           "plane_depths", "depth_points"]
+__all__ = ["SWEEP_FRACTION", "SWEEP_WINDOW", "MAX_PLANES", "GAP_PX", "MAX_VIEWS", "plane_depths", "depth_points"]
 
 SWEEP_FRACTION = 0.5  # the tight spread covers this fraction of a pixel's valid samples
 SWEEP_WINDOW = 5  # the costs are averaged over windows of this many pixels square
@@ -41,21 +40,11 @@ GAP_PX = 2.0  # the sweep's far end lies this many pixels of disparity (at the l
 MAX_VIEWS = 30  # images compared by the sweep (evenly spaced over the recording, the view's own kept)
 
 
-def aperture_extent(level: Level) -> float:
-    """The largest distance between two camera centres across the view's axis (metres): the view-frame centre
-    of image i is -A_i^T b_i."""
-    A, b = np.asarray(level.A, np.float64), np.asarray(level.b, np.float64)
-    c = -np.einsum("nji,nj->ni", A, b)[:, :2]
-    d = c[:, None, :] - c[None, :, :]
-    return float(np.sqrt((d * d).sum(-1)).max()) if len(c) > 1 else 0.0
-
-
-def plane_depths(level: Level, near: float, far: float, step_px: float) -> np.ndarray:
+def plane_depths(f_aperture: float, near: float, far: float, step_px: float) -> np.ndarray:
     """Depths (K,) of the sweep planes, near to far, evenly spaced in inverse depth from 1 / near to 1 / far,
-    `step_px` pixels of disparity across the aperture apart at the level's focal length (at least 2, at most
-    `MAX_PLANES`)."""
-    f = float(np.asarray(level.view)[0])
-    span = f * aperture_extent(level) * (1.0 / near - 1.0 / far)
+    `step_px` pixels of disparity across the aperture apart (`f_aperture`: the level's focal length in pixels
+    times the aperture in metres; at least 2 planes, at most `MAX_PLANES`)."""
+    span = f_aperture * (1.0 / near - 1.0 / far)
     k = int(min(MAX_PLANES, max(2, math.ceil(span / step_px) + 1)))
     return 1.0 / np.linspace(1.0 / near, 1.0 / far, k)
 
@@ -86,15 +75,16 @@ def _costs(z, bound, level: Level, pts, hit, depths):
     return lax.map(one, depths), jnp.where(hit, spread(pts, hit), jnp.nan)
 
 
-def depth_points(z, bound, level: Level, pts, hit, view: int, depth_range: tuple[float, float], step_px: float,
-                 margin: float):
+def depth_points(z, bound, level: Level, pts, hit, view: int, aperture: float, depth_range: tuple[float, float],
+                 step_px: float, margin: float):
     """View-frame points ((h, w) X, Y, Z), hit (h, w) and the fraction of the surface's pixels moved off it: each
     view pixel at the depth of the sweep plane that fits it best, where that fits better than the surface by
     `margin` (module docstring), else at its point on the surface.
 
     `pts`, `hit`: the surface's view points; `z` (N, 6) the current corrections; `view` the view image's index
-    (its image is among those compared); `depth_range`: the sweep's near and far end as fractions of the
-    surface's depth at the view's centre pixel."""
+    (its image is among those compared); `aperture`: the largest distance between two camera centres across
+    the view's axis (metres, `_autofocus.geometry.sweep_geometry`); `depth_range`: the sweep's near and far end
+    as fractions of the surface's depth at the view's centre pixel."""
     Z = np.asarray(pts[2])
     h, w = Z.shape
     ok = np.asarray(hit)
@@ -102,12 +92,13 @@ def depth_points(z, bound, level: Level, pts, hit, view: int, depth_range: tuple
     near, far = float(depth_range[0]) * centre, float(depth_range[1]) * centre
     # The far end stays GAP_PX of disparity in front of the surface: a plane that close could take up what a
     # residual pose error leaves misaligned on the surface (a depth that explains away the error).
-    fA = float(np.asarray(level.view)[0]) * aperture_extent(level)
+    fx, fy, cx, cy = (float(v) for v in np.asarray(level.view))
+    fA = fx * float(aperture)
     if fA > 0:
         far = min(far, 1.0 / (1.0 / centre + GAP_PX / fA))
     if far <= near:
         return pts, hit, 0.0
-    depths = plane_depths(level, near, far, step_px)
+    depths = plane_depths(fA, near, far, step_px)
     use = sweep_views(int(level.images.shape[0]), view, MAX_VIEWS)
     sub, zs = _subset(level, jnp.asarray(z, jnp.float32), jnp.asarray(use))
     planes, on_surface = _costs(zs, bound, sub, pts, hit, jnp.asarray(depths, jnp.float32))
@@ -125,7 +116,8 @@ def depth_points(z, bound, level: Level, pts, hit, view: int, depth_range: tuple
         gain = np.where(np.isfinite(cost), surface_cost - cost, 0.0)
     moved = ok & np.isfinite(cost) & (cost < margin * surface_cost) & (gain > (1.0 - margin) * typical)
     d = depths[best].astype(np.float32)
-    fx, fy, cx, cy = (float(v) for v in np.asarray(level.view))
+    # The moved pixels' rays, as `Intrinsics.rays` makes them but in float64 on the host (float32 rays move single
+    # runs of the simulated set by up to 0.1 cm: the solves are that sensitive to rounding).
     u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     X = np.where(moved, (u - cx) / fx * d, np.asarray(pts[0]))
     Y = np.where(moved, (v - cy) / fy * d, np.asarray(pts[1]))

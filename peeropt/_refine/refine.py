@@ -14,6 +14,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from .._autofocus.geometry import sweep_geometry
 from .._errors import OptionError, RecordingError, SurfaceError
 from .._geometry.surfaces import Plane, Surface
 from .._io.recordings import Recording
@@ -54,6 +55,8 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
     view = _check_inputs(recording, opts)
     surface = _resolve_surface(recording, surface, view, opts)
     depth = _depth_mode(recording, surface, opts)
+    # The depth sweep's aperture (the same at every level).
+    aperture = sweep_geometry(recording, recording.camera(view))[0] if depth == "sweep" else 0.0
     bound = bounds(opts.max_translation, opts.max_rotation, opts.components)
     free = np.ones(len(recording), bool)  # the consistency solves every image; the gauge fixes the common part
     if opts.gauge == "view" and opts.objective == "sharpness":
@@ -65,7 +68,7 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
     for k, factor in enumerate(_progress(factors, progress)):
         # The finest level is not blurred: its detail sets the precision.
         level = make_level(recording, grey, view, factor, opts.blur_px if k < len(factors) - 1 else 0.0)
-        z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts, depth)
+        z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts, depth, aperture)
         off_surface.append(stats[4])
         before.append(stats[0])
         after.append(stats[1])
@@ -125,9 +128,9 @@ def _resolve_surface(recording: Recording, surface, view: int, opts: RefinePoses
 
 
 def _run_level(z, bound, free, level: Level, recording: Recording, view: int, surface: Surface, opts,
-               depth: str = "surface"):
+               depth: str = "surface", aperture: float = 0.0):
     """One level: (z, surface, (objective before, after, converged (N,), steps, the fraction of the surface's
-    pixels the depth sweep moved off it (0 for depth "surface")))."""
+    pixels the depth sweep moved off it (0 for depth "surface"))); `aperture` (m) is the sweep's."""
     from .._integrate.api import _surface_batch
 
     R_v, c_v = recording.rotation[view], recording.translation[view]
@@ -138,8 +141,8 @@ def _run_level(z, bound, free, level: Level, recording: Recording, view: int, su
     b = jnp.asarray(bound, jnp.float32)
     off = 0.0
     if depth == "sweep":
-        pts, hit, off = depth_points(z, b, level, pts, hit, view, opts.depth_range, float(opts.depth_step_px),
-                                     float(opts.depth_margin))
+        pts, hit, off = depth_points(z, b, level, pts, hit, view, aperture, opts.depth_range,
+                                     float(opts.depth_step_px), float(opts.depth_margin))
     free_j = jnp.asarray(free)
     objective = lambda zz, p, h: _objective(zz, b, level, p, h, opts)  # noqa: E731
     before = objective(z, pts, hit)
