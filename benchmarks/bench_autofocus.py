@@ -4,7 +4,8 @@ A textured plane at 10 m seen by 30 cameras on a 1 m line (exact renders, `peero
 autofocus settings, each search in the same run: "sharpness" (the baseline: TENV, detrended score, full-resolution
 polish on a 128 x 128 centre crop), "layers" (the consistency layers, the default) and "combined" (both, the farther
 result); the layers search twice, with the tight spreads of the XLA path (the accelerators' path) and of the default
-path of the machine (on the CPU the numba kernel, `peeropt._autofocus.spread_cpu`). Prints one row per search and
+path of the machine (on the CPU the numba kernel, `peeropt._autofocus.spread_cpu`), and once more with the
+split-aperture detector (`split=True`). Prints one row per search and
 repeat: seconds (total), the integrals or planes evaluated, the sweep length and the error in pixels of disparity
 across the aperture; then each search's median and its ratio to the sharpness search's.
 
@@ -29,6 +30,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--images", type=int, default=30)
     ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--only", nargs="+", choices=("sharpness", "layers", "combined"), help="only these searches")
     args = ap.parse_args()
     distance, aperture = 10.0, 1.0
     rec, _ = plane_recording(width=args.size, height=args.size, samples=args.images, aperture=aperture,
@@ -39,25 +41,31 @@ def main() -> None:
     print("| search | run | total s | evaluations | sweep planes | downsample | error px |")
     print("|---|---|---|---|---|---|---|")
     medians = {}
-    runs = [("sharpness", None), ("layers", "xla"), ("layers", None), ("combined", None)]
-    for search, spreads in runs:
+    runs = [("sharpness", None, False), ("layers", "xla", False), ("layers", None, False), ("layers", None, True),
+            ("combined", None, False)]
+    if args.only:
+        runs = [r for r in runs if r[0] in args.only]
+    for search, spreads, split in runs:
         layers.SPREAD_METHOD = spreads
         name = search if spreads is None else f"{search} ({spreads} spreads)"
+        name += " + split" if split else ""
         t0 = time.perf_counter()
-        autofocus(rec, search=search)
+        autofocus(rec, search=search, split=split)
         first = time.perf_counter() - t0
         print(f"| {name} | first (compilation) | {first:.3f} | | | | |")
         totals = []
         for i in range(args.repeat):
-            r = autofocus(rec, search=search)
+            r = autofocus(rec, search=search, split=split)
             err = abs(1 / r.distance - 1 / distance) * f * aperture
             totals.append(r.timings["total"])
             print(f"| {name} | {i} | {r.timings['total']:.3f} | {r.evaluations} | {len(r.sweep_distances)} | "
                   f"{r.downsample} | {err:.2f} |")
         medians[name] = float(np.median(totals))
     layers.SPREAD_METHOD = None
+    base = medians.get("sharpness")
     for search, m in medians.items():
-        print(f"median total {search}: {m:.3f} s ({m / medians['sharpness']:.2f} x sharpness)")
+        ratio = f" ({m / base:.2f} x sharpness)" if base else ""
+        print(f"median total {search}: {m:.3f} s{ratio}")
 
 
 if __name__ == "__main__":

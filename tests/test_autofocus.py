@@ -177,6 +177,11 @@ def test_cli_writes_json(plane_scene, tmp_path):
     assert doc["relative"] is True and doc["detrend_px"] == 3.0
     assert _dof_px(doc["distance"], 4.0, plane_scene[1]["focal_px"], 0.3) <= DOF_PX
     assert main(argv + ["--force", "--relative", "--detrend-px", "0"]) == 2
+    # --split: the layers search with the split-aperture detector, its layers named in the JSON
+    assert main(argv + ["--force", "--split"]) == 0
+    doc = json.loads(out.read_text())
+    assert "split" in {lay["method"] for lay in doc["layers"]}
+    assert _dof_px(doc["distance"], 4.0, plane_scene[1]["focal_px"], 0.3) <= DOF_PX
 
 
 def test_accuracy_experiment_runs_on_tiny_config(tmp_path):

@@ -88,6 +88,8 @@ class Layer:
         role: "target" (the chosen layer), "occluder" (nearer than the target), "infinity" (less than
             `INFINITY_PX` of disparity: image-fixed content or a surface beyond the depth of field) or "beyond"
             (farther than the target, when a rule other than "farthest" chose it).
+        method: the detector that found it: "consistency" (this module's vote) or "split" (the split-aperture
+            agreement, `peeropt._autofocus.split`).
     """
 
     index: int
@@ -96,15 +98,17 @@ class Layer:
     vote: float
     significance: float
     role: str = "occluder"
+    method: str = "consistency"
 
     def to_dict(self) -> dict:
         return {"index": self.index, "distance": self.distance, "disparity_px": self.disparity_px,
-                "vote": self.vote, "significance": self.significance, "role": self.role}
+                "vote": self.vote, "significance": self.significance, "role": self.role, "method": self.method}
 
     @classmethod
     def from_dict(cls, d: dict) -> Layer:
         return cls(index=int(d["index"]), distance=float(d["distance"]), disparity_px=float(d["disparity_px"]),
-                   vote=float(d["vote"]), significance=float(d["significance"]), role=str(d["role"]))
+                   vote=float(d["vote"]), significance=float(d["significance"]), role=str(d["role"]),
+                   method=str(d.get("method", "consistency")))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -118,6 +118,8 @@ class AutofocusOptions:
     polish_px: float = 2.0  # half-width of the polish's search (full-resolution px), >= 0
     progress: bool = False  # show a progress bar on the sweep
     fixed_content: bool = False  # leave image-fixed content (stamps, dead pixels, lens dirt) out of every score
+    split: bool = False  # the layers search: also the split-aperture agreement (`peeropt._autofocus.split`), rule
+    # "farthest" only; off by default: false far layers at the reference study's scale (docs/autofocus_eval.md)
     # "dem": the height field whose vertical offset is fitted (`load_dem`); its grid is not compared by ==.
     dem: HeightField | None = dataclasses.field(default=None, compare=False)
 
@@ -141,7 +143,7 @@ class AutofocusOptions:
             "polish_px": _number("polish_px", self.polish_px, 0.0),
         }
         checked.update({k: _flag(k, getattr(self, k)) for k in ("relative", "shape_detrend", "polish", "progress",
-                                                                 "fixed_content")})
+                                                                 "fixed_content", "split")})
         if self.measure is not None and self.measure not in MEASURES and self.measure != "tenengrad":
             raise AutofocusError(f"unknown focus measure {self.measure!r} (option measure); known: "
                                  f"{', '.join(sorted(MEASURES))}, tenengrad")

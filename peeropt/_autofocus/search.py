@@ -18,11 +18,20 @@ planes), represented by its most significant layer. The rule picks one: "farthes
 at least `layers.INFINITY_PX` of disparity (nearer layers are occluders in front of it; content fixed in the image
 agrees best at infinity), "nearest", or "best" (the most significant layer). The chosen layer is then located at full
 resolution by the same vote on a centred crop of max(`polish_pixels`, `LAYER_POLISH_PIXELS`) pixels
-(`layers.polish_layer`). Only the plane kinds ("plane", "world-plane") use it: the shape kinds ("tilted-plane",
-"cylinder", "half-sphere", "dem") keep the sharpness search (started from the layer alone, a tilt of 15 / -25 degrees
-ran to the tilt bound). Why: on the independent evaluation set (docs/autofocus_eval.md) occluders in front of the target
-were sharper than the target in three scenes of four, and the sharpness search below returned them. When no layer stands
-out, and for the shape kinds, the sharpness search runs as below.
+(`layers.polish_layer`). With `split=True` and the rule "farthest", a second detector runs over the same planes: the
+split-aperture agreement (`peeropt._autofocus.split`: the views split into two halves across the aperture, each half
+integrated on every plane at up to `split.SPLIT_PIXELS` pixels, the halves' fine detail correlated per window, as
+phase-detection autofocus compares two half-aperture images); its farthest layer with at least `layers.INFINITY_PX`
+of disparity and `SPLIT_MIN_SIGNIFICANCE` robust sd is taken when it lies more than `layers.SURFACE_PX` beyond the
+consistency choice (the consistency layers are then occluders in front of it), at its sub-plane peak and without the
+consistency polish. Why: averaging half the views before comparing lifts a faint target's detail above the noise that
+hides its consistency dip (the tuning scenes: 75 -> 82 of 100). Off by default: on the demo scene at 300 x 1080^2 it
+takes false layers far behind the target (docs/autofocus_eval.md). Only the plane kinds ("plane", "world-plane") use
+the layers search: the shape kinds ("tilted-plane", "cylinder", "half-sphere", "dem") keep the sharpness search
+(started from the layer alone, a tilt of 15 / -25 degrees ran to the tilt bound). Why: on the independent evaluation
+set (docs/autofocus_eval.md) occluders in front of the target were sharper than the target in three scenes of four,
+and the sharpness search below returned them. When no layer stands out, and for the shape kinds, the sharpness search
+runs as below.
 
 **"sharpness".**
 
@@ -109,7 +118,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import SurfaceError
-from .._geometry.cameras import Camera
+from .._geometry.cameras import Camera, Intrinsics
 from .._integrate.api import resolve_view
 from .._io.masks import image_fixed_mask
 from .._io.recordings import Recording
@@ -121,6 +130,7 @@ from .layers import (
     LAYER_PIXELS,
     LAYER_SOURCE_PIXELS,
     STEP_PX,
+    SURFACE_PX,
     choose_layer,
     layer_sweep,
     polish_layer,
@@ -135,6 +145,7 @@ from .polish import polish_peak
 from .refine import refine_aux, refine_peaks, refit_cylinder
 from .result import AutofocusResult, Peak, build_peaks, result_to_dict
 from .roi import check_roi
+from .split import peak_offset, split_sweep
 from .sweep import SweepRange, sweep, sweep_plane, sweep_range
 
 __all__ = ["AutofocusResult", "AutofocusOptions", "AutofocusError", "Peak", "autofocus", "KINDS", "RULES",
@@ -402,6 +413,12 @@ def combine(by_layers: AutofocusResult, by_sharpness: AutofocusResult, f_a: floa
                                timings=timings)
 
 
+# The split-aperture agreement (`peeropt._autofocus.split`, `AutofocusOptions.split`): its layer overrides the
+# consistency choice only when at least this significant (robust sd above the median vote). Why: a second detector
+# doubles the chances of a false layer beyond the target; on the 100 tuning scenes the split layers that overrode
+# wrongly had 4.1-5.6 sd (5 of 7), the right ones 5.9-30.6 sd (8 of 8): 5 sd took the tuning scenes from 80 to 82
+# (docs/autofocus_eval.md).
+SPLIT_MIN_SIGNIFICANCE = 5.0
 # Plane steps of the layers search: at most this many (a longer sweep gets a coarser step).
 LAYER_MAX_SWEEP = 384
 # Pixels of the layers polish's centred crop at least (a 128 x 128 crop of the 300 x 1080^2 demo recording
@@ -433,14 +450,60 @@ def find_target_layer(recording: Recording, prep: Prepared, view: Camera, view_i
     ls = layer_sweep(images, alpha, cameras, view_s, sub_index, planes.u, prep.aux0, kind=kind,
                      du_px=planes.du_px, full_du_px=1.0 / (prep.focal_px * prep.aperture),
                      progress=options.progress)
-    if not ls.layers:
+    split = None
+    if options.rule == "farthest" and options.split:
+        split = split_sweep(sub, _roi_view(view, roi), sub_index, planes.u, prep.aux0, kind=kind,
+                            du_px=planes.du_px, full_du_px=1.0 / (prep.focal_px * prep.aperture),
+                            progress=options.progress)
+        ls = dataclasses.replace(ls, evaluations=ls.evaluations + split.evaluations)
+    found = ls.layers
+    chosen, reason = choose_layer(found, options.rule) if found else (None, "")
+    offset = 0.0
+    if split is not None:
+        found, chosen, reason, offset = _with_split(found, chosen, reason, split)
+    if chosen is None:
         return {"sweep": ls, "layers": (), "chosen": None, "reason": "", "planes": planes, "downsample": s,
                 "stride": stride, "seconds": time.perf_counter() - t0}
-    chosen, reason = choose_layer(ls.layers, options.rule)
     if planes.capped:
         reason += f"; the layer sweep was capped at {planes.max_sweep} planes"
-    return {"sweep": ls, "layers": with_roles(ls.layers, chosen), "chosen": chosen, "reason": reason,
-            "planes": planes, "downsample": s, "stride": stride, "seconds": time.perf_counter() - t0}
+    return {"sweep": ls, "layers": with_roles(found, chosen), "chosen": chosen, "reason": reason,
+            "planes": planes, "downsample": s, "stride": stride, "seconds": time.perf_counter() - t0,
+            "offset": offset, "split": split}
+
+
+def _roi_view(view: Camera, roi) -> Camera:
+    """The view cropped to the ROI (x, y, w, h), as `evaluation_setup` crops it."""
+    if roi is None:
+        return view
+    x, y, w, h = roi
+    intr = view.intrinsics
+    return Camera(Intrinsics(intr.fx, intr.fy, intr.cx - x, intr.cy - y, w, h), view.T_world_camera)
+
+
+def _with_split(found: tuple, chosen, reason: str, split) -> tuple[tuple, int | None, str, float]:
+    """(the consistency layers and the split-aperture ones, nearest first; the chosen index among them; the
+    reason; the chosen layer's sub-plane offset in planes): the farther of the consistency choice and the
+    farthest split-aperture layer with at least `INFINITY_PX` of disparity and `SPLIT_MIN_SIGNIFICANCE`, when it
+    lies more than `SURFACE_PX` beyond it (else the consistency choice stands)."""
+    extra = tuple(dataclasses.replace(lay, method="split") for lay in split.layers)
+    merged = tuple(sorted(found + extra, key=lambda lay: -lay.disparity_px))
+    finite = [lay for lay in extra
+              if lay.disparity_px >= INFINITY_PX and lay.significance >= SPLIT_MIN_SIGNIFICANCE]
+    base = None if chosen is None else found[chosen]
+    pick, offset = base, 0.0
+    if finite and (base is None or finite[-1].disparity_px < base.disparity_px - SURFACE_PX):
+        pick = finite[-1]
+        offset = peak_offset(split.votes, pick.index)
+        why = (f"the split-aperture agreement's farthest of {len(finite)} layer(s): {pick.distance:.3f} m "
+               f"({pick.disparity_px:.2f} px of disparity, {pick.significance:.1f} robust sd above the median vote)")
+        reason = why + ("; no consistency layer" if base is None else
+                        f", beyond the consistency layers' choice at {base.distance:.3f} m (taken for an occluder; "
+                        f"{reason})")
+    elif extra:
+        reason += f"; the split-aperture agreement found {len(extra)} layer(s), none farther"
+    if pick is None:
+        return merged, None, reason, 0.0
+    return merged, next(i for i, lay in enumerate(merged) if lay is pick or lay == pick), reason, offset
 
 
 def _plane_of(kind: str, u: float, aux: dict):
@@ -455,7 +518,11 @@ def _layer_result(recording: Recording, view: Camera, view_index, roi, surface: 
     ls, layers, chosen = lay["sweep"], lay["layers"], lay["chosen"]
     kind = "world-plane" if surface == "world-plane" else "plane"
     aux = prep.aux0
-    u0 = float(ls.u[layers[chosen].index])
+    i0 = layers[chosen].index
+    by_split = layers[chosen].method == "split"
+    u0 = float(ls.u[i0])
+    if by_split and lay.get("offset") and 0 <= i0 + 1 < len(ls.u):
+        u0 += float(lay["offset"]) * float(ls.u[i0 + 1] - ls.u[i0])
     planes = [_plane_of(kind, ls.u[lay_.index], aux) for lay_ in layers]
     peaks = [Peak(index=lay_.index, sweep_distance=float(1.0 / ls.u[lay_.index]), sweep_score=lay_.vote,
                   prominence=lay_.significance, distance=view_distance(plane, view, aux["ray"]), score=lay_.vote,
@@ -463,7 +530,9 @@ def _layer_result(recording: Recording, view: Camera, view_index, roi, surface: 
     t_swept = time.perf_counter()
     u, score, polish, evaluations = u0, layers[chosen].vote, None, ls.evaluations
     full_du = 1.0 / (prep.focal_px * prep.aperture)
-    if opts.polish and (lay["downsample"] > 1 or lay["stride"] > 1):
+    # The polish is the consistency vote's: a layer found by the split-aperture agreement keeps its sub-plane
+    # peak (the consistency vote has no dip there, which is why the split detector found it).
+    if opts.polish and not by_split and (lay["downsample"] > 1 or lay["stride"] > 1):
         p_images, p_cams, p_alpha, p_view, crop = polish_setup(recording, view, roi,
                                                                max(opts.polish_pixels, LAYER_POLISH_PIXELS),
                                                                host=True)

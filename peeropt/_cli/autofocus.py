@@ -74,7 +74,7 @@ def cmd_autofocus(args) -> int:
                        near=args.near,
                        far=args.far, peaks=args.peaks, rule=args.rule, ratio=args.ratio,
                        detrend_px=args.detrend_px, relative=args.relative, fixed_content=args.fixed_content,
-                       progress=True, **dem)
+                       split=args.split, progress=True, **dem)
     doc = result.to_dict()
     doc["recording"] = str(args.recording)
     doc["view"] = view
@@ -90,8 +90,8 @@ def cmd_autofocus(args) -> int:
     if result.fixed_fraction > 0:
         print(f"left {result.fixed_fraction:.2%} of the pixels out as image-fixed content")
     for lay in result.layers:
-        print(f"  layer {lay.distance:.3f} m ({lay.disparity_px:.2f} px of disparity, {lay.significance:.1f} sd): "
-              f"{lay.role}")
+        print(f"  layer {lay.distance:.3f} m ({lay.disparity_px:.2f} px of disparity, {lay.significance:.1f} sd, "
+              f"{lay.method}): {lay.role}")
     print(f"autofocus ({result.kind}): {result.distance:.3f} m, score {result.score:.4g}, "
           f"{result.evaluations} integrals in {result.timings['total']:.2f} s; peaks: {peaks}; "
           f"chose {result.chosen_peak}: {result.reason}; wrote {args.json}")
@@ -142,6 +142,11 @@ def register(subparsers) -> None:
                    help="planes: divide the detrended score by the plain one (how much sharper a plane is than its "
                    "neighbours; lets a weak target behind a strong occluder layer win, e.g. a forest floor under "
                    "a canopy); use with a measure whose score stays positive, e.g. --measure teng")
+    p.add_argument("--split", action="store_true",
+                   help="the layers search with a second detector, the split-aperture agreement (the views' two "
+                   "halves integrated and their fine detail correlated): finds faint targets behind dense "
+                   "occluders that the consistency vote misses, but also false far layers on some scenes "
+                   "(docs/autofocus_eval.md)")
     p.add_argument("--fixed-content", action="store_true",
                    help="leave image-fixed content out of the scores (a stamp, dead pixels, lens dirt: pixels sharp in "
                    "the mean image and constant across the views; edges parallel to a line of cameras are taken "

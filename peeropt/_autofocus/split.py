@@ -1,0 +1,173 @@
+"""Split-aperture agreement: a second layer detector of the layers search (`search.find_target_layer`).
+
+Why: the consistency vote (`layers`) compares single samples, one per view, so its dip at a faint target is of
+the size of the image noise (the independent scenes' weakest targets have fine detail twice the noise), and it is
+not found: on the 100 tuning scenes even ground-truth occluder masks left 14 such misses. Phase-detection
+autofocus asks another question: split the aperture into two halves, form each half's image and shift one
+against the other until they agree. Here each half of the views (split at the median across the aperture's
+longer axis, `split_views`) is integrated on every sweep plane, which averages the noise of its views away, and
+the two half-integrals' fine detail (each minus its Gaussian blur of `DETAIL_SIGMA` px) is compared per window of
+`WINDOW_PX` pixels by normalised cross-correlation. On a surface both halves show the same detail at the same
+place; in front of or behind it the halves see it shifted against each other by the plane's disparity across
+half the aperture, and the correlation drops. Occluders in front of the target are blurred in both halves, but
+each half blurs them around another place, so they add little common detail; the correlation is normalised per
+window, so a faint target counts as much as a bright occluder.
+
+Per pixel, a plane votes when its correlation is a local maximum along the sweep and higher than at the planes
+`layers.DIP_PX` of disparity away on both sides, by the difference; the mean vote per plane is the curve, and its
+layers are found as the consistency layers are (`layers.find_layers`). Measured on the 100 tuning scenes, alone:
+68 within the depth of field against 75 for the consistency layers, but 8 of its hits are misses of the
+consistency layers (dense occluders in front of grey and RGB targets), so the search takes the farther of the two
+choices (docs/autofocus_eval.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+
+from .._geometry.cameras import Camera
+from .._io.recordings import Recording
+
+__all__ = ["DETAIL_SIGMA", "WINDOW_PX", "SPLIT_PIXELS", "split_views", "agreement", "agreement_votes", "downsampled",
+           "split_sweep", "peak_offset"]
+
+DETAIL_SIGMA = 1.5  # fine detail: each half-integral minus its Gaussian blur of this many pixels
+WINDOW_PX = 11  # the correlation's window (pixels square)
+SPLIT_PIXELS = 256 * 256  # the half-integrals are formed at most this many pixels (the images downsampled)
+MIN_WEIGHT = 0.5  # pixels covered by fewer than this fraction of a half's best-covered pixel are left out
+BATCH = 32  # planes integrated at a time
+
+
+def split_views(recording: Recording, view: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """(first, second) sorted image indices: the camera centres projected on the view's image plane (x-y of
+    the view frame), ordered along their principal axis (the direction of their largest spread) and split at
+    the median; an odd middle image goes to neither half."""
+    R = np.asarray(view.T_world_camera.rotation, np.float64)
+    c = np.asarray(view.T_world_camera.translation, np.float64)
+    xy = ((np.asarray(recording.translation, np.float64) - c) @ R)[:, :2]
+    xy = xy - xy.mean(axis=0)
+    _, _, vt = np.linalg.svd(xy, full_matrices=False)
+    along = xy @ vt[0]
+    order = np.argsort(along, kind="stable")
+    n = len(order)
+    return np.sort(order[: n // 2]), np.sort(order[n - n // 2:])
+
+
+def _detail(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    d = x - cv2.GaussianBlur(x, (0, 0), DETAIL_SIGMA)
+    d[~ok] = 0.0
+    return d
+
+
+def agreement(first: np.ndarray, second: np.ndarray, w_first: np.ndarray, w_second: np.ndarray) -> np.ndarray:
+    """(K, h, w) float32: the windowed normalised cross-correlation of the fine detail of two stacks of
+    half-integrals (K, h, w) (grey), NaN where either half covers a pixel less than `MIN_WEIGHT` x its best
+    (`w_first`, `w_second`: the stacks' weights)."""
+    out = np.full(first.shape, np.nan, np.float32)
+    box = (WINDOW_PX, WINDOW_PX)
+    for j in range(first.shape[0]):
+        ok = (w_first[j] >= MIN_WEIGHT * max(float(w_first[j].max()), 1e-12)) & (
+            w_second[j] >= MIN_WEIGHT * max(float(w_second[j].max()), 1e-12))
+        if not ok.any():
+            continue
+        a = _detail(np.asarray(first[j], np.float32), ok)
+        b = _detail(np.asarray(second[j], np.float32), ok)
+        num = cv2.boxFilter(a * b, -1, box)
+        den = np.sqrt(cv2.boxFilter(a * a, -1, box) * cv2.boxFilter(b * b, -1, box))
+        r = num / np.maximum(den, np.float32(1e-12))
+        r[~ok | (den <= 0)] = np.nan
+        out[j] = r
+    return out
+
+
+def agreement_votes(ncc: np.ndarray, k: int) -> np.ndarray:
+    """(K,) the mean over pixels of each plane's vote: where a pixel's correlation (K, ...) is a local maximum
+    along the sweep and above the planes `k` steps away on both sides (one side at the ends), by the difference
+    to the higher of those two; pixels without a correlation vote nowhere."""
+    t = np.asarray(ncc, np.float32).reshape(len(ncc), -1)
+    n = len(t)
+    near = np.full_like(t, np.nan)
+    far = np.full_like(t, np.nan)
+    if n > k:
+        near[k:] = t[:-k]
+        far[:-k] = t[k:]
+    with np.errstate(invalid="ignore"):
+        nb = np.fmax(near, far)
+        local = np.zeros_like(t, bool)
+        local[1:-1] = (t[1:-1] >= t[:-2]) & (t[1:-1] >= t[2:])
+        v = np.where(local & (t > nb), t - nb, np.float32(0.0))
+    return np.nan_to_num(v, nan=0.0).mean(axis=1, dtype=np.float64)
+
+
+def downsampled(recording: Recording, max_pixels: int) -> tuple[Recording, int]:
+    """(the recording grey, as float32, downsampled by the least integer factor s leaving at most `max_pixels`
+    pixels per image (INTER_AREA, intrinsics rescaled with the pixel-centre convention), s); masks kept."""
+    s = max(1, math.ceil(math.sqrt(recording.width * recording.height / max_pixels)))
+    w, h = max(8, recording.width // s), max(8, recording.height // s)
+    grey = [np.asarray(im, np.float32).mean(axis=-1) for im in recording.images]
+    masks = recording.masks
+    if s > 1:
+        grey = [cv2.resize(g, (w, h), interpolation=cv2.INTER_AREA) for g in grey]
+        if masks is not None:
+            masks = np.stack([cv2.resize(np.asarray(m, np.float32), (w, h), interpolation=cv2.INTER_AREA)
+                              for m in masks])
+    sx, sy = w / recording.width, h / recording.height
+    out = dataclasses.replace(recording, images=np.stack(grey)[..., None], fx=recording.fx * sx,
+                              fy=recording.fy * sy, cx=(recording.cx + 0.5) * sx - 0.5,
+                              cy=(recording.cy + 0.5) * sy - 0.5, masks=masks)
+    return out, s
+
+
+def split_sweep(recording: Recording, view: Camera, view_index, u: np.ndarray, aux: dict, *, kind: str,
+                du_px: float, full_du_px: float, max_pixels: int = SPLIT_PIXELS, progress: bool = False):
+    """The split-aperture vote curve and layers (a `layers.LayerSweep`) of the planes at inverse distances `u`
+    (near to far; `du_px`: one pixel of disparity at the evaluation resolution, `full_du_px` at the full one),
+    seen from `view` (`view_index`: its image, or None)."""
+    from .._integrate.api import focal_stack
+    from .layers import DIP_PX, STEP_PX, Layer, LayerSweep, _batch_planes, find_layers
+
+    small, s = downsampled(recording, max_pixels)
+    vi = view.intrinsics
+    vw, vh = max(8, int(vi.width) // s), max(8, int(vi.height) // s)
+    view_s = Camera(vi.resized(vw, vh) if s > 1 else vi, view.T_world_camera)
+    first, second = split_views(recording, view)
+    if len(first) < 2 or len(second) < 2:
+        return LayerSweep(u=u, votes=np.zeros(len(u)), significance=np.zeros(len(u)), layers=(), evaluations=0)
+    halves = (small.subset(first.tolist()), small.subset(second.tolist()))
+    n = len(u)
+    ncc = np.empty((n, vh, vw), np.float32)
+    chunks = range(0, n, BATCH)
+    if progress:
+        from tqdm import tqdm
+
+        chunks = tqdm(chunks, desc=f"split aperture {n} planes", unit="batch")
+    for b in chunks:
+        part = u[b:b + BATCH]
+        m = len(part)
+        # every batch of one shape (the last padded): one compilation on an accelerator
+        planes = _batch_planes(np.concatenate([part, np.full(BATCH - m, part[-1])]), aux, kind=kind)
+        a, c = (focal_stack(h, planes, view=view_s) for h in halves)
+        ncc[b:b + m] = agreement(np.asarray(a.image)[:m, ..., 0], np.asarray(c.image)[:m, ..., 0],
+                                 np.asarray(a.weight)[:m], np.asarray(c.weight)[:m])
+    step = abs(float(u[1] - u[0])) / du_px if n > 1 else STEP_PX
+    k = max(1, int(round(DIP_PX / step)))
+    votes = agreement_votes(ncc, k)
+    sig, idx = find_layers(votes, margin=k)
+    depth = 1.0 / np.asarray(u, np.float64)
+    layers = tuple(Layer(index=int(i), distance=float(depth[i]), disparity_px=float(u[i] / full_du_px),
+                         vote=float(votes[i]), significance=float(sig[i])) for i in idx)
+    return LayerSweep(u=u, votes=votes, significance=sig, layers=layers, evaluations=2 * n)
+
+
+def peak_offset(votes: np.ndarray, i: int) -> float:
+    """The sub-plane offset (-0.5 .. 0.5 planes) of the vote curve's maximum at plane `i`: the vertex of the
+    parabola through it and its neighbours (0 at the ends or where the curve is not concave there)."""
+    if i < 1 or i >= len(votes) - 1:
+        return 0.0
+    y0, y1, y2 = (float(votes[j]) for j in (i - 1, i, i + 1))
+    den = y0 - 2 * y1 + y2
+    return float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5)) if den < 0 else 0.0
