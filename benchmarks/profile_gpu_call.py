@@ -23,7 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench_gpu import geometry_recording, timed  # noqa: E402
 
 import peeropt as po  # noqa: E402
-from peeropt import _integrate, _kernels, _pallas  # noqa: E402
+from peeropt._integrate import api as _integrate  # noqa: E402
+from peeropt._integrate import pallas as _pallas  # noqa: E402
+from peeropt._integrate import xla as _kernels  # noqa: E402
 
 
 def main(argv=None) -> None:

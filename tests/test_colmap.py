@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pycolmap
 import pytest
 from own_recording_helpers import (
     CX,
@@ -26,6 +25,10 @@ from own_recording_helpers import (
 import peeropt as po
 from peeropt._cli.main import main
 from peeropt._io.colmap import COLMAP_MODELS, _lens
+
+# The COLMAP reader's optional extra (`pip install peeropt[colmap]`; `make test` installs it from the lock): a
+# machine without it (a GPU image, say) skips these tests.
+pycolmap = pytest.importorskip("pycolmap", reason="pycolmap (the colmap extra) is not installed")
 
 
 @pytest.fixture(scope="module")

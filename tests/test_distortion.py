@@ -54,6 +54,7 @@ def _write(case: str, rec: po.Recording, root) -> po.Recording:
     model, dist = CASES[case]
     write_images(rec, root / "images")
     if case.startswith("colmap"):
+        pytest.importorskip("pycolmap", reason="pycolmap (the colmap extra) is not installed")
         write_colmap(rec, root / "sparse" / "0", model=model, extra=dist.coeffs)
     else:
         k1, k2, k3, k4 = dist.coeffs
@@ -95,6 +96,7 @@ def test_distorted_recording_integrates_as_sharp_as_the_pinhole_one(case, pinhol
 
 
 def test_zero_distortion_is_not_resampled(tmp_path):
+    pytest.importorskip("pycolmap", reason="pycolmap (the colmap extra) is not installed")
     rec = simulated(2)
     write_images(rec, tmp_path / "images")
     write_colmap(rec, tmp_path / "sparse" / "0", model="OPENCV", extra=(0.0, 0.0, 0.0, 0.0))

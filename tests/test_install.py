@@ -83,6 +83,10 @@ def _run(cmd, cwd, env, timeout=600):
 
 @pytest.mark.slow
 def test_wheel_from_the_lock_runs_outside_the_checkout(tmp_path):
+    if Path(sys.prefix).resolve() != (REPO / ".venv").resolve():
+        # `uv build` resolves the build backend from the registry: only `make test` (which set up .venv from
+        # the registry) is sure to reach it; another interpreter may run where there is no network.
+        pytest.skip(f"not running in the checkout's .venv ({sys.prefix}); the build needs the package registry")
     uv = _uv()
     env = _clean_env()
     dist, venv, empty = tmp_path / "dist", tmp_path / "venv", tmp_path / "empty"
