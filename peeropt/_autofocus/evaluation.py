@@ -16,7 +16,8 @@ from .._io.recordings import Recording
 from .errors import AutofocusError
 from .measures import estimate_view_noise
 
-__all__ = ["Evaluation", "evaluation_setup", "polish_setup", "same_intrinsics", "raw_view_noise"]
+__all__ = ["Evaluation", "cropped_view", "scaled_view", "evaluation_setup", "polish_setup", "same_intrinsics",
+           "raw_view_noise"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +46,24 @@ class Evaluation:
         return self.images, self.cameras, self.view, self.alpha
 
 
+def cropped_view(view: Camera, roi) -> Camera:
+    """The view cropped to the ROI (x, y, w, h) (the view itself when `roi` is None)."""
+    if roi is None:
+        return view
+    x, y, w, h = roi
+    intr = view.intrinsics
+    return Camera(Intrinsics(intr.fx, intr.fy, intr.cx - x, intr.cy - y, w, h), view.T_world_camera)
+
+
+def scaled_view(view: Camera, s: int) -> Camera:
+    """The view downsampled by the integer factor `s` (its size floored, at least 8 x 8 pixels; intrinsics
+    rescaled with the pixel-centre convention), the view itself for s = 1."""
+    intr = view.intrinsics
+    if s <= 1:
+        return view
+    return Camera(intr.resized(max(8, intr.width // s), max(8, intr.height // s)), view.T_world_camera)
+
+
 def evaluation_setup(recording: Recording, view: Camera, roi, max_pixels: int, downsample):
     """Downsampled images, cameras, alpha, the cropped, downsampled view and the factor s.
 
@@ -52,17 +71,14 @@ def evaluation_setup(recording: Recording, view: Camera, roi, max_pixels: int, d
     factor leaving at most `max_pixels` pixels), INTER_AREA, intrinsics rescaled with the pixel-centre
     convention; the recorded images are downsampled by the same factor.
     """
-    intr = view.intrinsics
-    if roi is not None:
-        x, y, w, h = roi
-        intr = Intrinsics(intr.fx, intr.fy, intr.cx - x, intr.cy - y, w, h)
+    cropped = cropped_view(view, roi)
+    intr = cropped.intrinsics
     if downsample is None:
         downsample = max(1, math.ceil(math.sqrt(intr.width * intr.height / max_pixels)))
     s = int(downsample)
     if s < 1:
         raise AutofocusError(f"downsample must be a positive integer, got {downsample}")
-    vw, vh = max(8, intr.width // s), max(8, intr.height // s)
-    view_s = Camera(intr.resized(vw, vh) if s > 1 else intr, view.T_world_camera)
+    view_s = scaled_view(cropped, s)
     iw, ih = max(8, recording.width // s), max(8, recording.height // s)
     if s > 1:
         imgs = np.stack([cv2.resize(np.asarray(im, np.float32), (iw, ih), interpolation=cv2.INTER_AREA)
@@ -90,7 +106,7 @@ def polish_setup(recording: Recording, view: Camera, roi, max_pixels: int, host:
     wc = min(w, max(8, int(math.sqrt(max_pixels * w / h))))
     hc = min(h, max(8, max_pixels // wc))
     x0, y0 = x + (w - wc) // 2, y + (h - hc) // 2
-    view_c = Camera(Intrinsics(intr.fx, intr.fy, intr.cx - x0, intr.cy - y0, wc, hc), view.T_world_camera)
+    view_c = cropped_view(view, (x0, y0, wc, hc))
     imgs = np.asarray(recording.images)
     if host:
         return imgs, recording.cameras(), recording.masks, view_c, (x0, y0, wc, hc)

@@ -118,12 +118,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import SurfaceError
-from .._geometry.cameras import Camera, Intrinsics
+from .._geometry.cameras import Camera
 from .._integrate.api import resolve_view
 from .._io.masks import image_fixed_mask
 from .._io.recordings import Recording
 from .errors import AutofocusError
-from .evaluation import Evaluation, evaluation_setup, polish_setup, raw_view_noise
+from .evaluation import Evaluation, cropped_view, evaluation_setup, polish_setup, raw_view_noise
 from .geometry import centre_ray, concrete, surface_depth, sweep_geometry, view_distance
 from .layers import (
     INFINITY_PX,
@@ -452,7 +452,7 @@ def find_target_layer(recording: Recording, prep: Prepared, view: Camera, view_i
                      progress=options.progress)
     split = None
     if options.rule == "farthest" and options.split:
-        split = split_sweep(sub, _roi_view(view, roi), sub_index, planes.u, prep.aux0, kind=kind,
+        split = split_sweep(sub, cropped_view(view, roi), sub_index, planes.u, prep.aux0, kind=kind,
                             du_px=planes.du_px, full_du_px=1.0 / (prep.focal_px * prep.aperture),
                             progress=options.progress)
         ls = dataclasses.replace(ls, evaluations=ls.evaluations + split.evaluations)
@@ -468,16 +468,7 @@ def find_target_layer(recording: Recording, prep: Prepared, view: Camera, view_i
         reason += f"; the layer sweep was capped at {planes.max_sweep} planes"
     return {"sweep": ls, "layers": with_roles(found, chosen), "chosen": chosen, "reason": reason,
             "planes": planes, "downsample": s, "stride": stride, "seconds": time.perf_counter() - t0,
-            "offset": offset, "split": split}
-
-
-def _roi_view(view: Camera, roi) -> Camera:
-    """The view cropped to the ROI (x, y, w, h), as `evaluation_setup` crops it."""
-    if roi is None:
-        return view
-    x, y, w, h = roi
-    intr = view.intrinsics
-    return Camera(Intrinsics(intr.fx, intr.fy, intr.cx - x, intr.cy - y, w, h), view.T_world_camera)
+            "offset": offset}
 
 
 def _with_split(found: tuple, chosen, reason: str, split) -> tuple[tuple, int | None, str, float]:
@@ -503,7 +494,7 @@ def _with_split(found: tuple, chosen, reason: str, split) -> tuple[tuple, int | 
         reason += f"; the split-aperture agreement found {len(extra)} layer(s), none farther"
     if pick is None:
         return merged, None, reason, 0.0
-    return merged, next(i for i, lay in enumerate(merged) if lay is pick or lay == pick), reason, offset
+    return merged, merged.index(pick), reason, offset
 
 
 def _plane_of(kind: str, u: float, aux: dict):

@@ -29,8 +29,9 @@ import math
 import cv2
 import numpy as np
 
-from .._geometry.cameras import Camera
+from .._geometry.cameras import Camera, Intrinsics
 from .._io.recordings import Recording
+from .evaluation import scaled_view
 
 __all__ = ["DETAIL_SIGMA", "WINDOW_PX", "SPLIT_PIXELS", "split_views", "agreement", "agreement_votes", "downsampled",
            "split_sweep", "peak_offset"]
@@ -115,10 +116,10 @@ def downsampled(recording: Recording, max_pixels: int) -> tuple[Recording, int]:
         if masks is not None:
             masks = np.stack([cv2.resize(np.asarray(m, np.float32), (w, h), interpolation=cv2.INTER_AREA)
                               for m in masks])
-    sx, sy = w / recording.width, h / recording.height
-    out = dataclasses.replace(recording, images=np.stack(grey)[..., None], fx=recording.fx * sx,
-                              fy=recording.fy * sy, cx=(recording.cx + 0.5) * sx - 0.5,
-                              cy=(recording.cy + 0.5) * sy - 0.5, masks=masks)
+    intr = Intrinsics(recording.fx, recording.fy, recording.cx, recording.cy, recording.width,
+                      recording.height).resized(w, h)
+    out = dataclasses.replace(recording, images=np.stack(grey)[..., None], fx=intr.fx, fy=intr.fy, cx=intr.cx,
+                              cy=intr.cy, masks=masks)
     return out, s
 
 
@@ -131,9 +132,8 @@ def split_sweep(recording: Recording, view: Camera, view_index, u: np.ndarray, a
     from .layers import DIP_PX, STEP_PX, Layer, LayerSweep, _batch_planes, find_layers
 
     small, s = downsampled(recording, max_pixels)
-    vi = view.intrinsics
-    vw, vh = max(8, int(vi.width) // s), max(8, int(vi.height) // s)
-    view_s = Camera(vi.resized(vw, vh) if s > 1 else vi, view.T_world_camera)
+    view_s = scaled_view(view, s)
+    vw, vh = view_s.intrinsics.width, view_s.intrinsics.height
     first, second = split_views(recording, view)
     if len(first) < 2 or len(second) < 2:
         return LayerSweep(u=u, votes=np.zeros(len(u)), significance=np.zeros(len(u)), layers=(), evaluations=0)
