@@ -10,12 +10,19 @@ repeat: seconds (total), the integrals or planes evaluated, the sweep length and
 across the aperture; then each search's median and its ratio to the sharpness search's.
 
     .venv/bin/python benchmarks/bench_autofocus.py [--repeat 5]
+
+`--compile-cache DIR` turns JAX's persistent compilation cache on in DIR (as every `peeropt` command does by
+default): run twice in fresh processes, the second run's "first" rows are the first calls with the cache warm.
+`--profile` prints the functions of one more warm call of each search by cumulative time (cProfile).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import os
 import platform
+import pstats
 import time
 
 import jax
@@ -23,6 +30,7 @@ import numpy as np
 
 from peeropt import autofocus, plane_recording, random_texture
 from peeropt._autofocus import layers
+from peeropt._cli.compile_cache import enable_compile_cache
 
 
 def main() -> None:
@@ -31,7 +39,12 @@ def main() -> None:
     ap.add_argument("--images", type=int, default=30)
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--only", nargs="+", choices=("sharpness", "layers", "combined"), help="only these searches")
+    ap.add_argument("--compile-cache", metavar="DIR", help="JAX's persistent compilation cache in DIR")
+    ap.add_argument("--profile", action="store_true", help="cProfile one more warm call of each search")
     args = ap.parse_args()
+    if args.compile_cache:
+        os.environ["PEEROPT_COMPILE_CACHE"] = args.compile_cache
+        enable_compile_cache("bench_autofocus")
     distance, aperture = 10.0, 1.0
     rec, _ = plane_recording(width=args.size, height=args.size, samples=args.images, aperture=aperture,
                              distance=distance, texture=random_texture(0, cell=0.05), dtype=np.uint8)
@@ -61,6 +74,11 @@ def main() -> None:
             print(f"| {name} | {i} | {r.timings['total']:.3f} | {r.evaluations} | {len(r.sweep_distances)} | "
                   f"{r.downsample} | {err:.2f} |")
         medians[name] = float(np.median(totals))
+        if args.profile:
+            prof = cProfile.Profile()
+            prof.runcall(autofocus, rec, search=search, split=split)
+            print(f"## profile of one warm call: {name}")
+            pstats.Stats(prof).sort_stats("cumulative").print_stats(40)
     layers.SPREAD_METHOD = None
     base = medians.get("sharpness")
     for search, m in medians.items():

@@ -84,6 +84,9 @@ def main(argv=None) -> None:
         variants += [dict(tile=(16, 32), unroll=u, num_warps=w) for u in (1, 3, 4) for w in (2, 4)]
         variants += [dict(tile=(32, 32), num_warps=4), dict(tile=(8, 32), num_warps=2), dict(tile=(16, 64), unroll=1),
                      dict(tile=(16, 32), num_warps=2, masked=True)]
+        # Stages left out (wrong sums, for timing only): what each costs is the difference to the default.
+        variants += [dict(ablate=a) for a in (("unpack",), ("taps",), ("divide",), ("unpack", "taps"),
+                                              ("unpack", "taps", "divide"), ("loop",))]
         for v in variants:
             add(f"    kernel {v or 'default'}", lambda v=v: jax.block_until_ready(
                 _pallas.plane_sums(src, maps, hit, **v, **kw)))
@@ -93,11 +96,19 @@ def main(argv=None) -> None:
         hit_k = jnp.broadcast_to(hit, (args.layers,) + hit.shape)
         add(f"    stack kernel {args.layers} layers, one launch (256x2)", lambda: jax.block_until_ready(
             _pallas.plane_sums(src, maps_k, hit_k, tile=None, **kw)))
-        for v in [dict(tile=(16, 32)), dict(tile=(8, 64)), dict(tile=(32, 32), num_warps=8)]:
+        for v in [dict(tile=(16, 32)), dict(tile=(8, 64)), dict(tile=(32, 32), num_warps=8),
+                  dict(tile=(16, 32), layers_per_program=2), dict(tile=(8, 32), layers_per_program=2),
+                  dict(tile=(8, 32), layers_per_program=5), dict(tile=(8, 32), layers_per_program=5, num_warps=2),
+                  dict(tile=(4, 32), layers_per_program=10), dict(tile=(8, 32), layers_per_program=10, num_warps=8),
+                  dict(tile=(8, 32), layers_per_program=5, unroll=1)]:
             add(f"    stack kernel {args.layers} layers, one launch, {v}", lambda v=v:
                 jax.block_until_ready(_pallas.plane_sums(src, maps_k, hit_k, **v, **kw)))
         ref = _pallas.plane_sums(src, maps, hit, tile=None, **kw)
         got = _pallas.plane_sums(src, maps, hit, tile=(16, 32), masked=True, **kw)
+        grouped = _pallas.plane_sums(src, maps_k, hit_k, tile=(8, 32), layers_per_program=5, **kw)
+        single = _pallas.plane_sums(src, maps_k, hit_k, **kw)
+        print("stack, 5 layers per program == one layer per program:",
+              all(bool(jnp.array_equal(a, b)) for a, b in zip(grouped[0] + (grouped[1],), single[0] + (single[1],))))
         print("tiled masked == 1D kernel:", all(bool(jnp.array_equal(a, b)) for a, b in zip(ref[0] + (ref[1],),
                                                                                    got[0] + (got[1],))))
     dists = list(np.linspace(10.0, 40.0, args.layers))

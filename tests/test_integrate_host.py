@@ -94,10 +94,12 @@ def test_pallas_focal_stack_in_one_launch_equals_one_launch_per_layer():
     stacked = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), block=64, tile=None, **kw)
     masked = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), block=64, tile=None, masked=True, **kw)
     tiled = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), tile=(8, 16), unroll=3, **kw)
+    # Two layers per program: the second program's spare slot (a fourth layer) must not be written.
+    grouped = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), tile=(8, 16), layers_per_program=2, **kw)
     for k in range(len(layers)):
         one = _pallas.plane_sums(src, maps[k], hits[k], block=64, tile=None, **kw)
         assert float(one[1].sum()) > 0
-        for out in (stacked, tiled, masked):
+        for out in (stacked, tiled, masked, grouped):
             for a, b in zip(out[0] + (out[1],), one[0] + (one[1],)):
                 np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b))
     # And the stack equals the differentiable plane path.

@@ -26,10 +26,12 @@ def available(src, packed_channels: int, alpha) -> bool:
 
 
 @functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "block",
-                                             "unroll", "tile", "num_warps", "masked", "interpret"))
+                                             "unroll", "tile", "num_warps", "masked", "layers_per_program", "ablate",
+                                             "interpret"))
 def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_width: int, view_height: int,
                block: int = 256, unroll: int = 2, tile: tuple[int, int] | None = (16, 32), num_warps: int | None = None,
-               masked: bool = False, interpret: bool = False):
+               masked: bool = False, layers_per_program: int = 1, ablate: tuple[str, ...] = (),
+               interpret: bool = False):
     """(tuple of C sums, weight sum), each (Hv, Wv), of packed images `src` (N, H * W) under plane `maps`
     (N, 4, 3) for the view pixels where `hit` (Hv, Wv) is true.
 
@@ -45,6 +47,11 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
         num_warps: Triton warps per program (None: Triton's default).
         masked: masked loads of the taps of covered samples instead of clamping every sample's coordinates
             (the same sums, fewer instructions per sample).
+        layers_per_program: layers of a focal stack one program sums together (its tile of every image is read
+            once for all of them; the layers' sample positions lie close together), when `tile` is set.
+        ablate: for profiling only, stages left out (the sums are then wrong): "unpack" (channel 0 alone is
+            unpacked and blended, its sum written to every channel), "taps" (one tap instead of four),
+            "divide" (no perspective divide), "loop" (no image loop: image 0 alone).
 
     Its length: the kernel is defined inside, closing over the static sizes and options that Pallas needs at
     trace time.
@@ -57,17 +64,21 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
     flat = src.reshape(-1)
     maps_flat = maps4.reshape(-1).astype(jnp.float32)
     hit_flat = hit3.reshape(-1).astype(jnp.int32)
+    group = 1 if tile is None else max(1, min(int(layers_per_program), k_layers))
     if tile is None:
         grid = (k_layers, pl.cdiv(npix, block))
     else:
         th, tw = tile
-        grid = (k_layers, pl.cdiv(view_height, th), pl.cdiv(view_width, tw))
+        grid = (pl.cdiv(k_layers, group), pl.cdiv(view_height, th), pl.cdiv(view_width, tw))
+    unknown = set(ablate) - {"unpack", "taps", "divide", "loop"}
+    if unknown:
+        raise ValueError(f"unknown ablate stages {sorted(unknown)}")
+    n_loop = 1 if "loop" in ablate else n
 
     def kernel(src_ref, maps_ref, hit_ref, *out_refs):
-        """One program: a block (or tile) of output pixels of one layer, every image's four taps in turn. Its
-        length is the kernel's: sample coordinates, taps, unpacking and the blend in one body, so that Triton
-        keeps every intermediate in registers."""
-        layer = pl.program_id(0)
+        """One program: a block (or tile) of output pixels of `group` layers, every image's four taps in turn.
+        Its length is the kernel's: sample coordinates, taps, unpacking and the blend in one body, so that
+        Triton keeps every intermediate in registers."""
         if tile is None:
             p = pl.program_id(1) * block + jnp.arange(block, dtype=jnp.int32)
             live = p < npix
@@ -85,17 +96,22 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
             uo = jnp.broadcast_to(cc, (th, tw)).astype(jnp.float32)
             vo = jnp.broadcast_to(rc, (th, tw)).astype(jnp.float32)
             shape = (th, tw)
-        seen = hit_ref[layer * npix + pc] > 0
-        base = layer * (n * 12)
+        # The program's layers (the last group's spare slots repeat the last layer and are not stored).
+        layers = [jnp.minimum(pl.program_id(0) * group + g, k_layers - 1) for g in range(group)]
+        seen = [hit_ref[layer * npix + pc] > 0 for layer in layers]
+        bases = [layer * (n * 12) for layer in layers]
 
-        def sample(i, acc, live_image):
-            m = [maps_ref[base + i * 12 + k] for k in range(12)]
+        def sample(i, acc, live_image, g):
+            m = [maps_ref[bases[g] + i * 12 + k] for k in range(12)]
             x = m[0] * uo + m[1] * vo + m[2]
             y = m[3] * uo + m[4] * vo + m[5]
-            z = m[6] * uo + m[7] * vo + m[8]
-            ok = seen & live_image & (m[9] * uo + m[10] * vo + m[11] > 0)
-            rz = 1.0 / jnp.where(ok, z, 1.0)
-            u, v = x * rz, y * rz
+            ok = seen[g] & live_image & (m[9] * uo + m[10] * vo + m[11] > 0)
+            if "divide" in ablate:
+                u, v = x, y
+            else:
+                z = m[6] * uo + m[7] * vo + m[8]
+                rz = 1.0 / jnp.where(ok, z, 1.0)
+                u, v = x * rz, y * rz
             inside = ok & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
             if not masked:
                 u = jnp.where(inside, u, 0.0)
@@ -107,43 +123,53 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
                 v0 = jnp.minimum(jnp.floor(v), height - 2.0)
             fu, fv = u - u0, v - v0
             i00 = i * (width * height) + v0.astype(jnp.int32) * width + u0.astype(jnp.int32)
+            offsets = (0,) if "taps" in ablate else (0, 1, width, width + 1)
             if not masked:
-                taps = [src_ref[i00], src_ref[i00 + 1], src_ref[i00 + width], src_ref[i00 + width + 1]]
+                taps = [src_ref[i00 + o] for o in offsets]
             else:
-                taps = [plt.load(src_ref.at[i00 + o], mask=inside, other=0) for o in (0, 1, width, width + 1)]
+                taps = [plt.load(src_ref.at[i00 + o], mask=inside, other=0) for o in offsets]
+            if len(taps) == 1:
+                taps = taps * 4
             mf = inside.astype(jnp.float32)
             out = []
-            for c in range(channels):
+            for c in range(1 if "unpack" in ablate else channels):
                 a, b, cc_, d = (((lax.shift_right_logical(t, jnp.int32(8 * c))) & 255).astype(jnp.float32)
                                 for t in taps)
                 top = a + fu * (b - a)
                 bottom = cc_ + fu * (d - cc_)
                 val = top + fv * (bottom - top)
                 out.append(acc[c] + (jnp.where(inside, val, 0.0) if masked else val * mf))
+            if "unpack" in ablate:
+                out = out * channels
             out.append(acc[channels] + mf)
             return tuple(out)
 
-        def body(j, acc):
-            # `unroll` images per step: independent gathers the GPU can keep in flight together.
+        def body(j, accs):
+            # `unroll` images per step: independent gathers the GPU can keep in flight together; within an
+            # image, the program's layers one after the other (their taps lie close together in the image).
+            accs = list(accs)
             for k in range(unroll):
                 i = j * unroll + k
-                acc = sample(jnp.minimum(i, n - 1), acc, i < n)
-            return acc
+                for g in range(group):
+                    accs[g] = sample(jnp.minimum(i, n_loop - 1), accs[g], i < n_loop, g)
+            return tuple(accs)
 
-        init = tuple(jnp.zeros(shape, jnp.float32) for _ in range(channels + 1))
-        sums = lax.fori_loop(0, pl.cdiv(n, unroll), body, init)
-        for ref, s in zip(out_refs, sums):
-            if tile is None:
-                plt.store(ref.at[layer, pl.ds(pl.program_id(1) * block, block)], s, mask=live)
-            else:
-                plt.store(ref.at[layer, pl.ds(pl.program_id(1) * th, th), pl.ds(pl.program_id(2) * tw, tw)], s,
-                          mask=live)
+        init = tuple(tuple(jnp.zeros(shape, jnp.float32) for _ in range(channels + 1)) for _ in range(group))
+        sums = lax.fori_loop(0, pl.cdiv(n_loop, unroll), body, init)
+        for g in range(group):
+            layer = pl.program_id(0) * group + g
+            for ref, s in zip(out_refs, sums[g]):
+                if tile is None:
+                    plt.store(ref.at[layer, pl.ds(pl.program_id(1) * block, block)], s, mask=live)
+                else:
+                    plt.store(ref.at[jnp.minimum(layer, k_layers - 1), pl.ds(pl.program_id(1) * th, th),
+                                     pl.ds(pl.program_id(2) * tw, tw)], s, mask=live & (layer < k_layers))
 
     out_dims = (k_layers, npix) if tile is None else (k_layers, view_height, view_width)
     out_shape = tuple(jax.ShapeDtypeStruct(out_dims, jnp.float32) for _ in range(channels + 1))
     params = {} if num_warps is None else {"compiler_params": plt.CompilerParams(num_warps=num_warps)}
-    outs = pl.pallas_call(kernel, out_shape=out_shape, grid=grid, interpret=interpret, **params)(
-        flat, maps_flat, hit_flat)
+    outs = pl.pallas_call(kernel, out_shape=out_shape, grid=grid, interpret=interpret, name="peeropt_plane_sums",
+                          **params)(flat, maps_flat, hit_flat)
     outs = [o.reshape(k_layers, view_height, view_width) for o in outs]
     if not layered:
         outs = [o[0] for o in outs]
