@@ -16,8 +16,8 @@ from .._io.recordings import Recording
 from .errors import AutofocusError
 from .measures import estimate_view_noise
 
-__all__ = ["Evaluation", "cropped_view", "scaled_view", "evaluation_setup", "polish_setup", "same_intrinsics",
-           "raw_view_noise"]
+__all__ = ["Evaluation", "cropped_view", "scaled_view", "evaluation_scale", "downsampled_images", "evaluation_setup",
+           "polish_setup", "same_intrinsics", "raw_view_noise", "downsampled_view_noise"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,13 +64,8 @@ def scaled_view(view: Camera, s: int) -> Camera:
     return Camera(intr.resized(max(8, intr.width // s), max(8, intr.height // s)), view.T_world_camera)
 
 
-def evaluation_setup(recording: Recording, view: Camera, roi, max_pixels: int, downsample):
-    """Downsampled images, cameras, alpha, the cropped, downsampled view and the factor s.
-
-    The view is cropped to the ROI (x, y, w, h) and downsampled by the integer `downsample` (None: the least
-    factor leaving at most `max_pixels` pixels), INTER_AREA, intrinsics rescaled with the pixel-centre
-    convention; the recorded images are downsampled by the same factor.
-    """
+def evaluation_scale(recording: Recording, view: Camera, roi, max_pixels: int, downsample) -> tuple[Camera, int]:
+    """(the cropped, downsampled view, the factor s) of `evaluation_setup`, without touching the images."""
     cropped = cropped_view(view, roi)
     intr = cropped.intrinsics
     if downsample is None:
@@ -78,20 +73,41 @@ def evaluation_setup(recording: Recording, view: Camera, roi, max_pixels: int, d
     s = int(downsample)
     if s < 1:
         raise AutofocusError(f"downsample must be a positive integer, got {downsample}")
-    view_s = scaled_view(cropped, s)
+    return scaled_view(cropped, s), s
+
+
+def downsampled_images(recording: Recording, s: int, indices=None):
+    """(images (M, h, w, C) float32, alpha (M, h, w) or None, cameras of all N images) of `evaluation_setup` as
+    host arrays, for the images `indices` (None: all), each downsampled by the integer `s` (INTER_AREA)."""
     iw, ih = max(8, recording.width // s), max(8, recording.height // s)
+    idx = range(len(recording)) if indices is None else [int(i) for i in indices]
+    cams = recording.cameras()
     if s > 1:
-        imgs = np.stack([cv2.resize(np.asarray(im, np.float32), (iw, ih), interpolation=cv2.INTER_AREA)
-                         for im in recording.images])
-        imgs = imgs.reshape(len(recording), ih, iw, -1)
+        imgs = np.stack([cv2.resize(np.asarray(recording.images[i], np.float32), (iw, ih),
+                                    interpolation=cv2.INTER_AREA) for i in idx])
+        imgs = imgs.reshape(len(imgs), ih, iw, -1)
         alpha = None if recording.masks is None else np.stack(
-            [cv2.resize(m, (iw, ih), interpolation=cv2.INTER_AREA) for m in recording.masks])
-        cams = recording.cameras()
+            [cv2.resize(recording.masks[i], (iw, ih), interpolation=cv2.INTER_AREA) for i in idx])
         cams = Camera(cams.intrinsics.resized(iw, ih), cams.T_world_camera)
     else:
-        imgs = np.asarray(recording.images, np.float32)
-        alpha = recording.masks
-        cams = recording.cameras()
+        every = indices is None
+        imgs = np.asarray(recording.images if every else recording.images[list(idx)], np.float32)
+        alpha = None if recording.masks is None else (recording.masks if every else recording.masks[list(idx)])
+    return imgs, alpha, cams
+
+
+def evaluation_setup(recording: Recording, view: Camera, roi, max_pixels: int, downsample, host: bool = False):
+    """Downsampled images, cameras, alpha, the cropped, downsampled view and the factor s.
+
+    The view is cropped to the ROI (x, y, w, h) and downsampled by the integer `downsample` (None: the least
+    factor leaving at most `max_pixels` pixels), INTER_AREA, intrinsics rescaled with the pixel-centre
+    convention; the recorded images are downsampled by the same factor. `host`: images and alpha as numpy
+    arrays (the layers search reads them on the host), else device arrays.
+    """
+    view_s, s = evaluation_scale(recording, view, roi, max_pixels, downsample)
+    imgs, alpha, cams = downsampled_images(recording, s)
+    if host:
+        return imgs, cams, None if alpha is None else np.asarray(alpha, np.float32), view_s, s
     alpha = None if alpha is None else jnp.asarray(alpha, jnp.float32)
     return jnp.asarray(imgs), cams, alpha, view_s, s
 
@@ -127,8 +143,20 @@ def raw_view_noise(recording: Recording, view_index: int | None, images, alpha) 
     """Per-view noise of the coverage model, from one raw image (weight 1) of `images`: the view's own image
     (the middle one when the view is not an image of the recording)."""
     idx = len(recording) // 2 if view_index is None else view_index
-    img = jnp.asarray(images[idx], jnp.float32)  # the polish keeps uint8 images
-    w = jnp.ones(img.shape[:2], jnp.float32) if alpha is None else alpha[idx]
+    return _one_view_noise(images[idx], None if alpha is None else alpha[idx])
+
+
+def downsampled_view_noise(recording: Recording, view_index: int | None, s: int) -> float:
+    """`raw_view_noise` of `evaluation_setup`'s images at factor `s`, from the one image it reads, downsampled
+    alone (the same value: each image is resized on its own)."""
+    idx = len(recording) // 2 if view_index is None else view_index
+    imgs, alpha, _ = downsampled_images(recording, s, [idx])
+    return _one_view_noise(imgs[0], None if alpha is None else alpha[0])
+
+
+def _one_view_noise(image, alpha) -> float:
+    img = jnp.asarray(image, jnp.float32)  # the polish keeps uint8 images
+    w = jnp.ones(img.shape[:2], jnp.float32) if alpha is None else jnp.asarray(alpha, jnp.float32)
     return float(_view_noise_jit(img, w))
 
 

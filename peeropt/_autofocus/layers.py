@@ -201,6 +201,8 @@ def _sweep_inputs(images, alpha, cameras, view_index):
     """(src, alpha, the cameras of the views used, h, w) of a consistency sweep (`consistency_source`)."""
     src, a, use = consistency_source(images, alpha, view_index)
     n = images.shape[0]
+    if len(use) == n:  # every image compared (the layers search's own subset): no gather of the cameras
+        return src, a, cameras, int(images.shape[1]), int(images.shape[2])
     cams = jax.tree.map(lambda x: x[use] if getattr(x, "ndim", 0) and x.shape[0] == n else x, cameras)
     return src, a, cams, int(images.shape[1]), int(images.shape[2])
 
@@ -292,10 +294,10 @@ def sweep_spreads(src, alpha, cameras, view, u: np.ndarray, aux: dict, *, kind: 
         return np.concatenate(out)
     padded = np.concatenate([u, np.full(n_batches * batch - n, u[-1])]).astype(np.float32)
     for b in chunks:
-        out.append(np.asarray(spread_planes(src, alpha, cameras, view,
-                                            jnp.asarray(padded[b * batch:(b + 1) * batch]), aux, kind=kind,
-                                            width=width, height=height)))
-    return np.concatenate(out)[:n]
+        # Device arrays, read back once at the end: the batches are dispatched without waiting for each other.
+        out.append(spread_planes(src, alpha, cameras, view, jnp.asarray(padded[b * batch:(b + 1) * batch]), aux,
+                                 kind=kind, width=width, height=height))
+    return np.concatenate(jax.device_get(out))[:n]
 
 
 def aggregate_spreads(spreads: np.ndarray, window: int = AGGREGATE_PX, out: np.ndarray | None = None

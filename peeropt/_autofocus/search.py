@@ -123,7 +123,14 @@ from .._integrate.api import resolve_view
 from .._io.masks import image_fixed_mask
 from .._io.recordings import Recording
 from .errors import AutofocusError
-from .evaluation import Evaluation, cropped_view, evaluation_setup, polish_setup, raw_view_noise
+from .evaluation import (
+    Evaluation,
+    cropped_view,
+    downsampled_view_noise,
+    evaluation_scale,
+    evaluation_setup,
+    polish_setup,
+)
 from .geometry import centre_ray, concrete, surface_depth, sweep_geometry, view_distance
 from .layers import (
     INFINITY_PX,
@@ -206,19 +213,27 @@ def view_aux(view: Camera, roi, surface: str) -> dict:
     return {"ray": jnp.asarray(ray, jnp.float32), "g": jnp.asarray(g, jnp.float32), "cz": jnp.asarray(cz, jnp.float32)}
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass
 class Prepared:
-    """What the stages after the first share: the evaluation, the sweep's planes (`SweepRange`), the aperture
-    (m), the full-resolution focal length (px), the downsampling factor, the parameterisation constants
-    (`view_aux`) and the per-view noise."""
+    """What the stages after the first share: the sweep's planes (`SweepRange`), the aperture (m), the
+    full-resolution focal length (px), the downsampling factor, the parameterisation constants (`view_aux`),
+    the per-view noise and the evaluation (`ev`, made on first use: the layers search, which reads only the
+    images it compares, never needs the whole downsampled recording)."""
 
-    ev: Evaluation
     planes: SweepRange
     aperture: float
     focal_px: float
     downsample: int
     aux0: dict
     view_noise: float
+    make_ev: object  # () -> Evaluation
+    _ev: Evaluation | None = None
+
+    @property
+    def ev(self) -> Evaluation:
+        if self._ev is None:
+            self._ev = self.make_ev()
+        return self._ev
 
 
 def prepare(recording: Recording, view: Camera, view_index, roi, surface: str, options: AutofocusOptions) -> Prepared:
@@ -231,20 +246,24 @@ def prepare(recording: Recording, view: Camera, view_index, roi, surface: str, o
     aperture, f_full = sweep_geometry(recording, view)
     if aperture <= 1e-9:
         raise AutofocusError("autofocus needs a baseline: all camera centres project to one point in the view")
-    images, cameras, alpha, view_s, s = evaluation_setup(recording, view, roi, options.max_pixels,
-                                                         options.downsample)
+    view_s, s = evaluation_scale(recording, view, roi, options.max_pixels, options.downsample)
     planes = sweep_range(options.near, options.far, focal_px=f_full / s, aperture=aperture,
                          view_width=view_s.intrinsics.width, step_px=options.step_px, max_sweep=options.max_sweep)
     aux0 = view_aux(view, roi, surface)
     aux0.update(dem_aux(surface, options.dem, aux0))  # kind "dem": the height field (parameters.dem_aux)
     noise = options.view_noise
     if noise is None:
-        noise = raw_view_noise(recording, view_index, images, alpha)
-    ev = Evaluation(images=images, cameras=cameras, alpha=alpha, view=view_s,
-                    view_noise=jnp.asarray(noise, jnp.float32),
-                    min_coverage=jnp.asarray(options.min_coverage, jnp.float32), measure=options.measure_for(surface))
-    return Prepared(ev=ev, planes=planes, aperture=aperture, focal_px=f_full, downsample=s, aux0=aux0,
-                    view_noise=float(noise))
+        noise = downsampled_view_noise(recording, view_index, s)
+
+    def make_ev() -> Evaluation:
+        images, cameras, alpha, view_e, _ = evaluation_setup(recording, view, roi, options.max_pixels, s)
+        return Evaluation(images=images, cameras=cameras, alpha=alpha, view=view_e,
+                          view_noise=jnp.asarray(noise, jnp.float32),
+                          min_coverage=jnp.asarray(options.min_coverage, jnp.float32),
+                          measure=options.measure_for(surface))
+
+    return Prepared(planes=planes, aperture=aperture, focal_px=f_full, downsample=s, aux0=aux0,
+                    view_noise=float(noise), make_ev=make_ev)
 
 
 def refine(ev: Evaluation, surface: str, planes, swept, aux0: dict, options: AutofocusOptions, focal_px: float):
@@ -440,7 +459,7 @@ def find_target_layer(recording: Recording, prep: Prepared, view: Camera, view_i
     sub = recording if len(use) == len(recording) else recording.subset(use)
     sub_index = None if view_index is None else int(np.flatnonzero(use == int(view_index))[0])
     images, cameras, alpha, view_src, s = evaluation_setup(sub, view, roi, max(LAYER_SOURCE_PIXELS, n_view),
-                                                           options.downsample)
+                                                           options.downsample, host=True)
     vi = view_src.intrinsics
     stride = max(1, math.ceil(math.sqrt(vi.width * vi.height / n_view)))
     view_s = strided_view(view_src, stride)
