@@ -357,3 +357,55 @@ def test_cpu_spreads_match_the_xla_path(kind):
     assert same[:, 2:-2, 2:-2].mean() >= 0.999, same[:, 2:-2, 2:-2].mean()
     assert same.mean() >= 0.95, same.mean()
     assert np.isfinite(x).mean() > 0.5
+
+
+def test_polish_windows_hold_every_sample_and_give_the_whole_images_spreads():
+    """The polish reads a window of each image (`source_crops`): every sample of the view on the planes
+    between the sweep's first and last lies inside its window with the blur's reach to spare, the windows are
+    smaller than the images, and the spreads from the windows are those from the whole images (to float32
+    rounding of the moved principal points)."""
+    import dataclasses
+
+    from peeropt._autofocus.evaluation import cropped_view
+    from peeropt._autofocus.layers import _batch_planes, _sweep_inputs, source_crops, sweep_spreads
+    from peeropt._autofocus.search import resolve_target, view_aux
+    from peeropt._autofocus.spread_cpu import sweep_planes_np
+    from peeropt._refine.corrections import rodrigues_np
+
+    rec, _ = po.plane_recording(width=160, height=120, samples=9, aperture=0.6, distance=4.0,
+                                texture=po.random_texture(0, cell=0.02), dtype=np.uint8)
+    rng = np.random.default_rng(3)
+    rec = dataclasses.replace(rec, rotation=rec.rotation @ rodrigues_np(rng.normal(0, 0.02, (len(rec), 3))))
+    rec = rec.with_masks((rng.uniform(size=rec.images.shape[:3]) > 0.1).astype(np.float32))
+    vi, cam, _ = resolve_target(rec, None, None)
+    view = cropped_view(cam, (50, 40, 48, 32))  # an off-centre, asymmetric window of the view
+    images, cameras, alpha = np.asarray(rec.images), rec.cameras(), rec.masks
+    aux = view_aux(view, None, "plane")
+    u = np.linspace(1 / 3.6, 1 / 4.4, 9)
+    crops = source_crops(cameras, view, _batch_planes(np.asarray([u[0], u[-1]], np.float32), aux, kind="plane"),
+                         160, 120)
+    assert crops is not None
+    x0, y0, w, h = crops
+    assert w * h < 0.8 * 160 * 120 and len(x0) == len(rec)
+    maps, hit = sweep_planes_np(cameras, view, _batch_planes(u, aux, kind="plane"), 48, 32)
+    us, vs = np.meshgrid(np.arange(48.0), np.arange(32.0))
+    p = np.stack([us.ravel(), vs.ravel(), np.ones(us.size)])
+    q = maps.astype(np.float64) @ p  # (planes, images, 4, pixels)
+    iu, iv = q[:, :, 0] / q[:, :, 2], q[:, :, 1] / q[:, :, 2]
+    inside = (iu >= 0) & (iu <= 159) & (iv >= 0) & (iv <= 119)
+    assert inside.mean() > 0.9
+    reach = 3  # the blur's kernel radius at BLUR = 0.7 px
+    for j in range(len(rec)):
+        a, b = iu[:, j][inside[:, j]], iv[:, j][inside[:, j]]
+        assert a.min() >= x0[j] + reach or x0[j] == 0
+        assert a.max() <= x0[j] + w - 1 - reach or x0[j] + w == 160
+        assert b.min() >= y0[j] + reach or y0[j] == 0
+        assert b.max() <= y0[j] + h - 1 - reach or y0[j] + h == 120
+    whole = _sweep_inputs(images, alpha, cameras, vi)
+    windows = _sweep_inputs(images, alpha, cameras, vi, view, (u[0], u[-1]), aux, "plane")
+    assert (windows[3], windows[4]) == (h, w) and (whole[3], whole[4]) == (120, 160)
+    got, want = (sweep_spreads(s_, a_, c_, view, u, aux, kind="plane", width=w_, height=h_, batch=9, method="xla")
+                 for s_, a_, c_, h_, w_ in (windows, whole))
+    assert np.array_equal(np.isnan(got), np.isnan(want))
+    assert np.isfinite(got).mean() > 0.9
+    np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], atol=2e-4)

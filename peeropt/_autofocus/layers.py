@@ -134,43 +134,61 @@ def sweep_views(n: int, view_index: int | None, max_views: int = MAX_VIEWS) -> n
     return np.unique(np.concatenate([np.round(np.linspace(0, n - 1, max_views)).astype(int), [ref]]))
 
 
-def consistency_source(images, alpha, view_index: int | None, max_views: int = MAX_VIEWS):
+def consistency_source(images, alpha, view_index: int | None, max_views: int = MAX_VIEWS, crops=None):
     """(src (M, h * w, 1) float32, alpha (M, h * w) or None, the image indices used) of the consistency
     sweep: grey, each image's median and MAD matched to the view's image (the middle one when the view is
-    not an image), values in units of the view image's 0.5-99.5 % range, blurred by `BLUR` px."""
+    not an image), values in units of the view image's 0.5-99.5 % range, blurred by `BLUR` px.
+
+    `crops`: None (whole images) or (x0 (M,), y0 (M,), w, h), a window of each used image (`source_crops`):
+    the values are those of the window only, the exposure statistics still those of the whole images."""
     n = images.shape[0]
     ref = n // 2 if view_index is None else int(view_index)
     use = sweep_views(n, view_index, max_views)
+    H, W = int(images.shape[1]), int(images.shape[2])
+    if crops is None:
+        x0s, y0s, w, h = np.zeros(len(use), int), np.zeros(len(use), int), W, H
+    else:
+        x0s, y0s, w, h = crops
     # Only the views used are read, one at a time (a full-resolution polish of 300 images of 1080 x 1080 spent
     # most of its time converting and stacking whole arrays).
-    a = None if alpha is None else np.asarray(alpha if len(use) == n else alpha[use], np.float32)
-    h, w = int(images.shape[1]), int(images.shape[2])
+    a_full = None if alpha is None else np.asarray(alpha if len(use) == n else alpha[use], np.float32)
+    # Each view's median and MAD from every `every`-th pixel of the whole image (at least 65536 of them): as
+    # exact for the exposure match, and a quarter of the time for 512 x 512 images.
+    every = max(1, (H * W) // 65536)
     grey = np.empty((len(use), h, w), np.float32)
+    sub, ksub = [], []
+    r = int(np.flatnonzero(use == ref)[0]) if ref in use else len(use) // 2
+    ref_whole = None
     for j, i in enumerate(use):
-        grey[j] = np.asarray(images[int(i)]).mean(axis=-1, dtype=np.float32)
-    flat = grey.reshape(len(use), -1)
-    keep = np.ones_like(flat, bool) if a is None else a.reshape(len(use), -1) >= 0.5
-    # Each view's median and MAD from every `every`-th pixel (at least 65536 of them): as exact for the
-    # exposure match, and a quarter of the time for 512 x 512 images.
-    every = max(1, flat.shape[1] // 65536)
-    sub, ksub = flat[:, ::every], keep[:, ::every]
+        img = np.asarray(images[int(i)])
+        img = img.reshape(H, W, -1)
+        sub.append(img.reshape(H * W, -1)[::every].mean(axis=-1, dtype=np.float32))
+        ksub.append(np.ones(len(sub[-1]), bool) if a_full is None else a_full[j].reshape(-1)[::every] >= 0.5)
+        if j == r:
+            ref_whole = img.mean(axis=-1, dtype=np.float32)
+        x0, y0 = int(x0s[j]), int(y0s[j])
+        grey[j] = img[y0:y0 + h, x0:x0 + w].mean(axis=-1, dtype=np.float32)
     med = np.array([np.median(f[k]) if k.any() else 0.0 for f, k in zip(sub, ksub)])
     mad = np.array([np.median(np.abs(f[k] - m)) if k.any() else 0.0 for f, k, m in zip(sub, ksub, med)])
-    r = int(np.flatnonzero(use == ref)[0]) if ref in use else len(use) // 2
     mad = np.where(mad > 0, mad, 1.0)
 
-    def matched(j):  # view j's grey with the median and MAD of the reference view
-        return (grey[j] - np.float32(med[j])) * np.float32(mad[r] / mad[j]) + np.float32(med[r])
+    def matched(j, values):  # view j's grey with the median and MAD of the reference view
+        return (values - np.float32(med[j])) * np.float32(mad[r] / mad[j]) + np.float32(med[r])
 
-    ref_grey = matched(r)
-    ref_vals = ref_grey[keep[r].reshape(h, w)] if keep[r].any() else ref_grey.ravel()
+    ref_grey = matched(r, ref_whole)
+    keep_r = np.ones((H, W), bool) if a_full is None else a_full[r].reshape(H, W) >= 0.5
+    ref_vals = ref_grey[keep_r] if keep_r.any() else ref_grey.ravel()
     lo, hi = np.percentile(ref_vals, [0.5, 99.5])
     span = max(float(hi - lo), 1e-12)
     lo32, scale = np.float32(lo), np.float32(1.0 / span)
     for j in range(len(use)):
-        grey[j] = cv2.GaussianBlur((matched(j) - lo32) * scale, (0, 0), BLUR)
+        grey[j] = cv2.GaussianBlur((matched(j, grey[j]) - lo32) * scale, (0, 0), BLUR)
     src = jnp.asarray(grey.reshape(len(use), -1, 1))
-    return src, (None if a is None else jnp.asarray(a.reshape(len(use), -1))), use
+    if a_full is None:
+        return src, None, use
+    a = np.stack([a_full[j].reshape(H, W)[int(y0s[j]):int(y0s[j]) + h, int(x0s[j]):int(x0s[j]) + w]
+                  for j in range(len(use))])
+    return src, jnp.asarray(a.reshape(len(use), -1)), use
 
 
 def sort_rows(x):
@@ -197,14 +215,72 @@ def sort_rows(x):
     return jnp.stack(rows[:n])
 
 
-def _sweep_inputs(images, alpha, cameras, view_index):
-    """(src, alpha, the cameras of the views used, h, w) of a consistency sweep (`consistency_source`)."""
-    src, a, use = consistency_source(images, alpha, view_index)
+CROP_MARGIN_PX = 6  # a source window reaches this far beyond its samples: the blur's kernel (3 px) and the taps
+
+
+def source_crops(cameras, view, planes, width: int, height: int, margin: int = CROP_MARGIN_PX):
+    """(x0 (M,), y0 (M,), w, h): for each of the M batched `cameras`, the window of its (height x width) image
+    that holds every sample of the `view` on the planes between the two of `planes` (a `Plane` batched over 2:
+    a sweep's first and last; a view pixel's image point moves along a line between them), with `margin`
+    pixels around it, all windows of one size; None when a corner of the view misses a plane or lies behind a
+    camera, or when the windows would not be smaller than the images."""
+    from .spread_cpu import sweep_planes_np
+
+    vw, vh = int(view.intrinsics.width), int(view.intrinsics.height)
+    maps, hit = sweep_planes_np(cameras, view, planes, vw, vh)
+    corners = np.array([[0.0, vw - 1.0, 0.0, vw - 1.0], [0.0, 0.0, vh - 1.0, vh - 1.0], [1.0] * 4])
+    if not (hit[:, 0, 0] & hit[:, 0, -1] & hit[:, -1, 0] & hit[:, -1, -1]).all():
+        return None
+    q = maps.astype(np.float64) @ corners  # (2, M, 4, 4)
+    if not (np.all(q[:, :, 2] > 0) and np.all(q[:, :, 3] > 0)):
+        return None
+    u, v = q[:, :, 0] / q[:, :, 2], q[:, :, 1] / q[:, :, 2]
+    lo_u = np.clip(np.floor(u.min(axis=(0, 2))) - margin, 0, width).astype(int)
+    hi_u = np.clip(np.ceil(u.max(axis=(0, 2))) + margin + 1, 0, width).astype(int)
+    lo_v = np.clip(np.floor(v.min(axis=(0, 2))) - margin, 0, height).astype(int)
+    hi_v = np.clip(np.ceil(v.max(axis=(0, 2))) + margin + 1, 0, height).astype(int)
+    w, h = max(2, int((hi_u - lo_u).max())), max(2, int((hi_v - lo_v).max()))
+    if w * h >= 0.8 * width * height:
+        return None
+    return np.clip(lo_u, 0, width - w), np.clip(lo_v, 0, height - h), w, h
+
+
+def _take_cameras(cameras, use, n: int):
+    """The cameras of images `use` of a batch of n, gathered on the host (small arrays; an eager device gather
+    per leaf cost about 30 ms each on the CPU)."""
+    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[use]) if getattr(x, "ndim", 0) and x.shape[0] == n
+                        else x, cameras)
+
+
+def _cropped_cameras(cams, crops):
+    """`cams` (M batched) seeing the windows `crops` of their images: principal points moved, the window's size."""
+    from .._geometry.cameras import Camera, Intrinsics
+
+    x0, y0, w, h = crops
+    intr = cams.intrinsics
+    m = len(x0)
+    fx, fy, cx, cy = (np.broadcast_to(np.asarray(v, np.float64), (m,)) for v in (intr.fx, intr.fy, intr.cx, intr.cy))
+    return Camera(Intrinsics(jnp.asarray(fx, jnp.float32), jnp.asarray(fy, jnp.float32),
+                             jnp.asarray(cx - x0, jnp.float32), jnp.asarray(cy - y0, jnp.float32), w, h),
+                  cams.T_world_camera)
+
+
+def _sweep_inputs(images, alpha, cameras, view_index, view=None, u_range=None, aux=None, kind: str = "plane"):
+    """(src, alpha, the cameras of the views used, h, w) of a consistency sweep (`consistency_source`); with the
+    `view` and the sweep's first and last inverse distance `u_range` (and its `aux`, `kind`), of the windows of
+    the images the sweep samples (`source_crops`), when they are smaller than the images."""
     n = images.shape[0]
-    if len(use) == n:  # every image compared (the layers search's own subset): no gather of the cameras
-        return src, a, cameras, int(images.shape[1]), int(images.shape[2])
-    cams = jax.tree.map(lambda x: x[use] if getattr(x, "ndim", 0) and x.shape[0] == n else x, cameras)
-    return src, a, cams, int(images.shape[1]), int(images.shape[2])
+    use = sweep_views(n, view_index)
+    cams = cameras if len(use) == n else _take_cameras(cameras, use, n)
+    H, W = int(images.shape[1]), int(images.shape[2])
+    crops = None
+    if u_range is not None and view is not None:
+        planes = _batch_planes(np.asarray(u_range, np.float32), aux, kind=kind)
+        crops = source_crops(cams, view, planes, W, H)
+    src, a, use = consistency_source(images, alpha, view_index, crops=crops)
+    if crops is None:
+        return src, a, cams, H, W
+    return src, a, _cropped_cameras(cams, crops), crops[3], crops[2]
 
 
 def tight_spread(values, valid, fraction: float = FRACTION):
@@ -582,7 +658,7 @@ def polish_layer(images, alpha, cameras, view, view_index, u0: float, aux: dict,
     m = int(math.ceil(half_px / POLISH_STEP_PX)) + k
     u = u0 + step * np.arange(m, -m - 1, -1)  # near to far
     u = u[u > 0.5 * step]
-    src, a, cams, h, w = _sweep_inputs(images, alpha, cameras, view_index)
+    src, a, cams, h, w = _sweep_inputs(images, alpha, cameras, view_index, view, (u[0], u[-1]), aux, kind)
     spreads = sweep_spreads(src, a, cams, view, u, aux, kind=kind, width=w, height=h, batch=len(u))
     votes = dip_votes(aggregate_spreads(spreads, out=spreads), k)
     inner = np.arange(k, len(u) - k)
