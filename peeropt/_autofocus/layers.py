@@ -216,6 +216,7 @@ def sort_rows(x):
 
 
 CROP_MARGIN_PX = 6  # a source window reaches this far beyond its samples: the blur's kernel (3 px) and the taps
+CROP_BUCKET_PX = 64  # source windows are multiples of this size (or the image's)
 
 
 def source_crops(cameras, view, planes, width: int, height: int, margin: int = CROP_MARGIN_PX):
@@ -239,7 +240,10 @@ def source_crops(cameras, view, planes, width: int, height: int, margin: int = C
     hi_u = np.clip(np.ceil(u.max(axis=(0, 2))) + margin + 1, 0, width).astype(int)
     lo_v = np.clip(np.floor(v.min(axis=(0, 2))) - margin, 0, height).astype(int)
     hi_v = np.clip(np.ceil(v.max(axis=(0, 2))) + margin + 1, 0, height).astype(int)
-    w, h = max(2, int((hi_u - lo_u).max())), max(2, int((hi_v - lo_v).max()))
+    # Sizes rounded up to multiples of CROP_BUCKET_PX: the compiled sweep (XLA) is reused across nearby views
+    # and distances instead of being compiled for every window size.
+    w, h = (min(size, -(-max(2, int((hi - lo).max())) // CROP_BUCKET_PX) * CROP_BUCKET_PX)
+            for size, hi, lo in ((width, hi_u, lo_u), (height, hi_v, lo_v)))
     if w * h >= 0.8 * width * height:
         return None
     return np.clip(lo_u, 0, width - w), np.clip(lo_v, 0, height - h), w, h
