@@ -18,7 +18,8 @@ planes), represented by its most significant layer. The rule picks one: "farthes
 at least `layers.INFINITY_PX` of disparity (nearer layers are occluders in front of it; content fixed in the image
 agrees best at infinity), "nearest", or "best" (the most significant layer). The chosen layer is then located at full
 resolution by the same vote on a centred crop of max(`polish_pixels`, `LAYER_POLISH_PIXELS`) pixels
-(`layers.polish_layer`). With `split=True` and the rule "farthest", a second detector runs over the same planes: the
+(`layers.polish_layer`, which reads only the window of each compared image that its samples reach,
+`layers.source_crops`). With `split=True` and the rule "farthest", a second detector runs over the same planes: the
 split-aperture agreement (`peeropt._autofocus.split`: the views split into two halves across the aperture, each half
 integrated on every plane at up to `split.SPLIT_PIXELS` pixels, the halves' fine detail correlated per window, as
 phase-detection autofocus compares two half-aperture images); its farthest layer with at least `layers.INFINITY_PX`
