@@ -41,7 +41,10 @@ def main() -> None:
     ap.add_argument("--only", nargs="+", choices=("sharpness", "layers", "combined"), help="only these searches")
     ap.add_argument("--compile-cache", metavar="DIR", help="JAX's persistent compilation cache in DIR")
     ap.add_argument("--profile", action="store_true", help="cProfile one more warm call of each search")
+    ap.add_argument("--spread-batching", choices=("map", "vmap"), default="map",
+                    help="layers.SPREAD_BATCHING: the XLA spreads' planes one by one or all of a batch at once")
     args = ap.parse_args()
+    layers.SPREAD_BATCHING = args.spread_batching
     if args.compile_cache:
         os.environ["PEEROPT_COMPILE_CACHE"] = args.compile_cache
         enable_compile_cache("bench_autofocus")

@@ -409,3 +409,25 @@ def test_polish_windows_hold_every_sample_and_give_the_whole_images_spreads():
     assert np.array_equal(np.isnan(got), np.isnan(want))
     assert np.isfinite(got).mean() > 0.9
     np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], atol=2e-4)
+
+
+def test_xla_spreads_batched_at_once_equal_one_plane_at_a_time(monkeypatch):
+    """`SPREAD_BATCHING = "vmap"` (a batch of planes in one set of kernels) gives the spreads of "map"."""
+    from peeropt._autofocus import layers as L
+    from peeropt._autofocus.evaluation import evaluation_setup
+    from peeropt._autofocus.search import resolve_target, view_aux
+
+    rec, _ = po.plane_recording(width=48, height=40, samples=9, aperture=0.6, distance=4.0,
+                                texture=po.random_texture(0, cell=0.05), dtype=np.uint8)
+    vi, cam, _ = resolve_target(rec, None, None)
+    images, cameras, alpha, view_s, _ = evaluation_setup(rec, cam, None, 48 * 40, None)
+    src, a, cams, h, w = L._sweep_inputs(images, alpha, cameras, vi)
+    aux = view_aux(cam, None, "plane")
+    u = np.linspace(1 / 2.5, 1 / 9.0, 7)
+    got = {}
+    for batching in ("map", "vmap"):
+        monkeypatch.setattr(L, "SPREAD_BATCHING", batching)
+        got[batching] = L.sweep_spreads(src, a, cams, view_s, u, aux, kind="plane", width=w, height=h, batch=4,
+                                        method="xla")
+    assert np.isfinite(got["map"]).mean() > 0.5
+    np.testing.assert_array_equal(got["map"], got["vmap"])

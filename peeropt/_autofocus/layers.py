@@ -71,6 +71,7 @@ MARGINAL_SIGNIFICANCE = 4.0  # a layer below this significance ...
 MARGINAL_RATIO = 0.1  # ... and this fraction of the strongest layer's vote is left out (`marginal`)
 INFINITY_PX = 2.0  # layers with less disparity across the aperture (full-resolution px) are "at infinity"
 SURFACE_PX = 1.0  # layers this close in disparity (full-resolution px) form one surface (`surfaces`)
+SPREAD_BATCHING = "map"  # how `spread_planes` runs a batch of planes on the XLA path ("map" or "vmap")
 SPREAD_METHOD: str | None = None  # the spreads' path when a call names none (`sweep_spreads`); None: by backend
 
 
@@ -301,11 +302,13 @@ def tight_spread(values, valid, fraction: float = FRACTION):
     return jnp.where(count >= 3, jnp.min(spread, axis=0), jnp.nan)
 
 
-@functools.partial(jax.jit, static_argnames=("kind", "width", "height"))
+@functools.partial(jax.jit, static_argnames=("kind", "width", "height", "batching"))
 @jax.default_matmul_precision("highest")
-def spread_planes(src, alpha, cameras, view, inv_distances, aux, *, kind: str, width: int, height: int):
+def spread_planes(src, alpha, cameras, view, inv_distances, aux, *, kind: str, width: int, height: int,
+                  batching: str = "map"):
     """Tight spreads (B, h_v, w_v) of the planes at inverse distances (B,) ("plane": fronto-parallel at
-    1 / u; "world-plane": Z = cz + g / u)."""
+    1 / u; "world-plane": Z = cz + g / u); `batching`: the planes one after the other ("map") or all at once
+    ("vmap": B times the memory, fewer and larger kernels)."""
     dtype = jnp.float32
     maps = _kernels.point_maps(cameras, view, dtype)
 
@@ -314,7 +317,7 @@ def spread_planes(src, alpha, cameras, view, inv_distances, aux, *, kind: str, w
         values, valid = _samples(src, 0, maps, pts, hit, width, height, alpha, dtype)
         return tight_spread(values[:, 0], valid)
 
-    return lax.map(one, inv_distances)
+    return jax.vmap(one)(inv_distances) if batching == "vmap" else lax.map(one, inv_distances)
 
 
 @functools.partial(jax.jit, static_argnames=("kind",))
@@ -376,7 +379,7 @@ def sweep_spreads(src, alpha, cameras, view, u: np.ndarray, aux: dict, *, kind: 
     for b in chunks:
         # Device arrays, read back once at the end: the batches are dispatched without waiting for each other.
         out.append(spread_planes(src, alpha, cameras, view, jnp.asarray(padded[b * batch:(b + 1) * batch]), aux,
-                                 kind=kind, width=width, height=height))
+                                 kind=kind, width=width, height=height, batching=SPREAD_BATCHING))
     return np.concatenate(jax.device_get(out))[:n]
 
 
