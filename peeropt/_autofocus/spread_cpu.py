@@ -28,7 +28,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from .._integrate.cpu import _plane_coords, _taps
+from .._integrate.cpu import _plane_coords, _taps, readonly
 from .._integrate.numba_target import use_wide_vectors
 from .._integrate.robust import MIN_ALPHA
 
@@ -181,8 +181,9 @@ def plane_spreads(values: np.ndarray, alpha: np.ndarray | None, maps: np.ndarray
     out = np.empty(hit.shape, np.float32)
     if not math.isfinite(fraction) or not 0 < fraction <= 1:
         raise ValueError(f"fraction must be in (0, 1], got {fraction!r}")
-    _spread_kernel(values, a, masked, maps, hit, int(width), int(height), float(fraction), np.float32(MIN_ALPHA),
-                   8 * numba.get_num_threads(), out)
+    # Inputs read-only whoever made them: one compilation (see `cpu.readonly`).
+    _spread_kernel(readonly(values), readonly(a), masked, readonly(maps), readonly(hit), int(width), int(height),
+                   float(fraction), np.float32(MIN_ALPHA), 8 * numba.get_num_threads(), out)
     return out
 
 
@@ -233,5 +234,5 @@ def dip_votes_cpu(spreads: np.ndarray, k: int) -> np.ndarray:
     """`layers.dip_votes` by a numba kernel: (K,) float64 mean votes of spreads (K, ...)."""
     s = np.ascontiguousarray(np.asarray(spreads, np.float32).reshape(len(spreads), -1))
     votes = np.zeros(len(s), np.float64)
-    _dip_kernel(s, int(k), votes)
+    _dip_kernel(readonly(s), int(k), votes)
     return votes

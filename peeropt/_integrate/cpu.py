@@ -728,19 +728,36 @@ def source(images: np.ndarray, alpha: np.ndarray | None) -> Source:
     return Source(no_words, x.reshape(n, h * w, c), packed=False, rgb=no_rgb, raw=False, **common)
 
 
+def readonly(a: np.ndarray) -> np.ndarray:
+    """`a` as a read-only view (no copy). The kernels only read their inputs, and numba compiles a kernel once
+    per writable and once per read-only array argument (`np.asarray` of a JAX array is read-only, a host array
+    is not): passing every input read-only gives each kind of source one compilation, whoever made the arrays."""
+    if not a.flags.writeable:
+        return a
+    view = a.view()
+    view.flags.writeable = False
+    return view
+
+
+def _readonly_source(src: Source) -> Source:
+    return src._replace(words=readonly(src.words), values=readonly(src.values), alpha=readonly(src.alpha),
+                        rgb=readonly(src.rgb))
+
+
 def plane_sums(src: Source, channels: int, maps: np.ndarray, hit: np.ndarray) -> np.ndarray:
     """(C + 1, Hv, Wv) float32: the C sums of (alpha-weighted) bilinear samples of `src` (C `channels`), then
     the weight sum, through `maps` (N, 4, 3) float32 plane maps (`xla.plane_maps`) where `hit` (Hv, Wv) bool
     (the view rays that meet the plane in front of the view) holds."""
     acc = np.zeros((channels + 1,) + np.shape(hit), np.float32)
-    _plane_kernel(src, np.asarray(maps, np.float32), np.asarray(hit, np.bool_), BAND, TILE, acc)
+    _plane_kernel(_readonly_source(src), readonly(np.asarray(maps, np.float32)), readonly(np.asarray(hit, np.bool_)),
+                  BAND, TILE, acc)
     return acc
 
 
 def shift_sums(src: Source, channels: int, maps: np.ndarray, hit: np.ndarray) -> np.ndarray:
     """`plane_sums` for maps that are pure translations (`xla.is_shift`), by the gather-free kernel."""
     acc = np.zeros((channels + 1,) + np.shape(hit), np.float32)
-    _shift_kernel(src, np.asarray(maps, np.float32), BAND, acc)
+    _shift_kernel(_readonly_source(src), readonly(np.asarray(maps, np.float32)), BAND, acc)
     hit = np.asarray(hit, np.bool_)
     if not hit.all():
         acc *= hit
@@ -752,8 +769,8 @@ def point_sums(src: Source, channels: int, maps: np.ndarray, points: np.ndarray,
     view-frame surface points `points` (Hv, Wv, 3) float32 of the view pixels where `hit` is true."""
     pts = np.ascontiguousarray(np.moveaxis(np.asarray(points, np.float32), -1, 0))
     acc = np.zeros((channels + 1,) + np.shape(hit), np.float32)
-    _point_kernel(src, np.asarray(maps, np.float32), pts, np.asarray(hit, np.bool_), np.float32(MIN_DEPTH), BAND,
-                  TILE, acc)
+    _point_kernel(_readonly_source(src), readonly(np.asarray(maps, np.float32)), readonly(pts),
+                  readonly(np.asarray(hit, np.bool_)), np.float32(MIN_DEPTH), BAND, TILE, acc)
     return acc
 
 
