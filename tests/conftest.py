@@ -20,12 +20,14 @@ jax.config.update("jax_numpy_rank_promotion", os.environ["JAX_NUMPY_RANK_PROMOTI
 
 # One on-disk compilation cache for the test processes (both xdist workers, the command-line subprocesses,
 # which inherit the variable): a kernel at a shape another process compiled already is loaded, not compiled.
-# The in-process jit cache is untouched (tests/test_traces.py counts its compilations).
+# The in-process jit cache is untouched (tests/test_traces.py counts its compilations). Every program is kept,
+# the small ones too (as the commands keep them, peeropt/_cli/compile_cache.py): the robot's and the planner's
+# eager steps compile hundreds of programs under 0.2 s each, 13 of the tiny reach experiment's 74 s.
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     import tempfile
 
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(Path(tempfile.gettempdir()) / f"peeropt-tests-jax-{os.getuid()}")
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs",
                   float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
