@@ -24,6 +24,7 @@ __all__ = ["OVERSAMPLE", "MAX_TEXELS", "Calibration", "build_scene_model"]
 
 OVERSAMPLE = 1.5  # texels per pixel footprint of the centre camera
 MAX_TEXELS = 2_500_000  # per surface texture (the texel grows beyond this)
+_LEAF_CHUNK = 8192  # leaf outlines made at once while painting a layer (8192 x 32 vertices: 4 MB)
 
 
 @eqx.filter_jit
@@ -230,11 +231,13 @@ def _bake_leaves(scene: Scene, R, t, rays, f, bits: int) -> LeafLayers:
         cand = sc.leaf_candidates(fol, scene.seed, k, (xs[0], xs[-1]), (ys[0], ys[-1]))
         order = np.argsort(cand["u0"], kind="stable")  # rank -> candidate
         layer = np.full((len(ys), len(xs)), -1, np.int32)
-        # Paint in decreasing rank so that each texel ends up with its lowest-rank (lowest u0) candidate.
-        for rank in range(len(order) - 1, -1, -1):
-            i = order[rank]
-            poly = sc.leaf_polygon(cand["center"][i], cand["length"][i], cand["angle"][i], fol.leaf_aspect)
-            sc._raster([poly], xs, ys, value=rank, image=layer)
+        # Paint in decreasing rank so that each texel ends up with its lowest-rank (lowest u0) candidate: the
+        # outlines of a chunk of ranks at a time (one polygon per leaf in a Python loop took ~90 % of a bake).
+        for first in range(0, len(order), _LEAF_CHUNK)[::-1]:
+            ranks = order[first:first + _LEAF_CHUNK]
+            polys = sc.leaf_polygons(cand["center"][ranks], cand["length"][ranks], cand["angle"][ranks],
+                                     fol.leaf_aspect)
+            sc.paint_ranked(polys, xs, ys, layer, first=first)
         textures.append(layer)
         origins.append((xs[0], ys[0]))
         texels.append(texel)

@@ -658,13 +658,27 @@ def _segment(a, b, width):
 _SHIFT = 4  # sub-pixel bits for cv2 polygon filling
 
 
+def _fixed_point(p, xs, ys) -> np.ndarray:
+    """Vertices (..., 2) in metres as cv2's fixed-point pixel coordinates (int32) on the grid xs (W,) x ys (H,)."""
+    dx, dy = xs[1] - xs[0] if len(xs) > 1 else 1.0, ys[1] - ys[0] if len(ys) > 1 else 1.0
+    return np.round(((p - (xs[0], ys[0])) / (dx, dy)) * (1 << _SHIFT)).astype(np.int32)
+
+
 def _raster(polys, xs, ys, value=1, image=None, dtype=np.uint8):
     """Fill polygons (metres) into an image on the regular grid xs (W,) x ys (H,) (texel centres)."""
     if image is None:
         image = np.zeros((len(ys), len(xs)), dtype)
-    dx, dy = xs[1] - xs[0] if len(xs) > 1 else 1.0, ys[1] - ys[0] if len(ys) > 1 else 1.0
-    pts = [np.round(((p - (xs[0], ys[0])) / (dx, dy)) * (1 << _SHIFT)).astype(np.int32) for p in polys]
-    cv2.fillPoly(image, pts, value, lineType=cv2.LINE_8, shift=_SHIFT)
+    cv2.fillPoly(image, [_fixed_point(p, xs, ys) for p in polys], value, lineType=cv2.LINE_8, shift=_SHIFT)
+    return image
+
+
+def paint_ranked(polys: np.ndarray, xs, ys, image: np.ndarray, first: int = 0) -> np.ndarray:
+    """Fill polygon k of `polys` (B, V, 2) (metres) with the value `first + k` into `image` on the grid xs x ys,
+    from the last to the first, so that each texel ends up with the lowest value whose polygon covers it
+    (`_raster` of one polygon at a time in that order; the vertices converted for all polygons at once)."""
+    pts = _fixed_point(polys, xs, ys)
+    for k in range(len(pts) - 1, -1, -1):
+        cv2.fillPoly(image, [pts[k]], first + k, lineType=cv2.LINE_8, shift=_SHIFT)
     return image
 
 
@@ -755,6 +769,20 @@ def leaf_polygon(center, length, angle, aspect, n=16) -> np.ndarray:
     xs = np.concatenate([s, s[::-1]]) * half
     ys = np.concatenate([w, -w[::-1]])
     return np.stack([center[0] + ca * xs - sa * ys, center[1] + sa * xs + ca * ys], axis=1)
+
+
+def leaf_polygons(center, length, angle, aspect, n=16) -> np.ndarray:
+    """`leaf_polygon` of B leaves at once (centre (B, 2), length (B,), angle (B,)): (B, 2n, 2), the same
+    numbers (the same float64 operations in the same order, the cosines and sines by `math` as there)."""
+    s = np.linspace(-1.0, 1.0, n)
+    half = 0.5 * np.asarray(length, np.float64)
+    w = (aspect * half)[:, None] * (1.0 - s**2)
+    ca = np.array([math.cos(a) for a in np.asarray(angle, np.float64)])[:, None]
+    sa = np.array([math.sin(a) for a in np.asarray(angle, np.float64)])[:, None]
+    xs = np.concatenate([s, s[::-1]])[None, :] * half[:, None]
+    ys = np.concatenate([w, -w[:, ::-1]], axis=1)
+    center = np.asarray(center, np.float64)
+    return np.stack([center[:, :1] + ca * xs - sa * ys, center[:, 1:] + sa * xs + ca * ys], axis=2)
 
 
 def leaf_spectra(foliage: Foliage, cand: dict, scene: Scene) -> np.ndarray:
