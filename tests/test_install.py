@@ -103,8 +103,17 @@ def test_wheel_from_the_lock_runs_outside_the_checkout(tmp_path):
     _run([uv, "pip", "install", "--quiet", "--python", py, "--no-deps", wheel], cwd=tmp_path, env=env)
     _run([uv, "pip", "check", "--python", py], cwd=tmp_path, env=env)
 
-    where = _run([py, "-c", "import peeropt; print(peeropt.__file__)"], cwd=empty, env=env).stdout.strip()
+    # The package and the robot configs with their MJCF models come from the new environment (loading the model,
+    # no inverse kinematics), with mujoco.mjx's optional-backend messages kept out of the terminal. One process
+    # for both: each start imports jax and mujoco again.
+    check = _run([py, "-c", "import peeropt; print(peeropt.__file__); "
+                  "from peeropt._robot.model import _mjx, load_robot_config; _mjx(); "
+                  "c = load_robot_config('anymal_like'); assert c.model.is_file(), c.model; print(c.model)"],
+                 cwd=empty, env=env)
+    where, model = check.stdout.strip().splitlines()[-2:]
     assert Path(where).resolve().is_relative_to(venv.resolve()), where
+    assert Path(model).resolve().is_relative_to(venv.resolve()), model
+    assert "warp" not in (check.stdout + check.stderr).lower(), check.stdout + check.stderr
 
     peeropt = venv / "bin" / "peeropt"
     # A tiny job by the names of packaged configs: simulate a scene and integrate it. (`peeropt demo --quick`
@@ -116,14 +125,6 @@ def test_wheel_from_the_lock_runs_outside_the_checkout(tmp_path):
     assert "Warning" not in quiet and "Traceback" not in quiet, quiet
     image = cv2.imread(str(empty / "sim.png"), cv2.IMREAD_UNCHANGED)
     assert image.shape[:2] == (32, 48) and image.std() > 1.0  # a real picture, not a blank
-
-    # The robot configs and their MJCF models travel too (loading the model, no inverse kinematics), with
-    # mujoco.mjx's optional-backend messages kept out of the terminal.
-    robot = _run([py, "-c", "from peeropt._robot.model import _mjx, load_robot_config; _mjx(); "
-                  "c = load_robot_config('anymal_like'); assert c.model.is_file(), c.model; print(c.model)"],
-                 cwd=empty, env=env)
-    assert Path(robot.stdout.strip()).resolve().is_relative_to(venv.resolve()), robot.stdout
-    assert "warp" not in (robot.stdout + robot.stderr).lower(), robot.stdout + robot.stderr
 
     # An existing output is refused before any work.
     (empty / "demo").mkdir()
