@@ -167,10 +167,9 @@ def test_cli_writes_json(plane_scene, tmp_path):
     assert len(doc["sweep"]["distances"]) == len(doc["sweep"]["scores"])
     assert _dof_px(doc["distance"], 4.0, plane_scene[1]["focal_px"], 0.3) <= DOF_PX
     assert img.is_file()
-    # Refuses to overwrite without --force.
+    # Refuses to overwrite without --force; with it, the next run (the relative score from the command line)
+    # replaces the JSON. A bad combination is a clear error (exit code 2).
     assert main(argv) == 2
-    assert main(argv + ["--force"]) == 0
-    # The relative score from the command line; a bad combination is a clear error (exit code 2).
     assert main(argv + ["--force", "--search", "sharpness", "--measure", "teng", "--relative", "--detrend-px",
                         "3"]) == 0
     doc = json.loads(out.read_text())
