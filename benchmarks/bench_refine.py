@@ -41,6 +41,7 @@ def main() -> None:
     ap.add_argument("--depth", default="auto", choices=("auto", "surface", "sweep"),
                     help="RefinePosesOptions.depth (auto: the sweep here, the recording has no masks)")
     args = ap.parse_args()
+    t0 = time.perf_counter()
     rec, _ = plane_recording(width=args.size, height=args.size, samples=args.images, aperture=0.25, distance=4.0,
                              texture=random_texture(0, cell=0.02))
     rng = np.random.default_rng(0)
@@ -50,9 +51,11 @@ def main() -> None:
     noisy = dataclasses.replace(rec, rotation=rec.rotation @ _rodrigues(dr), translation=rec.translation + dt)
     opts = RefinePosesOptions(levels=tuple(int(f) for f in args.levels.split(",")), depth=args.depth)
     plane = Plane.at_distance(4.0)
+    print(f"# recording rendered in {time.perf_counter() - t0:.1f} s", flush=True)
     t0 = time.perf_counter()
     out, rep = refine_poses(noisy, plane, options=opts)
     first = time.perf_counter() - t0
+    print(f"# first call {first:.1f} s", flush=True)
     times = []
     for _ in range(args.repeat):
         t0 = time.perf_counter()

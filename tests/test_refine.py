@@ -87,6 +87,51 @@ def test_bounds_hold_and_are_reported(truth):
     assert len(truth) // 2 not in rep.at_bound
 
 
+def test_grey_images_ignore_offset_and_scale_of_the_recording_and_match_exposures(truth):
+    from peeropt._refine.objective import grey_images, matched_exposure
+
+    img = np.asarray(truth.images, np.float32)
+    base = grey_images(truth)
+    # A thermal camera's counts on a large offset, in other units: the same contrast (dark level and mean).
+    moved = dataclasses.replace(truth, images=28000.0 + 100.0 * img)
+    np.testing.assert_allclose(grey_images(moved), base, rtol=0, atol=2e-3)
+    # Per-image gains and offsets are undone: medians and spreads equal the recording's typical ones.
+    rng = np.random.default_rng(0)
+    g = img.mean(axis=-1)
+    gain, off = rng.uniform(0.7, 1.4, len(truth)), rng.normal(0.0, 0.3, len(truth))
+    back = matched_exposure(g * gain[:, None, None] + off[:, None, None])
+    med = np.median(back.reshape(len(truth), -1), axis=1)
+    mad = np.median(np.abs(back.reshape(len(truth), -1) - med[:, None]), axis=1)
+    np.testing.assert_allclose(med, med[0], atol=1e-5)
+    np.testing.assert_allclose(mad, mad[0], rtol=1e-4)
+    # ... up to one map common to every image: the images agree again as the true ones do.
+    ref = matched_exposure(g)
+    a, b = np.polyfit(ref.ravel(), back.ravel(), 1)
+    np.testing.assert_allclose(back, a * ref + b, atol=1e-4)
+    # The gain is clamped: an image 10 x brighter in contrast is brought down by 2 only.
+    ten = g.copy()
+    ten[0] = 10.0 * g[0]
+    flat = matched_exposure(ten).reshape(len(truth), -1)
+    assert np.median(np.abs(flat[0] - np.median(flat[0]))) == pytest.approx(
+        5.0 * np.median(np.abs(flat[1] - np.median(flat[1]))), rel=0.2)
+
+
+def test_thermal_counts_with_per_frame_offsets_are_refined(truth):
+    """Counts on a large offset that drifts from frame to frame (a thermal camera between flat-field
+    corrections): with the exposure matched the refinement does as well as on the plain images; comparing the
+    values as recorded reads the offsets as misalignment."""
+    img = np.asarray(truth.images, np.float32)
+    off = np.random.default_rng(5).normal(0.0, 2.0 * float(img.std()), len(truth)).astype(np.float32)
+    thermal = dataclasses.replace(truth, images=28000.0 + 100.0 * (img + off[:, None, None, None]))
+    noisy = _perturbed(thermal)
+    plane = po.Plane.at_distance(DISTANCE)
+    out, _ = po.refine_poses(noisy, plane, options=po.RefinePosesOptions(levels=LEVELS))
+    raw, _ = po.refine_poses(noisy, plane, options=po.RefinePosesOptions(levels=LEVELS, exposure="none"))
+    before = _rms(noisy, thermal)
+    assert _rms(out, thermal) < 0.6 * before, (before, _rms(out, thermal))
+    assert _rms(raw, thermal) > before, (before, _rms(raw, thermal))
+
+
 @pytest.mark.parametrize("bad, match", [
     ({"dof": "rotation"}, "dof must be one of"),
     ({"levels": (4, 0)}, "levels"),
@@ -94,6 +139,7 @@ def test_bounds_hold_and_are_reported(truth):
     ({"max_translation": -1.0}, "max_translation"),
     ({"gauge": "none"}, "gauge"),
     ({"rounds": 0}, "rounds"),
+    ({"exposure": "auto"}, "exposure must be one of"),
 ])
 def test_bad_options_are_named(bad, match):
     with pytest.raises(po.OptionError, match=match):
@@ -169,3 +215,15 @@ def test_cli_refines_refuses_existing_output_and_bad_options(truth, tmp_path, ca
     assert main(args[:-1] + [str(tmp_path / "o.toml"), "--view", "8"]) == 2
     assert "--view 8" in capsys.readouterr().err
     assert not (tmp_path / "o.toml").exists()
+
+
+def test_soft_mask_edges_are_made_hard_before_they_weight_samples():
+    from peeropt._refine.objective import hard_masks
+
+    m = np.array([[[0.0, 0.5, 0.995, 1.0]], [[0.3, 0.3, 0.3, 0.3]]], np.float32)
+    got = hard_masks(m, 0.99)
+    np.testing.assert_array_equal(got[0], [[0.0, 0.0, 1.0, 1.0]])
+    np.testing.assert_array_equal(got[1], m[1])  # nothing reaches the threshold: kept as a weighting
+    assert hard_masks(m, 0.0) is m and hard_masks(None, 0.99) is None
+    with pytest.raises(po.OptionError, match="mask_threshold"):
+        po.RefinePosesOptions(mask_threshold=1.5)

@@ -36,7 +36,8 @@ def _options(args):
 
     return RefinePosesOptions(dof=args.dof, objective=args.objective, gauge=args.gauge, levels=args.levels,
                               max_translation=args.max_translation, max_rotation=math.radians(args.max_rotation_deg),
-                              view=args.view, refine_surface=args.refine_surface, depth=args.depth)
+                              view=args.view, refine_surface=args.refine_surface, depth=args.depth,
+                              exposure=args.exposure)
 
 
 def cmd_refine_poses(args) -> int:
@@ -76,7 +77,7 @@ def cmd_refine_poses(args) -> int:
 
 
 def register(subparsers) -> None:
-    from .._refine.options import DEPTHS, DOFS, GAUGES, OBJECTIVES
+    from .._refine.options import DEPTHS, DOFS, EXPOSURES, GAUGES, OBJECTIVES
     from .main import add_recording_args, add_surface_args, add_view_arg
     from .options import positive_float
 
@@ -108,6 +109,10 @@ def register(subparsers) -> None:
                    help="where the view's pixels lie: surface (on the focal surface), sweep (each at its own depth "
                         "from a plane sweep where that fits clearly better: occluders agree at their own depths) or "
                         "auto (sweep for 20 or more images without masks, else surface; default)")
+    p.add_argument("--exposure", default="match", choices=EXPOSURES,
+                   help="match: bring every image to the recording's typical median and spread first and fit each "
+                   "image's brightness offset (auto exposure, a thermal camera's drifting offset); none: compare the "
+                   "values as recorded (default: match)")
     p.add_argument("--report", type=Path, help="also write the report (per level and image) as JSON")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_refine_poses)

@@ -7,7 +7,7 @@ import math
 
 from .._errors import OptionError
 
-__all__ = ["RefinePosesOptions", "DOFS", "OBJECTIVES", "GAUGES", "SOLVERS", "DEPTHS"]
+__all__ = ["RefinePosesOptions", "DOFS", "OBJECTIVES", "GAUGES", "SOLVERS", "DEPTHS", "EXPOSURES"]
 
 DOFS = ("all", "translation", "in-plane")
 OBJECTIVES = ("consistency", "sharpness")
@@ -16,6 +16,7 @@ SOLVERS = ("gauss-newton", "levenberg-marquardt")
 LOSSES = ("charbonnier", "geman-mcclure")
 TEMPLATES = ("mean", "median")
 DEPTHS = ("auto", "surface", "sweep")
+EXPOSURES = ("match", "none")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +57,14 @@ class RefinePosesOptions:
         prior: consistency: weight of the pull of each correction towards 0 (relative to its bound, per surface
             pixel); it settles the directions the data leave free (on one plane, a camera's shift against its
             turn) at the smallest correction. 0 turns it off.
+        exposure: "match" (default): each image's grey values are brought to the recording's typical median and
+            spread first (over its kept pixels; gain clamped to 0.5-2), so that per-frame exposure or offset
+            changes (auto exposure, a thermal camera's drifting offset) are not read as misalignment; "none"
+            compares the values as recorded.
+        mask_threshold: with masks, a pixel counts only where its mask is at least this (0 keeps the soft
+            weights): pixels on an occluder's edge mix its value into the target's, and a soft weight only scales
+            them down (on an independent thermal scene with the true, antialiased masks the alignment error after
+            refinement was 2.91 px with the soft weights and 0.10 px with them made hard).
         refine_surface: also refine the focal surface's offset along its normal (planes only). The distance of a
             plane and the scale of the camera translations trade off; use it with the "view" gauge.
         bound_fraction: a correction component beyond this fraction of its bound is reported as at the bound.
@@ -95,6 +104,8 @@ class RefinePosesOptions:
     depth_range: tuple[float, float] = (0.1, 1.0)
     depth_step_px: float = 1.0
     depth_margin: float = 0.7
+    exposure: str = "match"
+    mask_threshold: float = 0.99
 
     def __post_init__(self):
         object.__setattr__(self, "levels", tuple(self.levels) if not isinstance(self.levels, int)
@@ -106,6 +117,7 @@ class RefinePosesOptions:
         _choice(self.loss, LOSSES, "loss")
         _choice(self.template, TEMPLATES, "template")
         _choice(self.depth, DEPTHS, "depth")
+        _choice(self.exposure, EXPOSURES, "exposure")
         try:
             near, far = (float(v) for v in self.depth_range)
         except (TypeError, ValueError):
@@ -135,6 +147,8 @@ class RefinePosesOptions:
             raise OptionError(f"prior must be >= 0, got {self.prior!r}")
         if not (math.isfinite(float(self.min_other_weight)) and self.min_other_weight > 0):
             raise OptionError(f"min_other_weight must be positive, got {self.min_other_weight!r}")
+        if not (math.isfinite(float(self.mask_threshold)) and 0.0 <= float(self.mask_threshold) <= 1.0):
+            raise OptionError(f"mask_threshold must be in [0, 1], got {self.mask_threshold!r}")
         if not 0.0 < float(self.bound_fraction) < 1.0:
             raise OptionError(f"bound_fraction must be in (0, 1), got {self.bound_fraction!r}")
         if self.view is not None and (not isinstance(self.view, int) or isinstance(self.view, bool)):

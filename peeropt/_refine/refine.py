@@ -62,12 +62,13 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
     if opts.gauge == "view" and opts.objective == "sharpness":
         free[view] = False
     z = np.zeros((len(recording), 6))
-    grey = grey_images(recording)
+    grey = grey_images(recording, opts.exposure)
     before, after, converged, steps, off_surface = [], [], np.ones(len(recording), bool), 0, []
     factors = level_factors(recording, opts.levels)
     for k, factor in enumerate(_progress(factors, progress)):
         # The finest level is not blurred: its detail sets the precision.
-        level = make_level(recording, grey, view, factor, opts.blur_px if k < len(factors) - 1 else 0.0)
+        level = make_level(recording, grey, view, factor, opts.blur_px if k < len(factors) - 1 else 0.0,
+                           opts.mask_threshold)
         z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts, depth, aperture)
         off_surface.append(stats[4])
         before.append(stats[0])
@@ -178,7 +179,8 @@ _consistency = eqx.filter_jit(consistency)
 
 
 def _fit(opts: RefinePosesOptions) -> Fit:
-    return Fit(float(opts.min_other_weight), float(opts.robust_scale), opts.loss, opts.template)
+    return Fit(float(opts.min_other_weight), float(opts.robust_scale), opts.loss, opts.template,
+               opts.exposure == "match")
 
 
 @eqx.filter_jit
