@@ -204,7 +204,7 @@ def test_cli_refines_refuses_existing_output_and_bad_options(truth, tmp_path, ca
     refined = po.load_recording(out)
     assert _rms(refined, truth) < _rms(po.load_recording(rec_dir), truth)
     assert json.loads(report.read_text())["levels"] == [2, 1]
-    capsys.readouterr()
+    assert "no occluder masks" in capsys.readouterr().out  # the recording has none: the user is told
     assert main(args) == 2
     assert "exists already" in capsys.readouterr().err
     assert main(args[:-1] + [str(tmp_path / "refined.json")]) == 2

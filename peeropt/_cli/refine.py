@@ -73,6 +73,10 @@ def cmd_refine_poses(args) -> int:
           f" at the finest level; moves up to {moved.max() * 100:.2f} cm and "
           f"{math.degrees(float(report.rotation.max())):.3f} deg; {len(report.at_bound)} at a bound, "
           f"{len(report.not_converged)} not converged; wrote {args.out}")
+    if rec.masks is None:
+        print("note: no occluder masks (--masks, --vdvi): occluders the views also agree on can pull the poses; "
+              "without masks the refinement made the alignment worse on some scenes (docs/refine_poses.md): "
+              "check the integral before using these poses")
     return 0
 
 
