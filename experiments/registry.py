@@ -46,6 +46,9 @@ FIGURES: dict[str, tuple[str, str, str]] = {
     "refine_poses": ("experiments.refine_poses", "refine_poses",
                      "Pose refinement by focusing: perturbed poses of 20 simulated scenes refined on the target "
                      "plane (integral before / after / with true poses, errors per image), and F0."),
+    "refine_poses_eval": ("experiments.refine_poses_eval", "refine_poses_eval",
+                          "Pose refinement on 12 scenes of the independent evaluation generator (held-out seed): the "
+                          "alignment error on the target before and after, with true masks, VDVI masks and none."),
     "autofocus_eval": ("experiments.autofocus_eval.run", "autofocus_eval",
                        "Autofocus on 100 scenes of the independent evaluation generator (the tuning seed): the "
                        "fraction within the one-pixel depth of field against density and occluder distance, the "

@@ -236,3 +236,29 @@ def test_density_sweep_over_two_host_devices_equals_a_loop():
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     assert got["devices"] == 2
     assert got["diff"] <= 1e-4
+
+
+def test_refine_eval_alignment_error_is_the_pixel_shift_on_the_target():
+    """The pose-refinement evaluation's alignment error (px on the target): 0 for the true poses, and for one
+    camera moved by delta across its axis in front of a fronto-parallel plane at d, fx delta / d on every grid
+    point (RMS over the other images: divided by sqrt(N - 1)); the same move along the axis moves the target less."""
+    import dataclasses
+
+    import peeropt as po
+    from experiments.refine_poses_eval import alignment_px
+
+    d = 3.0
+    rec, _ = po.plane_recording(width=40, height=30, samples=5, aperture=0.2, distance=d,
+                                texture=po.random_texture(0, cell=0.1))
+    v = len(rec) // 2
+    R_v, c_v = np.asarray(rec.rotation[v], np.float64), np.asarray(rec.translation[v], np.float64)
+    n_w = R_v @ np.array([0.0, 0.0, 1.0])
+    plane = {"normal": n_w.tolist(), "offset": float(n_w @ (c_v + d * n_w))}
+    assert alignment_px(rec, rec, v, plane) == 0.0
+    t = np.array(rec.translation, np.float64)
+    t[0] += np.asarray(rec.rotation[0], np.float64) @ np.array([0.01, 0.0, 0.0])
+    moved = dataclasses.replace(rec, translation=t)
+    want = float(rec.fx[0]) * 0.01 / d / np.sqrt(len(rec) - 1)
+    assert alignment_px(moved, rec, v, plane) == pytest.approx(want, rel=1e-3)
+    t[0] = rec.translation[0] + np.asarray(rec.rotation[0], np.float64) @ np.array([0.0, 0.0, 0.01])
+    assert alignment_px(dataclasses.replace(rec, translation=t), rec, v, plane) < 0.5 * want
