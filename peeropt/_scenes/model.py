@@ -760,20 +760,9 @@ def leaf_candidates(foliage: Foliage, seed: int, layer: int, x_range, y_range) -
     }
 
 
-def leaf_polygon(center, length, angle, aspect, n=16) -> np.ndarray:
-    """A pointed leaf outline (2n, 2): half-width aspect * L * (1 - s^2) / 2 along s in [-1, 1] of the midrib."""
-    s = np.linspace(-1.0, 1.0, n)
-    half = 0.5 * length
-    w = aspect * half * (1.0 - s**2)
-    ca, sa = math.cos(angle), math.sin(angle)
-    xs = np.concatenate([s, s[::-1]]) * half
-    ys = np.concatenate([w, -w[::-1]])
-    return np.stack([center[0] + ca * xs - sa * ys, center[1] + sa * xs + ca * ys], axis=1)
-
-
 def leaf_polygons(center, length, angle, aspect, n=16) -> np.ndarray:
-    """`leaf_polygon` of B leaves at once (centre (B, 2), length (B,), angle (B,)): (B, 2n, 2), the same
-    numbers (the same float64 operations in the same order, the cosines and sines by `math` as there)."""
+    """Pointed leaf outlines (B, 2n, 2) of B leaves (centre (B, 2), length L (B,), angle (B,)): half-width
+    aspect * L * (1 - s^2) / 2 along s in [-1, 1] of the midrib (float64, the cosines and sines by `math`)."""
     s = np.linspace(-1.0, 1.0, n)
     half = 0.5 * np.asarray(length, np.float64)
     w = (aspect * half)[:, None] * (1.0 - s**2)
