@@ -50,18 +50,16 @@ def _grey(image: np.ndarray) -> np.ndarray:
 
 
 def _start(rec, truth: dict, mode: str):
-    """The perturbed recording with the masks of `mode`; None when the mode does not apply (VDVI on grey)."""
-    import peeropt as po
-    from peeropt._demo import VDVI_RAMP
+    """The perturbed recording with the masks of `mode`; None when the mode does not apply (VDVI on grey). "vdvi"
+    and "none" are those of the simulated experiment (`refine_poses._start`)."""
+    from experiments import refine_poses
 
     if mode == "truth":
         return rec.with_masks(np.asarray(truth["alpha"], np.float32))
-    if mode == "vdvi":
-        if rec.images.ndim != 4 or rec.images.shape[-1] != 3:
-            return None
-        return rec.with_masks(np.asarray(po.vdvi_alpha(rec.images, *VDVI_RAMP), np.float32))
-    if mode == "none":
-        return rec.with_masks(None)
+    if mode == "vdvi" and (rec.images.ndim != 4 or rec.images.shape[-1] != 3):
+        return None
+    if mode in ("vdvi", "none"):
+        return refine_poses._start(rec, mode)
     raise ValueError(f"masks: unknown mode {mode!r}; expected one of {', '.join(MASK_MODES)}")
 
 
@@ -162,22 +160,21 @@ def summary(rows: list[dict]) -> dict:
         rs = [r for r in rows if r["masks"] == mode and r.get("error") is None]
         red = np.array([r["translation_reduction"] for r in rs])
         al = np.array([r["alignment_reduction"] for r in rs])
+
+        def median(key):
+            return float(np.median([r[key] for r in rs])) if rs else float("nan")
+
         entry = {"scenes": len(rs), "errors": sum(1 for r in rows if r["masks"] == mode and r.get("error")),
-                 "median_alignment_reduction": float(np.median(al)) if len(rs) else float("nan"),
+                 "median_alignment_reduction": median("alignment_reduction"),
                  "alignment_improved": int(np.sum(al > 0)), "alignment_reduced_by_70pct": int(np.sum(al >= 0.7)),
-                 "median_alignment_before_px": float(np.median([r["alignment_before_px"] for r in rs])) if rs
-                 else float("nan"),
-                 "median_alignment_after_px": float(np.median([r["alignment_after_px"] for r in rs])) if rs
-                 else float("nan"),
-                 "median_translation_reduction": float(np.median(red)) if len(rs) else float("nan"),
+                 "median_alignment_before_px": median("alignment_before_px"),
+                 "median_alignment_after_px": median("alignment_after_px"),
+                 "median_translation_reduction": median("translation_reduction"),
                  "improved": int(np.sum(red > 0)), "reduced_by_70pct": int(np.sum(red >= 0.7)),
-                 "median_ssim_before": float(np.median([r["ssim_before"] for r in rs])) if rs else float("nan"),
-                 "median_ssim_after": float(np.median([r["ssim_after"] for r in rs])) if rs else float("nan"),
-                 "median_rotation_before_deg": float(np.median([r["rotation_before_deg"] for r in rs])) if rs
-                 else float("nan"),
-                 "median_rotation_after_deg": float(np.median([r["rotation_after_deg"] for r in rs])) if rs
-                 else float("nan"),
-                 "median_seconds": float(np.median([r["seconds"] for r in rs])) if rs else float("nan"),
+                 "median_ssim_before": median("ssim_before"), "median_ssim_after": median("ssim_after"),
+                 "median_rotation_before_deg": median("rotation_before_deg"),
+                 "median_rotation_after_deg": median("rotation_after_deg"),
+                 "median_seconds": median("seconds"),
                  "by_band": {}}
         for band in sorted({r["band"] for r in rs}):
             b = np.array([r["alignment_reduction"] for r in rs if r["band"] == band])

@@ -34,7 +34,7 @@ def foliage():
 def test_depth_sweep_puts_occluder_pixels_in_front_and_leaves_the_target_on_its_plane(foliage):
     rec, gt = foliage
     v, target = len(rec) // 2, float(gt.target_distance)
-    level = make_level(rec, grey_images(rec), v, 1, 0.0)
+    level = make_level(rec, grey_images(rec), rec.masks, v, 1, 0.0)
     b = jnp.asarray(bounds(0.1, 0.02, (True,) * 6), jnp.float32)
     pts, hit = view_points(po.Plane.at_distance(target), level, rec.rotation[v], rec.translation[v])
     aperture = sweep_geometry(rec, rec.camera(v))[0]

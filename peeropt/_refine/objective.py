@@ -105,7 +105,7 @@ def matched_exposure(grey: np.ndarray, weights: np.ndarray | None = None) -> np.
     gain = np.where(mad > 0, ref_mad / np.where(mad > 0, mad, 1.0), 1.0)
     gain = np.clip(gain, *GAIN_RANGE)
     offset = ref_med - gain * med
-    return (g * gain[:, None, None].astype(np.float32) + offset[:, None, None].astype(np.float32)).astype(np.float32)
+    return g * gain[:, None, None].astype(np.float32) + offset[:, None, None].astype(np.float32)
 
 
 def grey_images(recording: Recording, exposure: str = "match") -> np.ndarray:
@@ -128,9 +128,10 @@ def grey_images(recording: Recording, exposure: str = "match") -> np.ndarray:
     if w is not None:
         kept = np.asarray(w, np.float32).reshape(-1)[::step] > 0.5
         sample = sample[kept] if kept.any() else sample
-    g = g - np.float32(np.percentile(sample, BLACK_PERCENTILE))
+    g -= np.float32(np.percentile(sample, BLACK_PERCENTILE))  # g is this function's own array: in place
     mean = float(np.average(g, weights=w)) if w is not None and float(w.sum()) > 0 else float(g.mean())
-    return g / (mean if mean > 0 else 1.0)
+    g /= mean if mean > 0 else 1.0
+    return g
 
 
 def hard_masks(masks: np.ndarray | None, threshold: float) -> np.ndarray | None:
@@ -146,15 +147,16 @@ def hard_masks(masks: np.ndarray | None, threshold: float) -> np.ndarray | None:
     return hard
 
 
-def make_level(recording: Recording, grey: np.ndarray, view: int, factor: int, blur_px: float,
-               mask_threshold: float = 0.0) -> Level:
-    """The arrays of one level of downsampling `factor` (see `Level`).
+def make_level(recording: Recording, grey: np.ndarray, masks: np.ndarray | None, view: int, factor: int,
+               blur_px: float) -> Level:
+    """The arrays of one level of downsampling `factor` (see `Level`) from the full-resolution `grey`
+    (`grey_images`) and `masks` (N, H, W) or None (`refine_poses` passes the recording's masks made hard once,
+    `hard_masks`: a pixel whose mask lies between 0 and 1 mixes the occluder's value into the target's, which a
+    soft weight only scales down).
 
     With masks, images are filtered as normalised convolutions, `filter(g a) / filter(a)`, so an occluder's
-    (alpha 0) values never leak into the kept pixels beside it; the level's alpha is `filter(a)`. With
-    `mask_threshold` > 0 the masks are first made hard (`hard_masks`): a pixel whose mask lies between 0 and 1
-    mixes the occluder's value into the target's, which a soft weight only scales down."""
-    a = hard_masks(recording.masks, mask_threshold)
+    (alpha 0) values never leak into the kept pixels beside it; the level's alpha is `filter(a)`."""
+    a = masks
     if a is None:
         images = _box(grey, factor) if factor > 1 else grey
         if blur_px > 0:

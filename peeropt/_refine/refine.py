@@ -20,7 +20,17 @@ from .._geometry.surfaces import Plane, Surface
 from .._io.recordings import Recording
 from .corrections import apply_corrections, bounds
 from .depth import depth_points
-from .objective import Fit, Level, consistency, grey_images, level_factors, make_level, sample_views, view_points
+from .objective import (
+    Fit,
+    Level,
+    consistency,
+    grey_images,
+    hard_masks,
+    level_factors,
+    make_level,
+    sample_views,
+    view_points,
+)
 from .options import RefinePosesOptions
 from .report import RefineReport
 from .solve import apply_gauge, consistency_round, refine_offset, sharpness, sharpness_solve
@@ -63,12 +73,12 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
         free[view] = False
     z = np.zeros((len(recording), 6))
     grey = grey_images(recording, opts.exposure)
+    masks = hard_masks(recording.masks, opts.mask_threshold)  # once for every level
     before, after, converged, steps, off_surface = [], [], np.ones(len(recording), bool), 0, []
     factors = level_factors(recording, opts.levels)
     for k, factor in enumerate(_progress(factors, progress)):
         # The finest level is not blurred: its detail sets the precision.
-        level = make_level(recording, grey, view, factor, opts.blur_px if k < len(factors) - 1 else 0.0,
-                           opts.mask_threshold)
+        level = make_level(recording, grey, masks, view, factor, opts.blur_px if k < len(factors) - 1 else 0.0)
         z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts, depth, aperture)
         off_surface.append(stats[4])
         before.append(stats[0])
