@@ -34,7 +34,7 @@ def _rodrigues(r: np.ndarray) -> np.ndarray:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=3, help="warm calls after the first (0: the first only)")
     ap.add_argument("--images", type=int, default=30)
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--levels", default="8,4,2")
@@ -66,7 +66,8 @@ def main() -> None:
           f"{args.size}^2 grey float32, levels {opts.levels}, depth {rep.depth}, best of {args.repeat}")
     print("| first call (s) | warm (s) | RMS translation error before / after (cm) | solver steps |")
     print("|---|---|---|---|")
-    print(f"| {first:.1f} | {min(times):.1f} | {rms(noisy) * 100:.2f} / {rms(out) * 100:.2f} | {rep.steps} |")
+    warm = f"{min(times):.1f}" if times else "-"
+    print(f"| {first:.1f} | {warm} | {rms(noisy) * 100:.2f} / {rms(out) * 100:.2f} | {rep.steps} |")
 
 
 if __name__ == "__main__":

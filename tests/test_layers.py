@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -28,11 +29,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.autofocus_eval.generator import make_scene  # noqa: E402
 
 
-@pytest.mark.parametrize("n", [2, 3, 17, 32, 40, 70])
+@pytest.mark.parametrize("n", [2, 3, 17, 31, 32, 40, 64, 70])
 def test_sort_rows_is_a_sort(n):
     x = np.random.default_rng(n).normal(size=(n, 3, 5)).astype(np.float32)
     x[0, 0, 0] = x[1, 0, 0]  # ties
+    x[-1, 1, 2] = np.finfo(np.float32).max  # the padding's value among the data
     assert np.array_equal(np.asarray(sort_rows(x)), np.sort(x, axis=0))
+    assert np.array_equal(np.asarray(jax.jit(sort_rows)(x[:, 0, 0])), np.sort(x[:, 0, 0]))  # one value per row
 
 
 def _spread_reference(values, valid, fraction):

@@ -193,27 +193,31 @@ def consistency_source(images, alpha, view_index: int | None, max_views: int = M
 
 
 def sort_rows(x):
-    """`x` (N, ...) sorted along axis 0: a bitonic sorting network of elementwise minima and maxima for N <= 64
-    (padded to a power of two), `jnp.sort` beyond. On the CPU XLA's sort of 30 values per pixel took about 15 x
-    longer than the network (the layers search's main cost)."""
+    """`x` (N, ...) sorted along axis 0: a bitonic sorting network for N <= 64 (padded to a power of two), one
+    whole-array step per stage (the pairs i, i ^ j of every stage are the two halves of a reshape, so each stage is
+    one elementwise minimum, maximum and select over all rows), `jnp.sort` beyond. On the CPU XLA's sort of 30
+    values per pixel took about 15 x longer than the network (the layers search's main cost); the network as
+    single-row operations (240 compare-exchanges for 32 rows) took 4 x longer to compile and 8 x longer to run
+    than the stages inside the tight spread."""
     n = x.shape[0]
     if n > 64 or n < 2:
         return jnp.sort(x, axis=0)
     m = 1 << (n - 1).bit_length()
-    big = jnp.asarray(jnp.finfo(x.dtype).max, x.dtype)
-    rows = [x[i] for i in range(n)] + [jnp.full(x.shape[1:], big, x.dtype)] * (m - n)
+    rest = x.shape[1:]
+    if m > n:
+        x = jnp.concatenate([x, jnp.full((m - n, *rest), jnp.finfo(x.dtype).max, x.dtype)])
     k = 2
     while k <= m:
         j = k // 2
         while j > 0:
-            for i in range(m):
-                partner = i ^ j
-                if partner > i:
-                    lo, hi = jnp.minimum(rows[i], rows[partner]), jnp.maximum(rows[i], rows[partner])
-                    rows[i], rows[partner] = (lo, hi) if (i & k) == 0 else (hi, lo)
+            pairs = x.reshape(m // (2 * j), 2, j, *rest)  # pairs[a, 0, c] and pairs[a, 1, c]: rows i and i ^ j
+            lo, hi = jnp.minimum(pairs[:, 0], pairs[:, 1]), jnp.maximum(pairs[:, 0], pairs[:, 1])
+            i = np.arange(m // (2 * j))[:, None] * 2 * j + np.arange(j)[None, :]  # the lower row of each pair
+            up = jnp.asarray(((i & k) == 0).reshape(m // (2 * j), j, *(1,) * len(rest)))  # ascending blocks
+            x = jnp.stack([jnp.where(up, lo, hi), jnp.where(up, hi, lo)], axis=1).reshape(m, *rest)
             j //= 2
         k *= 2
-    return jnp.stack(rows[:n])
+    return x[:n]
 
 
 CROP_MARGIN_PX = 6  # a source window reaches this far beyond its samples: the blur's kernel (3 px) and the taps
