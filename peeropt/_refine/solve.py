@@ -5,8 +5,8 @@ integral's sharpness over every correction at once; the gauge; the optional plan
 Consistency alternates two steps, each lowering `objective.consistency`: the template (for each image, the mean
 of the other views' samples at the current corrections), then for every image independently (`jax.vmap`) the
 6-parameter least-squares fit of its samples to its template. Per image the Jacobian has six columns, so a step
-costs about eight samplings of one image, and all images run in one batched solve. The damped Gauss-Newton
-loop is the default: on 8 views of 64 x 48 pixels one round ran 11 times faster warm than
+costs one sampling of one image with six tangents, and all images run in one batched solve. The damped
+Gauss-Newton loop is the default: on 8 views of 64 x 48 pixels one round ran 11 times faster warm than
 `optx.LevenbergMarquardt` under `jax.vmap` (0.08 s against 0.87 s on 2 CPU cores; the batched while loop and
 the materialised QR cost) and compiled in half the time; `solver="levenberg-marquardt"` keeps the optimistix
 one.
@@ -73,31 +73,37 @@ def consistency_round(z, bound, free_images, level: Level, pts, hit, fit: Fit, r
 def damped_gauss_newton(fn, z0, args, max_steps: int, rtol: float, atol: float):
     """Minimise |fn(z, args)|^2 over a small z (6,) by Gauss-Newton steps damped Levenberg-Marquardt style: a
     step that raises the cost is refused and the damping raised tenfold, an accepted one lowers it threefold.
-    The Jacobian comes from `jax.jacfwd` (six columns) and the step from the 6 x 6 normal equations.
+    The residuals and their Jacobian (six columns) come from one `jax.linearize` at each tried point, kept with
+    the point when the step is accepted: one sampling of the image (and six tangents) per step, where evaluating
+    the residuals, the Jacobian and the tried point apart took three; the step comes from the 6 x 6 normal
+    equations.
 
     Returns (z, converged: the last accepted step moved no component by more than atol + rtol |z|, steps)."""
     eye = jnp.eye(z0.shape[0], dtype=z0.dtype)
 
+    def value_and_jacobian(z):
+        r, tangent = jax.linearize(lambda zz: fn(zz, args), z)
+        return r, jax.vmap(tangent, out_axes=1)(eye)
+
     def step(_, state):
-        z, cost, lam, moved, taken = state
-        r = fn(z, args)
-        J = jax.jacfwd(fn)(z, args)
+        z, r, J, cost, lam, moved, taken = state
         JtJ = J.T @ J
         g = J.T @ r
         damp = lam * (jnp.trace(JtJ) / z.shape[0] + 1e-12)
         dz = -jnp.linalg.solve(JtJ + damp * eye + 1e-12 * eye, g)
         dz = jnp.clip(dz, -0.5, 0.5)  # at most half a bound's tanh unit per step
-        r_new = fn(z + dz, args)
+        r_new, J_new = value_and_jacobian(z + dz)
         cost_new = jnp.sum(r_new * r_new)
         better = cost_new <= cost
         z = jnp.where(better, z + dz, z)
         moved = jnp.where(better, jnp.max(jnp.abs(dz) - rtol * jnp.abs(z)), moved)
-        return (z, jnp.where(better, cost_new, cost), jnp.where(better, lam / 3.0, lam * 10.0), moved,
-                taken + better.astype(jnp.int32))
+        return (z, jnp.where(better, r_new, r), jnp.where(better, J_new, J), jnp.where(better, cost_new, cost),
+                jnp.where(better, lam / 3.0, lam * 10.0), moved, taken + better.astype(jnp.int32))
 
-    r0 = fn(z0, args)
-    init = (z0, jnp.sum(r0 * r0), jnp.asarray(1e-3, z0.dtype), jnp.asarray(jnp.inf, z0.dtype), jnp.int32(0))
-    z, _, _, moved, taken = jax.lax.fori_loop(0, max_steps, step, init)
+    r0, J0 = value_and_jacobian(z0)
+    init = (z0, r0, J0, jnp.sum(r0 * r0), jnp.asarray(1e-3, z0.dtype), jnp.asarray(jnp.inf, z0.dtype),
+            jnp.int32(0))
+    z, _, _, _, _, moved, taken = jax.lax.fori_loop(0, max_steps, step, init)
     return z, moved <= atol, jnp.int32(max_steps)
 
 
