@@ -116,6 +116,49 @@ def test_grey_images_ignore_offset_and_scale_of_the_recording_and_match_exposure
         5.0 * np.median(np.abs(flat[1] - np.median(flat[1]))), rel=0.2)
 
 
+def _box_reference(a, f):
+    n, h, w = a.shape
+    return a[:, : h // f * f, : w // f * f].reshape(n, h // f, f, w // f, f).mean(axis=(2, 4))
+
+
+@pytest.mark.parametrize("kind", ["grey", "rgb-masked", "thermal"])
+def test_levels_are_the_grey_images_box_averaged(kind):
+    """A level's images are the full-resolution grey images (`grey_images`) box-averaged by its factor (the last
+    rows and columns dropped), with masks as normalised convolutions, although the levels apply the grey
+    transform after box-averaging: on an odd-sized RGB recording with masks and on thermal-like counts."""
+    from peeropt._refine.objective import grey_images, grey_transform, hard_masks, make_level
+
+    rec, _ = po.plane_recording(width=37, height=22, samples=5, aperture=0.2, distance=3.0,
+                                texture=po.random_texture(2, cell=0.05))
+    rng = np.random.default_rng(1)
+    g = np.asarray(rec.images, np.float32)[..., 0]
+    if kind == "rgb-masked":
+        rgb = np.stack([g, 0.7 * g + 0.1, 0.5 * g], -1) * 200.0 + rng.normal(0, 4, g.shape + (3,))
+        rec = dataclasses.replace(rec, images=np.clip(rgb, 0, 255).astype(np.uint8),
+                                  masks=(rng.random(g.shape) > 0.3).astype(np.float32))
+    elif kind == "thermal":
+        counts = 28000.0 + 300.0 * g + 40.0 * np.arange(len(rec))[:, None, None]
+        rec = dataclasses.replace(rec, images=counts.astype(np.uint16)[..., None])
+    full = grey_images(rec)
+    masks = hard_masks(rec.masks, 0.99)
+    for f in (1, 2, 3):
+        level = make_level(rec, grey_transform(rec), masks, 2, f, 0.0)
+        h, w = rec.height // f, rec.width // f
+        assert (level.width, level.height) == (w, h)
+        got = np.asarray(level.images).reshape(len(rec), h, w)
+        if masks is None:
+            np.testing.assert_allclose(got, _box_reference(full, f), rtol=0, atol=2e-5)
+        else:
+            al = _box_reference(masks, f)
+            ref = np.where(al > 1e-3, _box_reference(full * masks, f) / np.maximum(al, 1e-3), 0.0)
+            np.testing.assert_allclose(got, ref, rtol=0, atol=2e-5)
+            np.testing.assert_allclose(np.asarray(level.alpha).reshape(len(rec), h, w), al, rtol=0, atol=1e-6)
+    # Contrast units: above the dark level and divided by the mean (masked where there are masks).
+    w8 = None if masks is None else np.asarray(rec.masks)
+    assert float(np.average(full, weights=w8)) == pytest.approx(1.0, abs=1e-4)
+    assert float(np.percentile(full, 1.0)) == pytest.approx(0.0, abs=0.05)
+
+
 def test_thermal_counts_with_per_frame_offsets_are_refined(truth):
     """Counts on a large offset that drifts from frame to frame (a thermal camera between flat-field
     corrections): with the exposure matched the refinement does as well as on the plain images; comparing the

@@ -16,7 +16,7 @@ import peeropt as po
 from peeropt._autofocus.geometry import sweep_geometry
 from peeropt._refine import depth as depth_map
 from peeropt._refine.corrections import bounds
-from peeropt._refine.objective import grey_images, make_level, view_points
+from peeropt._refine.objective import grey_transform, make_level, view_points
 
 SCENES = Path(__file__).resolve().parents[1] / "configs" / "scenes"
 
@@ -34,7 +34,7 @@ def foliage():
 def test_depth_sweep_puts_occluder_pixels_in_front_and_leaves_the_target_on_its_plane(foliage):
     rec, gt = foliage
     v, target = len(rec) // 2, float(gt.target_distance)
-    level = make_level(rec, grey_images(rec), rec.masks, v, 1, 0.0)
+    level = make_level(rec, grey_transform(rec), rec.masks, v, 1, 0.0)
     b = jnp.asarray(bounds(0.1, 0.02, (True,) * 6), jnp.float32)
     pts, hit = view_points(po.Plane.at_distance(target), level, rec.rotation[v], rec.translation[v])
     aperture = sweep_geometry(rec, rec.camera(v))[0]

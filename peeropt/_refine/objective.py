@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,15 +26,15 @@ from .._integrate import xla
 from .._io.recordings import Recording
 from .corrections import rodrigues, to_corrections
 
-__all__ = ["Level", "Fit", "grey_images", "matched_exposure", "hard_masks", "make_level", "view_points", "sample_views",
-           "template", "robust", "residuals", "consistency", "level_factors"]
+__all__ = ["Level", "Fit", "grey_transform", "grey_images", "matched_exposure", "hard_masks", "make_level",
+           "view_points", "sample_views", "template", "robust", "residuals", "consistency", "level_factors"]
 
 
 class Level(NamedTuple):
     """One level's arrays (device, float32).
 
     Attributes:
-        images: (N, h * w, 1) grey images above their dark level divided by their mean (`grey_images`),
+        images: (N, h * w, 1) grey images above their dark level divided by their mean (`grey_transform`),
             box-averaged by `factor` and blurred.
         alpha: (N, h * w) masks or None.
         A, b: (N, 3, 3), (N, 3) the images' rotations and centres relative to the view (see the module).
@@ -51,11 +52,19 @@ class Level(NamedTuple):
     height: int
 
 
-def _box(a: np.ndarray, f: int) -> np.ndarray:
-    """Box average of (N, H, W) by an integer factor (the last H % f rows and W % f columns dropped)."""
-    n, h, w = a.shape
-    h2, w2 = h // f, w // f
-    return a[:, : h2 * f, : w2 * f].reshape(n, h2, f, w2, f).mean(axis=(2, 4))
+def _box_one(a: np.ndarray, f: int) -> np.ndarray:
+    """Box average of one float32 (H, W) by an integer factor, the last H % f rows and W % f columns dropped
+    (OpenCV's area resampling, whose integer factors average whole f x f blocks)."""
+    h2, w2 = a.shape[0] // f, a.shape[1] // f
+    if f == 1:
+        return a
+    return cv2.resize(np.ascontiguousarray(a[: h2 * f, : w2 * f]), (w2, h2), interpolation=cv2.INTER_AREA)
+
+
+def _channel_mean(image) -> np.ndarray:
+    """(H, W) float32 mean over the channels of one stored (H, W, C) image."""
+    x = np.asarray(image)
+    return x[..., 0].astype(np.float32) if x.shape[-1] == 1 else x.mean(axis=-1, dtype=np.float32)
 
 
 @jax.jit
@@ -94,8 +103,15 @@ def matched_exposure(grey: np.ndarray, weights: np.ndarray | None = None) -> np.
     n = g.shape[0]
     flat = g.reshape(n, -1)
     step = max(1, flat.shape[1] // EXPOSURE_SAMPLES)
-    sample = flat[:, ::step]
     kept = None if weights is None else np.asarray(weights, np.float32).reshape(n, -1)[:, ::step] > 0.5
+    gain, offset = _exposure_fit(flat[:, ::step], kept)
+    return g * gain[:, None, None].astype(np.float32) + offset[:, None, None].astype(np.float32)
+
+
+def _exposure_fit(sample: np.ndarray, kept: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(gain (N,), offset (N,)) of `matched_exposure` from each image's strided sample (N, S) and where it is kept
+    (N, S) bool or None (an image with fewer than 16 kept samples uses all of them)."""
+    n = sample.shape[0]
     med, mad = np.empty(n), np.empty(n)
     for i in range(n):
         x = sample[i] if kept is None or kept[i].sum() < 16 else sample[i][kept[i]]
@@ -104,34 +120,66 @@ def matched_exposure(grey: np.ndarray, weights: np.ndarray | None = None) -> np.
     ref_med, ref_mad = float(np.median(med)), float(np.median(mad))
     gain = np.where(mad > 0, ref_mad / np.where(mad > 0, mad, 1.0), 1.0)
     gain = np.clip(gain, *GAIN_RANGE)
-    offset = ref_med - gain * med
-    return g * gain[:, None, None].astype(np.float32) + offset[:, None, None].astype(np.float32)
+    return gain, ref_med - gain * med
 
 
-def grey_images(recording: Recording, exposure: str = "match") -> np.ndarray:
-    """(N, H, W) float32 channel means minus the recording's dark level (the `BLACK_PERCENTILE` of its kept grey
-    values), divided by the (masked) mean of what is left; with `exposure="match"` each image's values are first
-    brought to the recording's typical median and spread (`matched_exposure`).
+def grey_transform(recording: Recording, exposure: str = "match") -> tuple[np.ndarray, np.ndarray]:
+    """(scale (N,), shift (N,)) float64 such that image i's grey values are `scale[i] * m_i + shift[i]`, `m_i` its
+    channel mean (float32): above the recording's dark level (the `BLACK_PERCENTILE` of its kept grey values) and
+    divided by the (masked) mean of what is left; with `exposure="match"` each image first brought to the
+    recording's typical median and spread (`matched_exposure`).
 
     Why the dark level: the residuals, the robust scale and the prior are in units of this brightness, so what
     it measures must be contrast. A photo's dark level is near 0 and changes little; a thermal camera's counts
     sit on a large offset (the scene's ambient temperature: the independent evaluation's thermal scenes have a
     mean of 28700 counts and a standard deviation of 170), which divided by the mean alone made every
     difference about 0.6 % of the unit and the prior held the corrections at 0 (1.99 -> 2.05 cm with the true
-    masks on such a scene)."""
-    g = recording.images.astype(np.float32).mean(axis=-1)
-    w = recording.masks if recording.masks is not None else None
+    masks on such a scene).
+
+    Why a transform and not the images: every statistic comes from strided samples and per-image sums of the
+    stored pixels, and the levels apply the transform after box-averaging and blurring (both commute with it),
+    so no float32 copy of the whole recording is made (300 RGB images of 1080 x 1080: 1.4 GB, and about 20 s of
+    host work with the copies the levels made of it)."""
+    images = np.asarray(recording.images)
+    n, h, w, c = images.shape
+    hw = h * w
+    flat = images.reshape(n, hw, c)
+    weights = None if recording.masks is None else np.asarray(recording.masks, np.float32).reshape(n, hw)
+    gain, offset = np.ones(n), np.zeros(n)
     if exposure == "match":
-        g = matched_exposure(g, w)
-    step = max(1, g.size // BLACK_SAMPLES)
-    sample = g.reshape(-1)[::step]
-    if w is not None:
-        kept = np.asarray(w, np.float32).reshape(-1)[::step] > 0.5
+        step = max(1, hw // EXPOSURE_SAMPLES)
+        sample = flat[:, ::step].mean(axis=-1, dtype=np.float32)
+        gain, offset = _exposure_fit(sample, None if weights is None else weights[:, ::step] > 0.5)
+    # The dark level, from evenly strided pixels of the whole recording (each through its image's exposure).
+    at = np.arange(0, n * hw, max(1, n * hw // BLACK_SAMPLES))
+    img = at // hw
+    g32, o32 = gain.astype(np.float32), offset.astype(np.float32)
+    sample = images.reshape(n * hw, c)[at].mean(axis=-1, dtype=np.float32) * g32[img] + o32[img]
+    if weights is not None:
+        kept = weights.reshape(-1)[at] > 0.5
         sample = sample[kept] if kept.any() else sample
-    g -= np.float32(np.percentile(sample, BLACK_PERCENTILE))  # g is this function's own array: in place
-    mean = float(np.average(g, weights=w)) if w is not None and float(w.sum()) > 0 else float(g.mean())
-    g /= mean if mean > 0 else 1.0
-    return g
+    black = float(np.float32(np.percentile(sample, BLACK_PERCENTILE)))
+    # The mean above the dark level, from each image's (weighted) sum of channel means.
+    if weights is not None and float(weights.sum()) > 0:
+        sums = np.array([float(np.dot(weights[i], _channel_mean(images[i]).reshape(-1).astype(np.float64)))
+                         for i in range(n)])
+        count = weights.sum(axis=1, dtype=np.float64)
+    else:
+        sums = flat.reshape(n, -1).sum(axis=1, dtype=np.float64) / c
+        count = np.full(n, float(hw))
+    mean = float(np.sum(gain * sums + (offset - black) * count) / np.sum(count))
+    d = mean if mean > 0 else 1.0
+    return gain / d, (offset - black) / d
+
+
+def grey_images(recording: Recording, exposure: str = "match") -> np.ndarray:
+    """(N, H, W) float32 grey images of `grey_transform` (the levels never make this array; for inspection and
+    tests)."""
+    scale, shift = grey_transform(recording, exposure)
+    out = np.empty(np.shape(recording.images)[:3], np.float32)
+    for i in range(len(out)):
+        out[i] = (_channel_mean(recording.images[i]) - np.float32(-shift[i] / scale[i])) * np.float32(scale[i])
+    return out
 
 
 def hard_masks(masks: np.ndarray | None, threshold: float) -> np.ndarray | None:
@@ -147,28 +195,44 @@ def hard_masks(masks: np.ndarray | None, threshold: float) -> np.ndarray | None:
     return hard
 
 
-def make_level(recording: Recording, grey: np.ndarray, masks: np.ndarray | None, view: int, factor: int,
-               blur_px: float) -> Level:
-    """The arrays of one level of downsampling `factor` (see `Level`) from the full-resolution `grey`
-    (`grey_images`) and `masks` (N, H, W) or None (`refine_poses` passes the recording's masks made hard once,
-    `hard_masks`: a pixel whose mask lies between 0 and 1 mixes the occluder's value into the target's, which a
-    soft weight only scales down).
+def make_level(recording: Recording, transform: tuple[np.ndarray, np.ndarray], masks: np.ndarray | None, view: int,
+               factor: int, blur_px: float) -> Level:
+    """The arrays of one level of downsampling `factor` (see `Level`): each image's channel mean box-averaged,
+    blurred and mapped by `transform` (`grey_transform`'s scale and shift), with `masks` (N, H, W) or None
+    (`refine_poses` passes the recording's masks made hard once, `hard_masks`: a pixel whose mask lies between 0
+    and 1 mixes the occluder's value into the target's, which a soft weight only scales down).
 
     With masks, images are filtered as normalised convolutions, `filter(g a) / filter(a)`, so an occluder's
-    (alpha 0) values never leak into the kept pixels beside it; the level's alpha is `filter(a)`."""
-    a = masks
-    if a is None:
-        images = _box(grey, factor) if factor > 1 else grey
-        if blur_px > 0:
-            images = np.asarray(_blur(jnp.asarray(images), jnp.float32(blur_px)))
-        alpha = None
+    (alpha 0) values never leak into the kept pixels beside it; the level's alpha is `filter(a)`. Box and blur
+    are linear and keep constants, so the transform is applied after them."""
+    stored = recording.images
+    n = len(recording)
+    h, w = recording.height // factor, recording.width // factor
+    images = np.empty((n, h, w), np.float32)
+    al = None if masks is None else np.empty((n, h, w), np.float32)
+    for i in range(n):
+        g = _channel_mean(stored[i])
+        if masks is None:
+            images[i] = _box_one(g, factor)
+        else:
+            m = np.asarray(masks[i], np.float32)
+            images[i], al[i] = _box_one(g * m, factor), _box_one(m, factor)
+    if blur_px > 0:
+        images = np.asarray(_blur(jnp.asarray(images), jnp.float32(blur_px)))
+        if al is not None:
+            al = np.asarray(_blur(jnp.asarray(al), jnp.float32(blur_px)))
+    # scale * (g - zero) with zero = -shift / scale in float64: a thermal camera's counts (28000 + 300) keep their
+    # contrast's precision in float32, as when the dark level was subtracted first.
+    scale = np.asarray(transform[0], np.float64)
+    zero = (-np.asarray(transform[1], np.float64) / scale).astype(np.float32)[:, None, None]
+    scale = scale.astype(np.float32)[:, None, None]
+    alpha = None
+    if al is None:
+        images = (images - zero) * scale
     else:
-        ga, al = (grey * a, a) if factor == 1 else (_box(grey * a, factor), _box(a, factor))
-        if blur_px > 0:
-            ga, al = (np.asarray(_blur(jnp.asarray(x, jnp.float32), jnp.float32(blur_px))) for x in (ga, al))
-        images = np.where(al > 1e-3, ga / np.maximum(al, 1e-3), 0.0)
-        alpha = np.where(al > 1e-3, np.clip(al, 0.0, 1.0), 0.0)
-    n, h, w = images.shape
+        seen = al > 1e-3
+        images = np.where(seen, (images / np.maximum(al, 1e-3) - zero) * scale, 0.0)
+        alpha = np.where(seen, np.clip(al, 0.0, 1.0), 0.0)
     R, c = recording.rotation, recording.translation
     Rt = np.swapaxes(R, -1, -2)
     A = Rt @ R[view]

@@ -24,7 +24,7 @@ from .objective import (
     Fit,
     Level,
     consistency,
-    grey_images,
+    grey_transform,
     hard_masks,
     level_factors,
     make_level,
@@ -72,13 +72,13 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
     if opts.gauge == "view" and opts.objective == "sharpness":
         free[view] = False
     z = np.zeros((len(recording), 6))
-    grey = grey_images(recording, opts.exposure)
+    transform = grey_transform(recording, opts.exposure)  # the images' grey values (no copy of them)
     masks = hard_masks(recording.masks, opts.mask_threshold)  # once for every level
     before, after, converged, steps, off_surface = [], [], np.ones(len(recording), bool), 0, []
     factors = level_factors(recording, opts.levels)
     for k, factor in enumerate(_progress(factors, progress)):
         # The finest level is not blurred: its detail sets the precision.
-        level = make_level(recording, grey, masks, view, factor, opts.blur_px if k < len(factors) - 1 else 0.0)
+        level = make_level(recording, transform, masks, view, factor, opts.blur_px if k < len(factors) - 1 else 0.0)
         z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts, depth, aperture)
         off_surface.append(stats[4])
         before.append(stats[0])
