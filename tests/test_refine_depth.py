@@ -96,3 +96,23 @@ def test_depth_auto_sweeps_only_unmasked_recordings_with_enough_views():
 def test_bad_depth_options_are_named(bad, match):
     with pytest.raises(po.OptionError, match=match):
         po.RefinePosesOptions(**bad)
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_the_cpu_sweep_gives_the_xla_sweeps_costs_under_corrections(foliage, masked):
+    """The sweep planes' tight spreads of the numba kernel (the CPU's path) and of the XLA sampler agree to float32
+    rounding for corrected cameras (a wrong plane map, e.g. the correction's rotation transposed or its shift of
+    the wrong sign, moves the samples by pixels and the spreads by far more than this tolerance)."""
+    rec, _ = foliage
+    v = len(rec) // 2
+    level = make_level(rec, grey_transform(rec), rec.masks if masked else None, v, 2, 0.0)
+    b = jnp.asarray(bounds(0.1, 0.02, (True,) * 6), jnp.float32)
+    z = np.random.default_rng(4).normal(0.0, 0.3, (len(rec), 6)).astype(np.float32)
+    depths = np.array([0.9, 1.7, 3.1], np.float32)
+    cpu = depth_map._plane_costs_cpu(z, b, level, depths)
+    xla = np.asarray(depth_map._plane_costs_xla(jnp.asarray(z), b, level, jnp.asarray(depths)))
+    assert cpu.shape == xla.shape == (3, level.height, level.width)
+    both = np.isfinite(cpu) & np.isfinite(xla)
+    assert both.mean() > 0.9 and (np.isfinite(cpu) != np.isfinite(xla)).mean() < 0.01
+    close = np.abs(cpu - xla) <= 1e-4 + 1e-3 * np.abs(xla)
+    assert close[both].mean() > 0.99, close[both].mean()

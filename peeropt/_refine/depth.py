@@ -15,7 +15,8 @@ the valid ones: behind an occluder the views that see the target agree), average
 takes the best plane's depth only where that plane's cost is below `depth_margin` x the cost on the surface
 itself; elsewhere (texture-less pixels, the target) it stays on the surface, which the refinement was asked to
 focus. At most `MAX_VIEWS` images (evenly spaced, the view's own kept) are compared, so the sweep's cost does
-not grow with the recording.
+not grow with the recording. On the CPU the planes' spreads come from the layers search's numba kernel
+(`spread_cpu.plane_spreads`, with the corrected cameras' plane maps), elsewhere from the XLA sampler.
 """
 
 from __future__ import annotations
@@ -27,11 +28,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .._autofocus.layers import aggregate_spreads, sweep_views, tight_spread
+from .._autofocus.layers import aggregate_spreads, spread_method, sweep_views, tight_spread
 from .._geometry.cameras import Intrinsics
 from .objective import Level, sample_views
 
-__all__ = ["SWEEP_FRACTION", "SWEEP_WINDOW", "MAX_PLANES", "GAP_PX", "MAX_VIEWS", "plane_depths", "depth_points"]
+__all__ = ["SWEEP_FRACTION", "SWEEP_WINDOW", "MAX_PLANES", "GAP_PX", "MAX_VIEWS", "plane_depths", "plane_maps_np",
+           "depth_points"]
 
 SWEEP_FRACTION = 0.5  # the tight spread covers this fraction of a pixel's valid samples
 SWEEP_WINDOW = 5  # the costs are averaged over windows of this many pixels square
@@ -57,26 +59,70 @@ def _subset(level: Level, z, use):
 
 
 @eqx.filter_jit
-def _costs(z, bound, level: Level, pts, hit, depths):
-    """Tight spreads (K, h, w) on the fronto-parallel planes at `depths` (K,) and (h, w) on the surface points."""
+def _spread(z, bound, level: Level, pts, hit):
+    """Tight spreads (h, w) of the views' samples at the view-frame points (NaN where fewer than 3 are valid)."""
+    v, w = sample_views(z, bound, level, pts, hit)
+    ok = w >= 0.5
+    return tight_spread(v / jnp.where(ok, w, 1.0), ok, SWEEP_FRACTION)
+
+
+@eqx.filter_jit
+def _plane_costs_xla(z, bound, level: Level, depths):
+    """Tight spreads (K, h, w) on the fronto-parallel view planes at `depths` (K,) (the XLA path)."""
     fx, fy, cx, cy = (level.view[k] for k in range(4))
     rays = Intrinsics(fx, fy, cx, cy, level.width, level.height).rays(dtype=jnp.float32)
     everywhere = jnp.ones(rays.shape[:2], bool)
 
-    def spread(p, h):
-        v, w = sample_views(z, bound, level, p, h)
-        ok = w >= 0.5
-        return tight_spread(v / jnp.where(ok, w, 1.0), ok, SWEEP_FRACTION)
-
     def one(d):
         p = rays * d
-        return spread((p[..., 0], p[..., 1], p[..., 2]), everywhere)
+        return _spread(z, bound, level, (p[..., 0], p[..., 1], p[..., 2]), everywhere)
 
-    return lax.map(one, depths), jnp.where(hit, spread(pts, hit), jnp.nan)
+    return lax.map(one, depths)
+
+
+def plane_maps_np(z, bound, level: Level, depths) -> np.ndarray:
+    """(K, N, 4, 3) float32 plane maps (`xla.plane_maps`' rows x, y, z, front on view pixels (u, v, 1)) of every
+    image under the corrections of z (N, 6) for the fronto-parallel view planes at `depths` (K,), in float64 on
+    the host: image i sees the view point X at `K_i E_i^T (A_i X + b_i - t_i)` (`objective._sample_one`)."""
+    from .._integrate.xla import MIN_DEPTH
+    from .corrections import rodrigues_np
+
+    corr = np.asarray(bound, np.float64) * np.tanh(np.asarray(z, np.float64))
+    Et = np.swapaxes(rodrigues_np(corr[:, 3:]), -1, -2)
+    A, b = np.asarray(level.A, np.float64), np.asarray(level.b, np.float64)
+    K = np.asarray(level.K, np.float64)
+    Kmat = np.zeros((len(K), 3, 3))
+    Kmat[:, 0, 0], Kmat[:, 1, 1], Kmat[:, 0, 2], Kmat[:, 1, 2], Kmat[:, 2, 2] = K[:, 0], K[:, 1], K[:, 2], K[:, 3], 1
+    M = Kmat @ np.concatenate([Et @ A, (Et @ (b - corr[:, :3])[..., None])], axis=-1)  # (N, 3, 4)
+    fx, fy, cx, cy = (float(v) for v in np.asarray(level.view))
+    Kv_inv = np.linalg.inv(np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]))
+    out = []
+    for d in np.asarray(depths, np.float64):
+        lift = np.concatenate([np.eye(3), np.array([[0.0, 0.0, 1.0 / d]])], axis=0)  # (X, 1) on Z = d
+        H = M @ lift @ Kv_inv
+        front = H[:, 2, :] - MIN_DEPTH * (np.array([0.0, 0.0, 1.0 / d]) @ Kv_inv)
+        out.append(np.concatenate([H, front[:, None, :]], axis=1))
+    return np.stack(out).astype(np.float32)
+
+
+def _plane_costs_cpu(z, bound, level: Level, depths, batch: int = 16) -> np.ndarray:
+    """`_plane_costs_xla` by the layers search's numba kernel (`spread_cpu.plane_spreads`), `batch` planes at a
+    time: on the CPU XLA's gathers are slow."""
+    from .._autofocus.spread_cpu import plane_spreads
+
+    values = np.asarray(level.images)[..., 0]
+    alpha = None if level.alpha is None else np.asarray(level.alpha)
+    maps = plane_maps_np(z, bound, level, depths)
+    out = []
+    for k in range(0, len(maps), batch):
+        m = maps[k:k + batch]
+        hit = np.ones((len(m), level.height, level.width), bool)  # every view ray meets Z = d > 0
+        out.append(plane_spreads(values, alpha, m, hit, level.width, level.height, SWEEP_FRACTION))
+    return np.concatenate(out)
 
 
 def depth_points(z, bound, level: Level, pts, hit, view: int, aperture: float, depth_range: tuple[float, float],
-                 step_px: float, margin: float):
+                 step_px: float, margin: float, method: str | None = None):
     """View-frame points ((h, w) X, Y, Z), hit (h, w) and the fraction of the surface's pixels moved off it: each
     view pixel at the depth of the sweep plane that fits it best, where that fits better than the surface by
     `margin` (module docstring), else at its point on the surface.
@@ -84,7 +130,9 @@ def depth_points(z, bound, level: Level, pts, hit, view: int, aperture: float, d
     `pts`, `hit`: the surface's view points; `z` (N, 6) the current corrections; `view` the view image's index
     (its image is among those compared); `aperture`: the largest distance between two camera centres across
     the view's axis (metres, `_autofocus.geometry.sweep_geometry`); `depth_range`: the sweep's near and far end
-    as fractions of the surface's depth at the view's centre pixel."""
+    as fractions of the surface's depth at the view's centre pixel; `method`: the sweep planes' path, "cpu"
+    (the layers search's numba kernel), "xla", or None (`layers.spread_method`: "cpu" where JAX runs on the CPU
+    and numba is installed)."""
     Z = np.asarray(pts[2])
     h, w = Z.shape
     ok = np.asarray(hit)
@@ -101,7 +149,11 @@ def depth_points(z, bound, level: Level, pts, hit, view: int, aperture: float, d
     depths = plane_depths(fA, near, far, step_px)
     use = sweep_views(int(level.images.shape[0]), view, MAX_VIEWS)
     sub, zs = _subset(level, jnp.asarray(z, jnp.float32), jnp.asarray(use))
-    planes, on_surface = _costs(zs, bound, sub, pts, hit, jnp.asarray(depths, jnp.float32))
+    if spread_method(method) == "cpu":
+        planes = _plane_costs_cpu(np.asarray(zs), bound, sub, depths)
+    else:
+        planes = _plane_costs_xla(zs, bound, sub, jnp.asarray(depths, jnp.float32))
+    on_surface = jnp.where(hit, _spread(zs, bound, sub, pts, hit), jnp.nan)
     planes = aggregate_spreads(np.asarray(planes, np.float32), SWEEP_WINDOW)
     on_surface = aggregate_spreads(np.asarray(on_surface, np.float32)[None], SWEEP_WINDOW)[0]
     filled = np.where(np.isfinite(planes), planes, np.inf)
