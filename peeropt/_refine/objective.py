@@ -13,6 +13,8 @@ that aligns the samples aligns the integral.
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import cv2
@@ -210,13 +212,17 @@ def make_level(recording: Recording, transform: tuple[np.ndarray, np.ndarray], m
     h, w = recording.height // factor, recording.width // factor
     images = np.empty((n, h, w), np.float32)
     al = None if masks is None else np.empty((n, h, w), np.float32)
-    for i in range(n):
+    def one(i):
         g = _channel_mean(stored[i])
         if masks is None:
             images[i] = _box_one(g, factor)
         else:
             m = np.asarray(masks[i], np.float32)
             images[i], al[i] = _box_one(g * m, factor), _box_one(m, factor)
+
+    # numpy's conversions and OpenCV's resampling release the GIL: the images on every core.
+    with ThreadPoolExecutor(max_workers=min(n, os.cpu_count() or 1)) as pool:
+        list(pool.map(one, range(n)))
     if blur_px > 0:
         images = np.asarray(_blur(jnp.asarray(images), jnp.float32(blur_px)))
         if al is not None:
