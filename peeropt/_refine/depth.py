@@ -81,28 +81,26 @@ def _plane_costs_xla(z, bound, level: Level, depths):
 
 
 def plane_maps_np(z, bound, level: Level, depths) -> np.ndarray:
-    """(K, N, 4, 3) float32 plane maps (`xla.plane_maps`' rows x, y, z, front on view pixels (u, v, 1)) of every
+    """(K, N, 4, 3) float32 plane maps (`xla.plane_maps_np`: rows x, y, z, front on view pixels (u, v, 1)) of every
     image under the corrections of z (N, 6) for the fronto-parallel view planes at `depths` (K,), in float64 on
-    the host: image i sees the view point X at `K_i E_i^T (A_i X + b_i - t_i)` (`objective._sample_one`)."""
-    from .._integrate.xla import MIN_DEPTH
+    the host. Image i sees the view point X at `K_i E_i^T (A_i X + b_i - t_i)` (`objective._sample_one`): in the
+    view frame (the view at the origin, unrotated) that is a camera with rotation `A_i^T E_i` and centre
+    `-A_i^T (b_i - t_i)`."""
+    from .._integrate.xla import plane_maps_np as maps_of
     from .corrections import rodrigues_np
 
     corr = np.asarray(bound, np.float64) * np.tanh(np.asarray(z, np.float64))
-    Et = np.swapaxes(rodrigues_np(corr[:, 3:]), -1, -2)
-    A, b = np.asarray(level.A, np.float64), np.asarray(level.b, np.float64)
-    K = np.asarray(level.K, np.float64)
-    Kmat = np.zeros((len(K), 3, 3))
-    Kmat[:, 0, 0], Kmat[:, 1, 1], Kmat[:, 0, 2], Kmat[:, 1, 2], Kmat[:, 2, 2] = K[:, 0], K[:, 1], K[:, 2], K[:, 3], 1
-    M = Kmat @ np.concatenate([Et @ A, (Et @ (b - corr[:, :3])[..., None])], axis=-1)  # (N, 3, 4)
+    At = np.swapaxes(np.asarray(level.A, np.float64), -1, -2)
+    R = At @ rodrigues_np(corr[:, 3:])
+    t = -np.einsum("nij,nj->ni", At, np.asarray(level.b, np.float64) - corr[:, :3])
+    k = np.asarray(level.K, np.float64)
+    K = np.zeros((len(k), 3, 3))
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = k[:, 0], k[:, 1], k[:, 2], k[:, 3], 1.0
     fx, fy, cx, cy = (float(v) for v in np.asarray(level.view))
-    Kv_inv = np.linalg.inv(np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]))
-    out = []
-    for d in np.asarray(depths, np.float64):
-        lift = np.concatenate([np.eye(3), np.array([[0.0, 0.0, 1.0 / d]])], axis=0)  # (X, 1) on Z = d
-        H = M @ lift @ Kv_inv
-        front = H[:, 2, :] - MIN_DEPTH * (np.array([0.0, 0.0, 1.0 / d]) @ Kv_inv)
-        out.append(np.concatenate([H, front[:, None, :]], axis=1))
-    return np.stack(out).astype(np.float32)
+    Kv = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    n = np.array([0.0, 0.0, 1.0])
+    return np.stack([maps_of(K, R, t, Kv, np.eye(3), np.zeros(3), n, float(d))
+                     for d in np.asarray(depths, np.float64)]).astype(np.float32)
 
 
 def _plane_costs_cpu(z, bound, level: Level, depths, batch: int = 16) -> np.ndarray:
