@@ -69,6 +69,15 @@ def _channel_mean(image) -> np.ndarray:
     return x[..., 0].astype(np.float32) if x.shape[-1] == 1 else x.mean(axis=-1, dtype=np.float32)
 
 
+def _apply_transform(values: np.ndarray, scale, shift) -> np.ndarray:
+    """`scale * values + shift` (`grey_transform`; broadcast) as `scale * (values - zero)` with `zero = -shift / scale`
+    in float64: a thermal camera's counts (28000 + 300) keep their contrast's precision in float32, as when the
+    dark level was subtracted first."""
+    scale = np.asarray(scale, np.float64)
+    zero = (-np.asarray(shift, np.float64) / scale).astype(np.float32)
+    return (values - zero) * scale.astype(np.float32)
+
+
 @jax.jit
 def _blur(images, sigma):
     """Separable Gaussian blur of (N, H, W) by `sigma` pixels (static radius of 3 sigma, at most 8 pixels);
@@ -180,7 +189,7 @@ def grey_images(recording: Recording, exposure: str = "match") -> np.ndarray:
     scale, shift = grey_transform(recording, exposure)
     out = np.empty(np.shape(recording.images)[:3], np.float32)
     for i in range(len(out)):
-        out[i] = (_channel_mean(recording.images[i]) - np.float32(-shift[i] / scale[i])) * np.float32(scale[i])
+        out[i] = _apply_transform(_channel_mean(recording.images[i]), scale[i], shift[i])
     return out
 
 
@@ -212,6 +221,7 @@ def make_level(recording: Recording, transform: tuple[np.ndarray, np.ndarray], m
     h, w = recording.height // factor, recording.width // factor
     images = np.empty((n, h, w), np.float32)
     al = None if masks is None else np.empty((n, h, w), np.float32)
+
     def one(i):
         g = _channel_mean(stored[i])
         if masks is None:
@@ -227,17 +237,13 @@ def make_level(recording: Recording, transform: tuple[np.ndarray, np.ndarray], m
         images = np.asarray(_blur(jnp.asarray(images), jnp.float32(blur_px)))
         if al is not None:
             al = np.asarray(_blur(jnp.asarray(al), jnp.float32(blur_px)))
-    # scale * (g - zero) with zero = -shift / scale in float64: a thermal camera's counts (28000 + 300) keep their
-    # contrast's precision in float32, as when the dark level was subtracted first.
-    scale = np.asarray(transform[0], np.float64)
-    zero = (-np.asarray(transform[1], np.float64) / scale).astype(np.float32)[:, None, None]
-    scale = scale.astype(np.float32)[:, None, None]
+    scale, shift = (np.asarray(x, np.float64)[:, None, None] for x in transform)
     alpha = None
     if al is None:
-        images = (images - zero) * scale
+        images = _apply_transform(images, scale, shift)
     else:
         seen = al > 1e-3
-        images = np.where(seen, (images / np.maximum(al, 1e-3) - zero) * scale, 0.0)
+        images = np.where(seen, _apply_transform(images / np.maximum(al, 1e-3), scale, shift), 0.0)
         alpha = np.where(seen, np.clip(al, 0.0, 1.0), 0.0)
     R, c = recording.rotation, recording.translation
     Rt = np.swapaxes(R, -1, -2)
