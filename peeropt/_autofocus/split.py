@@ -19,6 +19,13 @@ layers are found as the consistency layers are (`layers.find_layers`). Measured 
 68 within the depth of field against 75 for the consistency layers, but 8 of its hits are misses of the
 consistency layers (dense occluders in front of grey and RGB targets), so the search takes the farther of the two
 choices (docs/autofocus_eval.md).
+
+Periodic content aliases two halves: where the halves see a fence's bars (or a checkerboard) shifted against each
+other by whole periods their detail agrees again, at planes that hold no surface (the demo scene's grid fence: a
+layer at 17.8 m, 7.8 robust sd, behind the 4 m target). Those planes depend on the baseline between the two
+groups, a surface's plane does not; so each layer of the halves must be confirmed by the outer thirds of the
+views (the first and last third along the same axis: baseline 2/3 of the aperture against 1/2): a layer of their
+own vote curve, at least `CONFIRM_SIGNIFICANCE` robust sd, within `CONFIRM_PLANES` planes.
 """
 
 from __future__ import annotations
@@ -33,29 +40,48 @@ from .._geometry.cameras import Camera, Intrinsics
 from .._io.recordings import Recording
 from .evaluation import scaled_view
 
-__all__ = ["DETAIL_SIGMA", "WINDOW_PX", "SPLIT_PIXELS", "split_views", "agreement", "agreement_votes", "downsampled",
-           "split_sweep", "peak_offset"]
+__all__ = ["DETAIL_SIGMA", "WINDOW_PX", "SPLIT_PIXELS", "CONFIRM_SIGNIFICANCE", "CONFIRM_PLANES", "aperture_order",
+           "split_views", "outer_thirds", "agreement", "agreement_votes", "confirmed", "downsampled", "split_sweep",
+           "peak_offset"]
 
 DETAIL_SIGMA = 1.5  # fine detail: each half-integral minus its Gaussian blur of this many pixels
 WINDOW_PX = 11  # the correlation's window (pixels square)
 SPLIT_PIXELS = 256 * 256  # the half-integrals are formed at most this many pixels (the images downsampled)
 MIN_WEIGHT = 0.5  # pixels covered by fewer than this fraction of a half's best-covered pixel are left out
 BATCH = 32  # planes integrated at a time
+# A layer of the halves stands when the outer thirds' vote curve has a layer this many robust sd above its median
+# within this many planes. Measured on the 100 tuning scenes (each scene's curves stored once): confirmation at
+# 2, 3 or 3.7 sd within 1, 2 or 4 planes kept every layer that made a right choice (82 / 100 as without it),
+# 5 sd lost one; the demo scene's alias at 19.5 px has no thirds layer within 1 plane (one of 4 sd 2 planes
+# away).
+CONFIRM_SIGNIFICANCE = 3.0
+CONFIRM_PLANES = 1
 
 
-def split_views(recording: Recording, view: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """(first, second) sorted image indices: the camera centres projected on the view's image plane (x-y of
-    the view frame), ordered along their principal axis (the direction of their largest spread) and split at
-    the median; an odd middle image goes to neither half."""
+def aperture_order(recording: Recording, view: Camera) -> np.ndarray:
+    """The image indices ordered along the aperture's principal axis: the camera centres projected on the view's
+    image plane (x-y of the view frame), sorted along the direction of their largest spread."""
     R = np.asarray(view.T_world_camera.rotation, np.float64)
     c = np.asarray(view.T_world_camera.translation, np.float64)
     xy = ((np.asarray(recording.translation, np.float64) - c) @ R)[:, :2]
     xy = xy - xy.mean(axis=0)
     _, _, vt = np.linalg.svd(xy, full_matrices=False)
-    along = xy @ vt[0]
-    order = np.argsort(along, kind="stable")
+    return np.argsort(xy @ vt[0], kind="stable")
+
+
+def split_views(recording: Recording, view: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """(first, second) sorted image indices: `aperture_order` split at the median; an odd middle image goes to
+    neither half."""
+    order = aperture_order(recording, view)
     n = len(order)
     return np.sort(order[: n // 2]), np.sort(order[n - n // 2:])
+
+
+def outer_thirds(recording: Recording, view: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """(first, last) sorted image indices: the first and the last n // 3 images of `aperture_order`."""
+    order = aperture_order(recording, view)
+    m = len(order) // 3
+    return np.sort(order[:m]), np.sort(order[len(order) - m:])
 
 
 def _detail(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
@@ -104,6 +130,15 @@ def agreement_votes(ncc: np.ndarray, k: int) -> np.ndarray:
     return np.nan_to_num(v, nan=0.0).mean(axis=1, dtype=np.float64)
 
 
+def confirmed(layers: list[int], confirm_votes: np.ndarray, margin: int) -> list[int]:
+    """The plane indices of `layers` that have a layer of the confirming vote curve (`find_layers` at
+    `CONFIRM_SIGNIFICANCE`) within `CONFIRM_PLANES` planes."""
+    from .layers import find_layers
+
+    _, ref = find_layers(confirm_votes, min_significance=CONFIRM_SIGNIFICANCE, margin=margin)
+    return [i for i in layers if any(abs(i - j) <= CONFIRM_PLANES for j in ref)]
+
+
 def downsampled(recording: Recording, max_pixels: int) -> tuple[Recording, int]:
     """(the recording grey, as float32, downsampled by the least integer factor s leaving at most `max_pixels`
     pixels per image (INTER_AREA, intrinsics rescaled with the pixel-centre convention), s); masks kept."""
@@ -125,21 +160,22 @@ def downsampled(recording: Recording, max_pixels: int) -> tuple[Recording, int]:
 
 def split_sweep(recording: Recording, view: Camera, view_index, u: np.ndarray, aux: dict, *, kind: str,
                 du_px: float, full_du_px: float, max_pixels: int = SPLIT_PIXELS, progress: bool = False):
-    """The split-aperture vote curve and layers (a `layers.LayerSweep`) of the planes at inverse distances `u`
-    (near to far; `du_px`: one pixel of disparity at the evaluation resolution, `full_du_px` at the full one),
-    seen from `view` (`view_index`: its image, or None)."""
+    """The split-aperture vote curve of the halves and its layers that the outer thirds confirm (a
+    `layers.LayerSweep`) of the planes at inverse distances `u` (near to far; `du_px`: one pixel of disparity at
+    the evaluation resolution, `full_du_px` at the full one), seen from `view` (`view_index`: its image, or
+    None)."""
     from .._integrate.api import focal_stack
     from .layers import DIP_PX, STEP_PX, Layer, LayerSweep, _batch_planes, find_layers
 
     small, s = downsampled(recording, max_pixels)
     view_s = scaled_view(view, s)
     vw, vh = view_s.intrinsics.width, view_s.intrinsics.height
-    first, second = split_views(recording, view)
-    if len(first) < 2 or len(second) < 2:
+    groups = split_views(recording, view) + outer_thirds(recording, view)
+    if min(len(g) for g in groups) < 2:
         return LayerSweep(u=u, votes=np.zeros(len(u)), significance=np.zeros(len(u)), layers=(), evaluations=0)
-    halves = (small.subset(first.tolist()), small.subset(second.tolist()))
+    subs = [small.subset(g.tolist()) for g in groups]
     n = len(u)
-    ncc = np.empty((n, vh, vw), np.float32)
+    ncc = np.empty((2, n, vh, vw), np.float32)  # the halves, the outer thirds
     chunks = range(0, n, BATCH)
     if progress:
         from tqdm import tqdm
@@ -150,17 +186,20 @@ def split_sweep(recording: Recording, view: Camera, view_index, u: np.ndarray, a
         m = len(part)
         # every batch of one shape (the last padded): one compilation on an accelerator
         planes = _batch_planes(np.concatenate([part, np.full(BATCH - m, part[-1])]), aux, kind=kind)
-        a, c = (focal_stack(h, planes, view=view_s) for h in halves)
-        ncc[b:b + m] = agreement(np.asarray(a.image)[:m, ..., 0], np.asarray(c.image)[:m, ..., 0],
-                                 np.asarray(a.weight)[:m], np.asarray(c.weight)[:m])
+        st = [focal_stack(g, planes, view=view_s) for g in subs]
+        for p in range(2):
+            a, c = st[2 * p], st[2 * p + 1]
+            ncc[p, b:b + m] = agreement(np.asarray(a.image)[:m, ..., 0], np.asarray(c.image)[:m, ..., 0],
+                                        np.asarray(a.weight)[:m], np.asarray(c.weight)[:m])
     step = abs(float(u[1] - u[0])) / du_px if n > 1 else STEP_PX
     k = max(1, int(round(DIP_PX / step)))
-    votes = agreement_votes(ncc, k)
+    votes = agreement_votes(ncc[0], k)
     sig, idx = find_layers(votes, margin=k)
+    idx = confirmed(idx, agreement_votes(ncc[1], k), k)
     depth = 1.0 / np.asarray(u, np.float64)
     layers = tuple(Layer(index=int(i), distance=float(depth[i]), disparity_px=float(u[i] / full_du_px),
                          vote=float(votes[i]), significance=float(sig[i])) for i in idx)
-    return LayerSweep(u=u, votes=votes, significance=sig, layers=layers, evaluations=2 * n)
+    return LayerSweep(u=u, votes=votes, significance=sig, layers=layers, evaluations=4 * n)
 
 
 def peak_offset(votes: np.ndarray, i: int) -> float:
