@@ -14,11 +14,15 @@ import peeropt as po
 from peeropt._autofocus import search
 from peeropt._autofocus.layers import Layer
 from peeropt._autofocus.split import (
+    CONFIRM_PLANES,
+    CONFIRM_SIGNIFICANCE,
     DETAIL_SIGMA,
     WINDOW_PX,
     agreement,
     agreement_votes,
+    confirmed,
     downsampled,
+    outer_thirds,
     peak_offset,
     split_views,
 )
@@ -51,6 +55,46 @@ def test_split_views_halves_along_the_apertures_longer_axis(axis):
     assert (lo.max() < hi.min()) or (hi.max() < lo.min())  # one half on each side
     middle = set(range(n)) - set(first) - set(second)
     assert len(middle) == 1 and along[middle.pop()] == pytest.approx(np.median(along))
+
+
+@pytest.mark.parametrize("n", [9, 11, 31])
+def test_outer_thirds_are_the_ends_of_the_aperture(n):
+    rng = np.random.default_rng(n)
+    t = np.zeros((n, 3))
+    t[:, 1] = rng.permutation(np.linspace(-0.15, 0.15, n))  # a vertical line, shuffled
+    rec = _line_recording(t)
+    first, last = outer_thirds(rec, rec.camera(n // 2))
+    m = n // 3
+    assert len(first) == len(last) == m and list(first) == sorted(first) and list(last) == sorted(last)
+    along = t[:, 1]
+    order = np.sort(along)
+    lo, hi = sorted([along[first], along[last]], key=lambda a: a.mean())
+    np.testing.assert_array_equal(np.sort(lo), order[:m])
+    np.testing.assert_array_equal(np.sort(hi), order[n - m:])
+    halves = split_views(rec, rec.camera(n // 2))
+    # each third lies inside one half: the thirds' baseline is longer than the halves'
+    assert set(first) <= set(halves[0]) or set(first) <= set(halves[1])
+    assert set(last) <= set(halves[0]) or set(last) <= set(halves[1])
+
+
+def test_confirmed_keeps_the_layers_the_other_baseline_also_finds():
+    x = np.arange(80, dtype=np.float64)
+    rng = np.random.default_rng(5)
+    noise = rng.normal(0.0, 1e-3, 80) + 0.01
+
+    def bump(i, h):
+        return h * np.exp(-0.5 * ((x - i) / 0.7) ** 2)
+
+    other = noise + bump(31, 0.05) + bump(60 + CONFIRM_PLANES + 1, 0.05)  # a layer near 30, none near 60
+    assert confirmed([30, 60], other, 2) == [30]
+    assert confirmed([31 + CONFIRM_PLANES + 1], other, 2) == []  # one plane too far
+    # a bump below CONFIRM_SIGNIFICANCE confirms nothing
+    from peeropt._autofocus.layers import find_layers
+
+    weak = noise + bump(30, 1e-3)
+    sig, _ = find_layers(weak, min_significance=0.0, margin=2)
+    assert sig[30] < CONFIRM_SIGNIFICANCE
+    assert confirmed([30], weak, 2) == []
 
 
 def _ncc_reference(a, b, ok):
