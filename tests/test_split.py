@@ -21,6 +21,8 @@ from peeropt._autofocus.split import (
     agreement,
     agreement_votes,
     confirmed,
+    owned_votes,
+    pixel_votes,
     downsampled,
     outer_thirds,
     peak_offset,
@@ -149,6 +151,41 @@ def test_agreement_votes_match_their_definition():
             if nb and v > max(nb):
                 want[i] += v - max(nb)
     np.testing.assert_allclose(got, want / flat.shape[1], atol=1e-6)
+
+
+def test_owned_votes_count_each_pixel_at_its_best_plane():
+    v = np.zeros((6, 4), np.float32)
+    v[1, 0], v[4, 0] = 0.5, 0.1  # pixel 0: best at plane 1
+    v[4, 1] = 0.3  # pixel 1: plane 4 only; pixel 2 votes nowhere
+    v[2, 3], v[4, 3] = 0.2, 0.2  # pixel 3: a tie goes to the nearer plane
+    np.testing.assert_allclose(owned_votes(v), np.array([0, 0.5, 0.2, 0, 0.3, 0]) / 4, atol=1e-7)
+
+
+def test_owned_votes_drop_far_bumps_of_pixels_on_a_nearer_surface():
+    rng = np.random.default_rng(6)
+    K, P = 60, 400
+    v = np.zeros((K, P), np.float32)
+    v[20] = rng.uniform(0.2, 0.3, P)  # every pixel sees an opaque surface at plane 20 ...
+    v[45, :200] = rng.uniform(0.02, 0.03, 200)  # ... and half of them make a small bump behind it
+    v += rng.uniform(0, 1e-3, (K, P)).astype(np.float32) * (rng.uniform(0, 1, (K, P)) < 0.05)
+    from peeropt._autofocus.layers import find_layers
+
+    _, plain = find_layers(v.mean(axis=1), margin=2)
+    assert 45 in plain  # the mean vote has the bump as a layer
+    assert confirmed([20, 45], owned_votes(v), 2) == [20]  # owned votes have none there
+    holes = v.copy()
+    holes[20, 300:] = 0.01  # a quarter of the pixels see through holes to plane 45, their best plane
+    holes[45, 300:] = 0.05
+    assert confirmed([20, 45], owned_votes(holes), 2) == [20, 45]
+
+
+def test_pixel_votes_average_to_the_agreement_votes():
+    rng = np.random.default_rng(7)
+    t = rng.uniform(0, 1, (25, 6, 5)).astype(np.float32)
+    t[3, 2, 2] = np.nan
+    pv = pixel_votes(t, 2)
+    assert pv.shape == (25, 30) and np.all(np.isfinite(pv)) and np.all(pv >= 0)
+    np.testing.assert_allclose(pv.mean(axis=1), agreement_votes(t, 2), rtol=1e-6)
 
 
 def test_peak_offset_is_the_parabolas_vertex():

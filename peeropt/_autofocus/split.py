@@ -26,6 +26,12 @@ layer at 17.8 m, 7.8 robust sd, behind the 4 m target). Those planes depend on t
 groups, a surface's plane does not; so each layer of the halves must be confirmed by the outer thirds of the
 views (the first and last third along the same axis: baseline 2/3 of the aperture against 1/2): a layer of their
 own vote curve, at least `CONFIRM_SIGNIFICANCE` robust sd, within `CONFIRM_PLANES` planes.
+
+A layer must also be the best plane of some pixels. Behind an opaque target the halves' correlation has small far
+bumps (peeropt's own plane scene 19: 4.3 px of disparity, 10 robust sd, behind its target at 12 px), voted by pixels
+whose much larger vote is on the target; counted only at each pixel's best plane (`owned_votes`) they vanish,
+while a target seen through holes in the occluders is the best plane of the pixels in the holes. So a layer also
+needs a layer of the owned-vote curve (`CONFIRM_SIGNIFICANCE`, `CONFIRM_PLANES`).
 """
 
 from __future__ import annotations
@@ -41,8 +47,8 @@ from .._io.recordings import Recording
 from .evaluation import scaled_view
 
 __all__ = ["DETAIL_SIGMA", "WINDOW_PX", "SPLIT_PIXELS", "CONFIRM_SIGNIFICANCE", "CONFIRM_PLANES", "aperture_order",
-           "split_views", "outer_thirds", "agreement", "agreement_votes", "confirmed", "downsampled", "split_sweep",
-           "peak_offset"]
+           "split_views", "outer_thirds", "agreement", "pixel_votes", "agreement_votes", "owned_votes", "confirmed",
+           "downsampled", "split_sweep", "peak_offset"]
 
 DETAIL_SIGMA = 1.5  # fine detail: each half-integral minus its Gaussian blur of this many pixels
 WINDOW_PX = 11  # the correlation's window (pixels square)
@@ -111,10 +117,10 @@ def agreement(first: np.ndarray, second: np.ndarray, w_first: np.ndarray, w_seco
     return out
 
 
-def agreement_votes(ncc: np.ndarray, k: int) -> np.ndarray:
-    """(K,) the mean over pixels of each plane's vote: where a pixel's correlation (K, ...) is a local maximum
-    along the sweep and above the planes `k` steps away on both sides (one side at the ends), by the difference
-    to the higher of those two; pixels without a correlation vote nowhere."""
+def pixel_votes(ncc: np.ndarray, k: int) -> np.ndarray:
+    """(K, P) float32 each pixel's vote per plane: where its correlation (K, ...) is a local maximum along the
+    sweep and above the planes `k` steps away on both sides (one side at the ends), by the difference to the
+    higher of those two; 0 elsewhere and where it has no correlation."""
     t = np.asarray(ncc, np.float32).reshape(len(ncc), -1)
     n = len(t)
     near = np.full_like(t, np.nan)
@@ -127,15 +133,30 @@ def agreement_votes(ncc: np.ndarray, k: int) -> np.ndarray:
         local = np.zeros_like(t, bool)
         local[1:-1] = (t[1:-1] >= t[:-2]) & (t[1:-1] >= t[2:])
         v = np.where(local & (t > nb), t - nb, np.float32(0.0))
-    return np.nan_to_num(v, nan=0.0).mean(axis=1, dtype=np.float64)
+    return np.nan_to_num(v, nan=0.0, copy=False)
 
 
-def confirmed(layers: list[int], confirm_votes: np.ndarray, margin: int) -> list[int]:
+def agreement_votes(ncc: np.ndarray, k: int) -> np.ndarray:
+    """(K,) the mean over pixels of each plane's vote (`pixel_votes`)."""
+    return pixel_votes(ncc, k).mean(axis=1, dtype=np.float64)
+
+
+def owned_votes(votes: np.ndarray) -> np.ndarray:
+    """(K,) the mean over pixels of each pixel's vote (`pixel_votes`, (K, P)) at its best plane only (0 at the
+    others; pixels that vote nowhere count as 0)."""
+    v = np.asarray(votes)
+    best = np.argmax(v, axis=0)
+    top = v[best, np.arange(v.shape[1])].astype(np.float64)
+    return np.bincount(best, weights=top, minlength=len(v)) / max(v.shape[1], 1)
+
+
+def confirmed(layers: list[int], confirm_votes: np.ndarray, margin: int,
+              min_significance: float = CONFIRM_SIGNIFICANCE) -> list[int]:
     """The plane indices of `layers` that have a layer of the confirming vote curve (`find_layers` at
-    `CONFIRM_SIGNIFICANCE`) within `CONFIRM_PLANES` planes."""
+    `min_significance`) within `CONFIRM_PLANES` planes."""
     from .layers import find_layers
 
-    _, ref = find_layers(confirm_votes, min_significance=CONFIRM_SIGNIFICANCE, margin=margin)
+    _, ref = find_layers(confirm_votes, min_significance=min_significance, margin=margin)
     return [i for i in layers if any(abs(i - j) <= CONFIRM_PLANES for j in ref)]
 
 
@@ -193,9 +214,11 @@ def split_sweep(recording: Recording, view: Camera, view_index, u: np.ndarray, a
                                         np.asarray(a.weight)[:m], np.asarray(c.weight)[:m])
     step = abs(float(u[1] - u[0])) / du_px if n > 1 else STEP_PX
     k = max(1, int(round(DIP_PX / step)))
-    votes = agreement_votes(ncc[0], k)
+    per_pixel = pixel_votes(ncc[0], k)
+    votes = per_pixel.mean(axis=1, dtype=np.float64)
     sig, idx = find_layers(votes, margin=k)
     idx = confirmed(idx, agreement_votes(ncc[1], k), k)
+    idx = confirmed(idx, owned_votes(per_pixel), k)
     depth = 1.0 / np.asarray(u, np.float64)
     layers = tuple(Layer(index=int(i), distance=float(depth[i]), disparity_px=float(u[i] / full_du_px),
                          vote=float(votes[i]), significance=float(sig[i])) for i in idx)
