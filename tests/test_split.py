@@ -21,11 +21,11 @@ from peeropt._autofocus.split import (
     agreement,
     agreement_votes,
     confirmed,
-    owned_votes,
-    pixel_votes,
     downsampled,
     outer_thirds,
+    owned_votes,
     peak_offset,
+    pixel_votes,
     split_views,
 )
 
