@@ -188,6 +188,20 @@ def test_pixel_votes_average_to_the_agreement_votes():
     np.testing.assert_allclose(pv.mean(axis=1), agreement_votes(t, 2), rtol=1e-6)
 
 
+def test_vote_curves_in_chunks_equal_the_whole_arrays(monkeypatch):
+    from peeropt._autofocus import split
+
+    rng = np.random.default_rng(8)
+    t = rng.uniform(0, 1, (40, 9, 11)).astype(np.float32)
+    t[5, 3, 4] = np.nan
+    monkeypatch.setattr(split, "PIXEL_CHUNK", 7)  # 99 pixels: 15 chunks, the last one short
+    mean, owned = split.vote_curves(t, 3)
+    pv = pixel_votes(t, 3)
+    np.testing.assert_allclose(mean, pv.mean(axis=1, dtype=np.float64), rtol=1e-6)
+    np.testing.assert_allclose(owned, owned_votes(pv), rtol=1e-6)
+    assert split.vote_curves(t, 3, owned=False)[1] is None
+
+
 def test_peak_offset_is_the_parabolas_vertex():
     x = np.arange(9, dtype=np.float64)
     votes = -((x - 4.3) ** 2)

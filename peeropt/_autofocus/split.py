@@ -47,8 +47,8 @@ from .._io.recordings import Recording
 from .evaluation import scaled_view
 
 __all__ = ["DETAIL_SIGMA", "WINDOW_PX", "SPLIT_PIXELS", "CONFIRM_SIGNIFICANCE", "CONFIRM_PLANES", "aperture_order",
-           "split_views", "outer_thirds", "agreement", "pixel_votes", "agreement_votes", "owned_votes", "confirmed",
-           "downsampled", "split_sweep", "peak_offset"]
+           "split_views", "outer_thirds", "agreement", "pixel_votes", "agreement_votes", "owned_votes", "vote_curves",
+           "confirmed", "downsampled", "split_sweep", "peak_offset"]
 
 DETAIL_SIGMA = 1.5  # fine detail: each half-integral minus its Gaussian blur of this many pixels
 WINDOW_PX = 11  # the correlation's window (pixels square)
@@ -117,11 +117,10 @@ def agreement(first: np.ndarray, second: np.ndarray, w_first: np.ndarray, w_seco
     return out
 
 
-def pixel_votes(ncc: np.ndarray, k: int) -> np.ndarray:
-    """(K, P) float32 each pixel's vote per plane: where its correlation (K, ...) is a local maximum along the
-    sweep and above the planes `k` steps away on both sides (one side at the ends), by the difference to the
-    higher of those two; 0 elsewhere and where it has no correlation."""
-    t = np.asarray(ncc, np.float32).reshape(len(ncc), -1)
+PIXEL_CHUNK = 4096  # pixels whose votes are formed at a time (`vote_curves`): no (K, P) temporaries
+
+
+def _block_votes(t: np.ndarray, k: int) -> np.ndarray:
     n = len(t)
     near = np.full_like(t, np.nan)
     far = np.full_like(t, np.nan)
@@ -136,9 +135,11 @@ def pixel_votes(ncc: np.ndarray, k: int) -> np.ndarray:
     return np.nan_to_num(v, nan=0.0, copy=False)
 
 
-def agreement_votes(ncc: np.ndarray, k: int) -> np.ndarray:
-    """(K,) the mean over pixels of each plane's vote (`pixel_votes`)."""
-    return pixel_votes(ncc, k).mean(axis=1, dtype=np.float64)
+def pixel_votes(ncc: np.ndarray, k: int) -> np.ndarray:
+    """(K, P) float32 each pixel's vote per plane: where its correlation (K, ...) is a local maximum along the
+    sweep and above the planes `k` steps away on both sides (one side at the ends), by the difference to the
+    higher of those two; 0 elsewhere and where it has no correlation."""
+    return _block_votes(np.asarray(ncc, np.float32).reshape(len(ncc), -1), k)
 
 
 def owned_votes(votes: np.ndarray) -> np.ndarray:
@@ -148,6 +149,27 @@ def owned_votes(votes: np.ndarray) -> np.ndarray:
     best = np.argmax(v, axis=0)
     top = v[best, np.arange(v.shape[1])].astype(np.float64)
     return np.bincount(best, weights=top, minlength=len(v)) / max(v.shape[1], 1)
+
+
+def vote_curves(ncc: np.ndarray, k: int, *, owned: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """((K,) the mean over pixels of `pixel_votes`, (K,) `owned_votes` or None), formed `PIXEL_CHUNK` pixels at a
+    time."""
+    t = np.asarray(ncc, np.float32).reshape(len(ncc), -1)
+    n, p = t.shape
+    total = np.zeros(n)
+    own = np.zeros(n) if owned else None
+    for a in range(0, p, PIXEL_CHUNK):
+        v = _block_votes(np.ascontiguousarray(t[:, a:a + PIXEL_CHUNK]), k)
+        total += v.sum(axis=1, dtype=np.float64)
+        if owned:
+            own += owned_votes(v) * v.shape[1]
+    d = max(p, 1)
+    return total / d, (own / d if owned else None)
+
+
+def agreement_votes(ncc: np.ndarray, k: int) -> np.ndarray:
+    """(K,) the mean over pixels of each plane's vote (`pixel_votes`)."""
+    return vote_curves(ncc, k, owned=False)[0]
 
 
 def confirmed(layers: list[int], confirm_votes: np.ndarray, margin: int,
@@ -214,11 +236,10 @@ def split_sweep(recording: Recording, view: Camera, view_index, u: np.ndarray, a
                                         np.asarray(a.weight)[:m], np.asarray(c.weight)[:m])
     step = abs(float(u[1] - u[0])) / du_px if n > 1 else STEP_PX
     k = max(1, int(round(DIP_PX / step)))
-    per_pixel = pixel_votes(ncc[0], k)
-    votes = per_pixel.mean(axis=1, dtype=np.float64)
+    votes, owned = vote_curves(ncc[0], k)
     sig, idx = find_layers(votes, margin=k)
     idx = confirmed(idx, agreement_votes(ncc[1], k), k)
-    idx = confirmed(idx, owned_votes(per_pixel), k)
+    idx = confirmed(idx, owned, k)
     depth = 1.0 / np.asarray(u, np.float64)
     layers = tuple(Layer(index=int(i), distance=float(depth[i]), disparity_px=float(u[i] / full_du_px),
                          vote=float(votes[i]), significance=float(sig[i])) for i in idx)
