@@ -206,7 +206,7 @@ def split_sweep(recording: Recording, view: Camera, view_index, u: np.ndarray, a
     """The split-aperture vote curve of the halves and its layers that the outer thirds confirm (a
     `layers.LayerSweep`) of the planes at inverse distances `u` (near to far; `du_px`: one pixel of disparity at
     the evaluation resolution, `full_du_px` at the full one), seen from `view` (`view_index`: its image, or
-    None)."""
+    None). Fewer than 6 images (2 a third) give no layers."""
     from .._integrate.api import focal_stack
     from .layers import DIP_PX, STEP_PX, Layer, LayerSweep, _batch_planes, find_layers
 
