@@ -142,13 +142,18 @@ def pixel_votes(ncc: np.ndarray, k: int) -> np.ndarray:
     return _block_votes(np.asarray(ncc, np.float32).reshape(len(ncc), -1), k)
 
 
+def _owned_sums(v: np.ndarray) -> np.ndarray:
+    """(K,) per plane, the sum of the votes (K, P) of the pixels whose best plane it is."""
+    best = np.argmax(v, axis=0)
+    top = v[best, np.arange(v.shape[1])].astype(np.float64)
+    return np.bincount(best, weights=top, minlength=len(v))
+
+
 def owned_votes(votes: np.ndarray) -> np.ndarray:
     """(K,) the mean over pixels of each pixel's vote (`pixel_votes`, (K, P)) at its best plane only (0 at the
     others; pixels that vote nowhere count as 0)."""
     v = np.asarray(votes)
-    best = np.argmax(v, axis=0)
-    top = v[best, np.arange(v.shape[1])].astype(np.float64)
-    return np.bincount(best, weights=top, minlength=len(v)) / max(v.shape[1], 1)
+    return _owned_sums(v) / max(v.shape[1], 1)
 
 
 def vote_curves(ncc: np.ndarray, k: int, *, owned: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
@@ -162,7 +167,7 @@ def vote_curves(ncc: np.ndarray, k: int, *, owned: bool = True) -> tuple[np.ndar
         v = _block_votes(np.ascontiguousarray(t[:, a:a + PIXEL_CHUNK]), k)
         total += v.sum(axis=1, dtype=np.float64)
         if owned:
-            own += owned_votes(v) * v.shape[1]
+            own += _owned_sums(v)
     d = max(p, 1)
     return total / d, (own / d if owned else None)
 
