@@ -301,13 +301,46 @@ def _maps_reference(values, alpha, maps, hit, width, height, fraction):
     return out
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 8, 11, 13, 16])
+def test_sorting_network_sorts_every_zero_one_input(n):
+    """A comparator network sorts every input iff it sorts every 0/1 input (Knuth's 0-1 principle): all 2^n of
+    them, for sizes that are and are not powers of two (the pruned comparators)."""
+    pytest.importorskip("numba", reason="the CPU kernel needs numba")
+    from peeropt._autofocus.spread_cpu import sorting_network
+
+    net = sorting_network(n)
+    assert net.ndim == 2 and net.shape[1] == 2 and np.all(net[:, 0] < net[:, 1]) and np.all(net < n)
+    x = ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1).astype(np.int8)  # every 0/1 input, one per row
+    for i, j in net:
+        lo, hi = np.minimum(x[:, i], x[:, j]), np.maximum(x[:, i], x[:, j])
+        x[:, i], x[:, j] = lo, hi
+    assert np.all(np.diff(x, axis=1) >= 0)
+
+
+@pytest.mark.parametrize("n", [30, 60])
+def test_sorting_network_sorts_the_view_counts_used(n):
+    pytest.importorskip("numba", reason="the CPU kernel needs numba")
+    from peeropt._autofocus.spread_cpu import sorting_network
+
+    net = sorting_network(n)
+    x = np.random.default_rng(n).normal(size=(500, n))
+    x[:, ::7] = x[:, 1:2]  # ties
+    want = np.sort(x, axis=1)
+    for i, j in net:
+        lo, hi = np.minimum(x[:, i], x[:, j]), np.maximum(x[:, i], x[:, j])
+        x[:, i], x[:, j] = lo, hi
+    np.testing.assert_array_equal(x, want)
+    assert len(sorting_network(30)) < 240  # fewer comparators than the bitonic network of 32 (240)
+
+
 @pytest.mark.parametrize("masked", [False, True])
-def test_cpu_spread_kernel_matches_a_reference(masked):
+@pytest.mark.parametrize("m_images", [7, 16])
+def test_cpu_spread_kernel_matches_a_reference(masked, m_images):
     pytest.importorskip("numba", reason="the CPU kernel needs numba")
     from peeropt._autofocus.spread_cpu import plane_spreads
 
     rng = np.random.default_rng(3)
-    m_images, width, height, hv, wv = 7, 13, 9, 6, 11  # asymmetric sizes: rows and columns cannot swap
+    width, height, hv, wv = 13, 9, 6, 11  # asymmetric sizes: rows and columns cannot swap
     values = rng.uniform(size=(m_images, height * width)).astype(np.float32)
     alpha = (rng.uniform(size=values.shape) > 0.3).astype(np.float32) if masked else None
     # random homographies that map most of the view into each image, some pixels outside or behind

@@ -11,8 +11,8 @@ are blended horizontally first, as `xla._taps` blends them.
 Why: on the CPU the XLA path spends most of its time in the gathers of the bilinear taps (XLA's CPU gather is
 slow) and in materialising the (views x pixels) samples before sorting them. Here one view row at a time is
 sampled from every image into a small buffer (the coordinates in the CPU integrator's vectorised pass), sorted
-along the image axis by a bitonic network of minima and maxima that runs across the row's pixels (vectorised;
-an insertion sort per pixel was 2.5 x slower), and reduced at once, so the samples never leave the cache. On
+along the image axis by a network of minima and maxima that runs across the row's pixels (vectorised; an
+insertion sort per pixel was 2.5 x slower), and reduced at once, so the samples never leave the cache. On
 30 x 512^2 the layers search took 1.29 s against 5.62 s with the XLA path (BENCHMARKS.md). The JAX path stays
 the one on accelerators and where numba is missing.
 
@@ -22,6 +22,7 @@ numba is imported with this module, which the layers search imports only where i
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba
@@ -34,10 +35,39 @@ from .._integrate.robust import MIN_ALPHA
 
 use_wide_vectors()  # before the first compilation: 512-bit vectors on AVX-512 CPUs
 
-__all__ = ["plane_spreads", "sweep_planes_np", "dip_votes_cpu"]
+__all__ = ["plane_spreads", "sweep_planes_np", "dip_votes_cpu", "sorting_network"]
 
 _jit = numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 _inline = numba.njit(inline="always", error_model="numpy", fastmath={"contract"})
+
+
+@functools.cache
+def sorting_network(n: int) -> np.ndarray:
+    """(P, 2) int32 comparators (i, j), i < j, that sort n values when applied in order (each puts the smaller
+    of positions i and j at i): Batcher's odd-even merge sort (Batcher 1968) for the next power of two N >= n,
+    less the comparators that touch a position >= n. They can go: padded with +inf at positions
+    n .. N - 1, the full network never moves a pad (every comparator puts the larger value at the higher
+    position), so the others sort the first n alone. For 30 samples 178 comparators, where the bitonic network
+    of 32 this replaced (whose comparators point both ways, so none can go) had 240."""
+    if n < 1:
+        raise ValueError(f"a sorting network needs n >= 1, got {n}")
+    size = 1
+    while size < n:
+        size *= 2
+    pairs = []
+    p = 1
+    while p < size:
+        k = p
+        while k >= 1:
+            for j in range(k % p, size - k, 2 * k):
+                for i in range(min(k, size - j - k)):
+                    if (i + j) // (2 * p) == (i + j + k) // (2 * p) and i + j + k < n:
+                        pairs.append((i + j, i + j + k))
+            k //= 2
+        p *= 2
+    out = np.array(pairs, np.int32).reshape(-1, 2)
+    out.flags.writeable = False
+    return out
 
 
 @_inline
@@ -104,25 +134,24 @@ def _tight_row(rows, count, hit_row, frac, kbuf, best, out_row):
 
 
 @_jit
-def _spread_kernel(values, alpha, masked, maps, hit, width, height, fraction, min_alpha, n_chunks, out):
+def _spread_kernel(values, alpha, masked, maps, hit, width, height, fraction, min_alpha, n_chunks, network,
+                   out):
     """Tight spreads into `out` (B, Hv, Wv) of `values` (M, H * W) float32 sampled through `maps` (B, M, 4, 3)
     float32 plane maps where `hit` (B, Hv, Wv) holds; NaN where fewer than 3 samples count. Per (plane, view
     row): every image's samples of the row (`_row_samples`; invalid ones +inf), sorted along the image axis by
-    a bitonic network of elementwise minima and maxima over the whole row (vectorised across the row's pixels;
-    an insertion sort per pixel was 2.5 x slower), then per pixel the tightest window of
-    max(3, ceil(fraction x count)) of its valid samples (`_tight_row`). The (plane, row) jobs are cut into
-    contiguous chunks (`n_chunks`, a few per core), each with its own scratch buffers."""
+    the comparators `network` (`sorting_network(M)`) as elementwise minima and maxima over the whole row
+    (vectorised across the row's pixels; an insertion sort per pixel was 2.5 x slower), then per pixel the
+    tightest window of max(3, ceil(fraction x count)) of its valid samples (`_tight_row`). The (row, plane)
+    jobs, planes inner (neighbouring planes read nearly the same image lines, which are then still in the
+    cache), are cut into contiguous chunks (`n_chunks`, a few per core), each with its own scratch buffers."""
     n_planes, m_images = maps.shape[0], maps.shape[1]
     hv, wv = hit.shape[1], hit.shape[2]
     inf = np.float32(np.inf)
     frac = np.float32(fraction)
-    size = 1
-    while size < m_images:
-        size *= 2
     n_jobs = n_planes * hv
     n_chunks = max(1, min(n_jobs, n_chunks))
     for chunk in prange(n_chunks):
-        rows = np.empty((size, wv), np.float32)
+        rows = np.empty((m_images, wv), np.float32)
         valid = np.empty((m_images, wv), np.bool_)
         count = np.empty(wv, np.int32)
         idx = np.empty(wv, np.uint32)
@@ -132,8 +161,8 @@ def _spread_kernel(values, alpha, masked, maps, hit, width, height, fraction, mi
         kbuf = np.empty(wv, np.int32)
         best = np.empty(wv, np.float32)
         for job in range(chunk * n_jobs // n_chunks, (chunk + 1) * n_jobs // n_chunks):
-            b = job // hv
-            r = job - b * hv
+            r = job // n_planes
+            b = job - r * n_planes
             count[:] = 0
             for i in range(m_images):
                 _row_samples(values[i], alpha[i if masked else 0], masked, maps[b, i], hit[b, r], r, width,
@@ -142,22 +171,12 @@ def _spread_kernel(values, alpha, masked, maps, hit, width, height, fraction, mi
                 for c in range(wv):
                     row[c] = row[c] if ok[c] else inf
                     count[c] += np.int32(ok[c])
-            for i in range(m_images, size):
-                rows[i, :] = inf
-            kk = 2
-            while kk <= size:
-                j = kk // 2
-                while j > 0:
-                    for i in range(size):
-                        partner = i ^ j
-                        if partner > i:
-                            lo_row, hi_row = (rows[i], rows[partner]) if (i & kk) == 0 else (rows[partner], rows[i])
-                            for c in range(wv):
-                                x, y = lo_row[c], hi_row[c]
-                                lo_row[c] = min(x, y)
-                                hi_row[c] = max(x, y)
-                    j //= 2
-                kk *= 2
+            for q in range(network.shape[0]):
+                lo_row, hi_row = rows[network[q, 0]], rows[network[q, 1]]
+                for c in range(wv):
+                    x, y = lo_row[c], hi_row[c]
+                    lo_row[c] = min(x, y)
+                    hi_row[c] = max(x, y)
             _tight_row(rows, count, hit[b, r], frac, kbuf, best, out[b, r])
 
 
@@ -183,7 +202,8 @@ def plane_spreads(values: np.ndarray, alpha: np.ndarray | None, maps: np.ndarray
         raise ValueError(f"fraction must be in (0, 1], got {fraction!r}")
     # Inputs read-only whoever made them: one compilation (see `cpu.readonly`).
     _spread_kernel(readonly(values), readonly(a), masked, readonly(maps), readonly(hit), int(width), int(height),
-                   float(fraction), np.float32(MIN_ALPHA), 8 * numba.get_num_threads(), out)
+                   float(fraction), np.float32(MIN_ALPHA), 8 * numba.get_num_threads(),
+                   readonly(sorting_network(maps.shape[1])), out)
     return out
 
 
