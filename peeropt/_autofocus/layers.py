@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from .._grey import channel_mean
 from .._integrate import xla as _kernels
 from .._integrate.api import _numba_installed, _view_points
 from .._integrate.robust import _samples
@@ -163,12 +164,12 @@ def consistency_source(images, alpha, view_index: int | None, max_views: int = M
     for j, i in enumerate(use):
         img = np.asarray(images[int(i)])
         img = img.reshape(H, W, -1)
-        sub.append(img.reshape(H * W, -1)[::every].mean(axis=-1, dtype=np.float32))
+        sub.append(channel_mean(img.reshape(H * W, -1)[::every]))
         ksub.append(np.ones(len(sub[-1]), bool) if a_full is None else a_full[j].reshape(-1)[::every] >= 0.5)
         if j == r:
-            ref_whole = img.mean(axis=-1, dtype=np.float32)
+            ref_whole = channel_mean(img)
         x0, y0 = int(x0s[j]), int(y0s[j])
-        grey[j] = img[y0:y0 + h, x0:x0 + w].mean(axis=-1, dtype=np.float32)
+        grey[j] = channel_mean(img[y0:y0 + h, x0:x0 + w])
     med = np.array([np.median(f[k]) if k.any() else 0.0 for f, k in zip(sub, ksub)])
     mad = np.array([np.median(np.abs(f[k] - m)) if k.any() else 0.0 for f, k, m in zip(sub, ksub, med)])
     mad = np.where(mad > 0, mad, 1.0)

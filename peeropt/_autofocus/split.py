@@ -43,6 +43,7 @@ import cv2
 import numpy as np
 
 from .._geometry.cameras import Camera, Intrinsics
+from .._grey import channel_mean
 from .._io.recordings import Recording
 from .evaluation import scaled_view
 
@@ -192,7 +193,7 @@ def downsampled(recording: Recording, max_pixels: int) -> tuple[Recording, int]:
     pixels per image (INTER_AREA, intrinsics rescaled with the pixel-centre convention), s); masks kept."""
     s = max(1, math.ceil(math.sqrt(recording.width * recording.height / max_pixels)))
     w, h = max(8, recording.width // s), max(8, recording.height // s)
-    grey = [np.asarray(im, np.float32).mean(axis=-1) for im in recording.images]
+    grey = [channel_mean(im) for im in recording.images]
     masks = recording.masks
     if s > 1:
         grey = [cv2.resize(g, (w, h), interpolation=cv2.INTER_AREA) for g in grey]

@@ -24,6 +24,7 @@ import numpy as np
 
 from .._geometry.cameras import Intrinsics, matmul
 from .._geometry.surfaces import Surface
+from .._grey import channel_mean
 from .._integrate import xla
 from .._io.recordings import Recording
 from .corrections import rodrigues, to_corrections
@@ -65,8 +66,7 @@ def _box_one(a: np.ndarray, f: int) -> np.ndarray:
 
 def _channel_mean(image) -> np.ndarray:
     """(H, W) float32 mean over the channels of one stored (H, W, C) image."""
-    x = np.asarray(image)
-    return x[..., 0].astype(np.float32) if x.shape[-1] == 1 else x.mean(axis=-1, dtype=np.float32)
+    return channel_mean(image)
 
 
 def _apply_transform(values: np.ndarray, scale, shift) -> np.ndarray:
@@ -159,13 +159,13 @@ def grey_transform(recording: Recording, exposure: str = "match") -> tuple[np.nd
     gain, offset = np.ones(n), np.zeros(n)
     if exposure == "match":
         step = max(1, hw // EXPOSURE_SAMPLES)
-        sample = flat[:, ::step].mean(axis=-1, dtype=np.float32)
+        sample = channel_mean(flat[:, ::step])
         gain, offset = _exposure_fit(sample, None if weights is None else weights[:, ::step] > 0.5)
     # The dark level, from evenly strided pixels of the whole recording (each through its image's exposure).
     at = np.arange(0, n * hw, max(1, n * hw // BLACK_SAMPLES))
     img = at // hw
     g32, o32 = gain.astype(np.float32), offset.astype(np.float32)
-    sample = images.reshape(n * hw, c)[at].mean(axis=-1, dtype=np.float32) * g32[img] + o32[img]
+    sample = channel_mean(images.reshape(n * hw, c)[at]) * g32[img] + o32[img]
     if weights is not None:
         kept = weights.reshape(-1)[at] > 0.5
         sample = sample[kept] if kept.any() else sample
