@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from peeropt._grey import channel_mean
+from peeropt._io.grey import channel_mean
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32, np.float64])

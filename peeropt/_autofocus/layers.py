@@ -41,10 +41,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .._grey import channel_mean
 from .._integrate import xla as _kernels
 from .._integrate.api import _numba_installed, _view_points
 from .._integrate.robust import _samples
+from .._io.grey import channel_mean
 from .sweep import sweep_plane
 
 __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",

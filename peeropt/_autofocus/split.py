@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 
 from .._geometry.cameras import Camera, Intrinsics
-from .._grey import channel_mean
+from .._io.grey import channel_mean
 from .._io.recordings import Recording
 from .evaluation import scaled_view
 

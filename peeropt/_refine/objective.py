@@ -24,8 +24,8 @@ import numpy as np
 
 from .._geometry.cameras import Intrinsics, matmul
 from .._geometry.surfaces import Surface
-from .._grey import channel_mean
 from .._integrate import xla
+from .._io.grey import channel_mean
 from .._io.recordings import Recording
 from .corrections import rodrigues, to_corrections
 
