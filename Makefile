@@ -13,8 +13,11 @@ DEMO_OUT ?= runs/demo-$(shell date +%Y%m%d-%H%M%S)
 # Never download interpreters; install into this checkout's .venv only.
 export UV_PYTHON_DOWNLOADS := never
 export UV_PROJECT_ENVIRONMENT := $(VENV)
-# The dev group holds uv itself, so the sync keeps the bootstrapped uv.
-SYNC := $(UV) sync --locked --extra test --quiet
+# The dev group holds uv itself, so the sync keeps the bootstrapped uv. --compile-bytecode writes every package's
+# bytecode at install (in parallel): where Python may not write it itself (PYTHONDONTWRITEBYTECODE, as in many
+# containers and CI images, or a read-only install) each fresh process otherwise compiles the sources of jax,
+# numba, scipy and the rest again (import of peeropt, jax, numba and scipy.linalg: 5.3 s against 2.6-2.8 s).
+SYNC := $(UV) sync --locked --extra test --quiet --compile-bytecode
 
 .PHONY: demo test lint figures sync lock lock-upgrade clean-venv
 
