@@ -140,6 +140,8 @@ def _check_autofocus_f0(result, data):
 
 # Needs ../shared/data/aos_f0 (skipped where it is absent).
 SHARED = {"real_data", "autofocus_f0"}
+# Needs mujoco-mjx (a locked dependency; skipped only where an environment lacks it or one of its needs).
+NEEDS_MJX = {"reach"}
 
 CASES = {
     "motions": Case("motions", "motions",
@@ -186,6 +188,8 @@ def test_experiment_runs_on_a_tiny_config(name, tmp_path, request):
     case = CASES[name]
     if name in SHARED:
         request.getfixturevalue("f0_dir")  # skips with a reason when ../shared is absent
+    if name in NEEDS_MJX:
+        pytest.importorskip("mujoco.mjx")
     config = {**load_config(case.config), **case.tiny}
     mod = importlib.import_module(f"experiments.{case.module}")
     result = mod.run(config, tmp_path)
