@@ -192,6 +192,10 @@ def _f0(config: dict) -> dict | None:
     back, rep_noisy = po.refine_poses(noisy, plane, options=opts)
     noisy_s = time.perf_counter() - t0
     e0, e1 = _errors(noisy, rec, view), _errors(back, rec, view)
+    from experiments.refine_poses_eval import alignment_px
+
+    floor = {"normal": [0.0, 0.0, 1.0], "offset": float(config["f0_world_z"])}  # world z = offset, as Plane.world_z
+    a0, a1 = alignment_px(noisy, rec, view, floor), alignment_px(back, rec, view, floor)
     t0 = time.perf_counter()
     refined, rep = po.refine_poses(rec, plane, options=opts)
     recorded_s = time.perf_counter() - t0
@@ -200,6 +204,7 @@ def _f0(config: dict) -> dict | None:
         "images": len(rec), "view": view, "world_z": float(config["f0_world_z"]),
         "noise_rms_translation_m": e0[0], "residual_rms_translation_m": e1[0],
         "noise_rotation_deg": e0[1], "residual_rotation_deg": e1[1], "noisy_seconds": noisy_s,
+        "noise_alignment_px": a0, "residual_alignment_px": a1,
         "noisy_objective_before": list(rep_noisy.objective_before),
         "noisy_objective_after": list(rep_noisy.objective_after),
         "recorded_objective_before": list(rep.objective_before), "recorded_objective_after": list(rep.objective_after),
@@ -252,6 +257,8 @@ def run(config: dict, out_dir: Path = FIGURES) -> dict:
     if f0 is not None:
         key["F0 known noise: RMS translation before / after (m)"] = (
             f"{f0['noise_rms_translation_m']:.3f} / {f0['residual_rms_translation_m']:.3f}")
+        key["F0 known noise: alignment on the floor before / after (px)"] = (
+            f"{f0['noise_alignment_px']:.2f} / {f0['residual_alignment_px']:.2f}")
         key["F0 recorded: median / max move (m)"] = (
             f"{f0['recorded_median_move_m']:.3f} / {f0['recorded_max_move_m']:.3f}")
     return {"figure": png.name, "key_numbers": key, "summary": summary, "f0": f0}
