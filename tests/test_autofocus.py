@@ -7,6 +7,7 @@ tests/test_layers.py, and the shape kinds here run on it by default.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -151,7 +152,7 @@ def test_find_peaks_ranks_by_prominence():
     assert [p for _, p in peaks] == pytest.approx([2.5, 0.8, 0.1, 0.05])
 
 
-def test_cli_writes_json(plane_scene, tmp_path):
+def test_cli_writes_json(plane_scene, tmp_path, capsys):
     from peeropt._cli.main import main
 
     rec_dir = tmp_path / "rec"
@@ -167,6 +168,14 @@ def test_cli_writes_json(plane_scene, tmp_path):
     assert len(doc["sweep"]["distances"]) == len(doc["sweep"]["scores"])
     assert _dof_px(doc["distance"], 4.0, plane_scene[1]["focal_px"], 0.3) <= DOF_PX
     assert img.is_file()
+    assert doc["warnings"] == [] and "warning" not in capsys.readouterr().err
+    # A doubtful result says so in the JSON and on stderr: the target at 4 m lies beyond a sweep ending at 2.5 m.
+    short = ["autofocus", str(rec_dir), "--near", "1", "--far", "2.5", "--search", "sharpness", "--json",
+             str(tmp_path / "short.json")]
+    assert main(short) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "far end" in err
+    assert json.loads((tmp_path / "short.json").read_text())["warnings"]
     # Refuses to overwrite without --force; with it, the next run (the relative score from the command line)
     # replaces the JSON. A bad combination is a clear error (exit code 2).
     assert main(argv) == 2
@@ -347,6 +356,30 @@ def test_options_and_keywords_give_identical_results(plane_scene, plane_result):
         autofocus(rec, nearr=1.0)
     with pytest.raises(TypeError, match="AutofocusOptions"):
         autofocus(rec, options={"near": 1.0})
+
+
+def test_warnings_flag_doubtful_results(plane_scene, plane_result):
+    from peeropt._autofocus.layers import Layer
+
+    rec, _ = plane_scene
+    assert plane_result.warnings == ()  # the plane at 4 m, found inside a sweep of 1-20 m
+    # The target at 4 m lies beyond a sweep that ends at 2.5 m: the score still rises at the far end.
+    short = autofocus(rec, near=1.0, far=2.5, search="sharpness")
+    assert any("far end" in w for w in short.warnings), short.warnings
+    assert AutofocusResult.from_dict(json.loads(json.dumps(short.to_dict()))).warnings == short.warnings
+    # Views of independent noise agree on no plane: the layers search finds no layer and falls back.
+    rng = np.random.default_rng(0)
+    noise = dataclasses.replace(rec, images=rng.integers(0, 256, np.shape(rec.images)).astype(rec.images.dtype))
+    r = autofocus(noise, near=1.0, far=20.0)
+    assert r.layers == () and any("no consistency layer" in w for w in r.warnings), (r.layers, r.warnings)
+    # A chosen layer below WEAK_LAYER_SD is flagged, a stronger one is not.
+    def layered(sd):
+        lay = Layer(index=int(plane_result.peaks[plane_result.chosen_peak].index), distance=4.0, disparity_px=9.0,
+                    vote=0.1, significance=sd, role="target")
+        return dataclasses.replace(plane_result, search="layers", layers=(lay,))
+
+    assert any("weak" in w for w in af_search.result_warnings(layered(af_search.WEAK_LAYER_SD - 0.5)))
+    assert af_search.result_warnings(layered(af_search.WEAK_LAYER_SD + 0.5)) == ()
 
 
 def test_check_roi_one_order_width_then_height():

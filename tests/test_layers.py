@@ -244,7 +244,7 @@ def test_layers_search_finds_the_target_behind_occluders(occluded_scene):
     r = po.autofocus(rec)  # the default search is the layers search
     err = abs(1 / r.distance - 1 / truth["distance"]) * truth["focal_px"] * truth["aperture"]
     assert err <= 1.0, (r.distance, truth["distance"], r.reason)
-    assert r.search == "layers"
+    assert r.search == "layers" and r.warnings == (), r.warnings  # a strong target layer inside the sweep
     roles = [lay.role for lay in r.layers]
     assert roles[-1] == "target" and "occluder" in roles
     # every layer of the scene in front of the target is among the occluder layers (within 2 px)

@@ -116,6 +116,8 @@ class AutofocusResult:
             ("target", "surface" (another layer of the target's surface), "occluder", "infinity" or
             "beyond"); empty for the sharpness search. For a plane kind the peaks are the layers, the sweep
             scores their votes and the score the chosen layer's vote.
+        warnings: what makes this result doubtful, in words (`search.result_warnings`: no consistency layer
+            stood out, a weak chosen layer, a peak at an end of the sweep); empty when none applies.
     """
 
     surface: Surface
@@ -144,6 +146,7 @@ class AutofocusResult:
     fixed_fraction: float = 0.0
     search: str = "sharpness"
     layers: tuple = ()
+    warnings: tuple[str, ...] = ()
 
     @property
     def parameters(self) -> dict:
@@ -179,6 +182,7 @@ class AutofocusResult:
             "fixed_fraction": self.fixed_fraction,
             "search": self.search,
             "layers": [lay.to_dict() for lay in self.layers],
+            "warnings": list(self.warnings),
         }
 
     @classmethod
@@ -198,7 +202,8 @@ class AutofocusResult:
             sweep_plain_scores=None if plain is None else _scores_array(plain),
             detrend_px=float(d.get("detrend_px", 0.0)), polish=d.get("polish"), measure=d.get("measure", ""),
             relative=bool(d.get("relative", False)), fixed_fraction=float(d.get("fixed_fraction", 0.0)),
-            search=str(d.get("search", "sharpness")), layers=tuple(Layer.from_dict(x) for x in d.get("layers", ())))
+            search=str(d.get("search", "sharpness")), layers=tuple(Layer.from_dict(x) for x in d.get("layers", ())),
+            warnings=tuple(str(w) for w in d.get("warnings", ())))
 
 
 def result_to_dict(result: AutofocusResult) -> dict:

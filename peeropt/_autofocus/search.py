@@ -352,15 +352,57 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
             by_layers = _layer_result(recording, cam_view, view_index, roi, surface, opts, prep, lay_info, t_start,
                                       fixed_fraction)
             if opts.search == "layers":
-                return by_layers
+                return _with_warnings(by_layers)
             t_sharp = time.perf_counter()  # the preparation is shared, counted in the layers result's timings
             by_sharpness = _sharpness_result(recording, cam_view, view_index, roi, surface, opts, prep, t_sharp,
                                              t_sharp, fixed_fraction, None)
-            return combine(by_layers, by_sharpness, prep.focal_px * prep.aperture, fixed_fraction)
-        return _sharpness_result(recording, cam_view, view_index, roi, surface, opts, prep, t_start,
-                                 time.perf_counter(), fixed_fraction, lay_info)
-    return _sharpness_result(recording, cam_view, view_index, roi, surface, opts, prep, t_start, time.perf_counter(),
-                             fixed_fraction, None)
+            return _with_warnings(combine(by_layers, by_sharpness, prep.focal_px * prep.aperture, fixed_fraction))
+        return _with_warnings(_sharpness_result(recording, cam_view, view_index, roi, surface, opts, prep, t_start,
+                                                time.perf_counter(), fixed_fraction, lay_info), fallback=True)
+    return _with_warnings(_sharpness_result(recording, cam_view, view_index, roi, surface, opts, prep, t_start,
+                                            time.perf_counter(), fixed_fraction, None))
+
+
+# A result is flagged (`AutofocusResult.warnings`) when its chosen consistency layer is less significant than
+# this (robust sd above the median vote). Why: on the independent evaluation sets (docs/autofocus_eval.md, the
+# default search at e4dc28f) such choices were right in 2 of 7 tuning and 3 of 5 held-out scenes, against 73 of
+# 90 and 72 of 91 above it; the threshold was read off the tuning set.
+WEAK_LAYER_SD = 5.0
+
+
+def result_warnings(result: AutofocusResult, *, fallback: bool = False) -> tuple[str, ...]:
+    """What makes `result` doubtful, in words: `fallback` (the layers search found no layer, so the sharpness
+    search's choice was taken), a chosen consistency layer below `WEAK_LAYER_SD`, a chosen peak at an end of the
+    sweep, or the plain score highest at its far end (the surface may lie outside the searched range; the plain
+    score's maximum at the near end is not flagged, as plain sharpness rises towards the cameras on real data,
+    where fewer views overlap)."""
+    out = []
+    if fallback:
+        out.append("no consistency layer stood out, so the sharpness search's peak was taken: on the independent "
+                   "evaluation sets that fallback was right in none of 7 scenes; give occluder masks or the range "
+                   "(near / far) by hand, and read the sweep before trusting this distance")
+    taken = [lay for lay in result.layers if lay.role == "target"]
+    if taken and taken[0].significance < WEAK_LAYER_SD and result.search in ("layers", "combined"):
+        out.append(f"the chosen layer is weak ({taken[0].significance:.1f} robust sd above the median vote, below "
+                   f"{WEAK_LAYER_SD:g}): on the independent evaluation sets such choices were right in 5 of 12 "
+                   "scenes, against 4 in 5 above it")
+    last = len(result.sweep_distances) - 1
+    ends = set()
+    if result.peaks and last > 0:
+        ends |= {int(result.peaks[result.chosen_peak].index)} & {0, last}
+    plain = None if result.sweep_plain_scores is None else np.asarray(result.sweep_plain_scores, np.float64)
+    if plain is not None and last > 0 and np.isfinite(plain).any() and int(np.nanargmax(plain)) == last:
+        ends.add(last)  # the plain score's maximum lies beyond the far end (near the cameras it rises anyway)
+    for index in sorted(ends):
+        end, what = ("near", "nearer than") if index == 0 else ("far", "farther than")
+        out.append(f"the sweep's {end} end ({float(result.sweep_distances[index]):.4g} m) holds the chosen peak or "
+                   f"the highest plain score: the surface may lie {what} the searched range; widen it (near / far) "
+                   "to check")
+    return tuple(out)
+
+
+def _with_warnings(result: AutofocusResult, *, fallback: bool = False) -> AutofocusResult:
+    return dataclasses.replace(result, warnings=result_warnings(result, fallback=fallback))
 
 
 def _sharpness_result(recording: Recording, cam_view: Camera, view_index, roi, surface: str, opts: AutofocusOptions,

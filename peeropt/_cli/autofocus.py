@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 
 from .._errors import OptionError, PeeroptError
 
@@ -95,6 +96,8 @@ def cmd_autofocus(args) -> int:
     print(f"autofocus ({result.kind}): {result.distance:.3f} m, score {result.score:.4g}, "
           f"{result.evaluations} integrals in {result.timings['total']:.2f} s; peaks: {peaks}; "
           f"chose {result.chosen_peak}: {result.reason}; wrote {args.json}")
+    for warning in result.warnings:
+        print(f"peeropt autofocus: warning: {warning}", file=sys.stderr)
     return 0
 
 
