@@ -150,6 +150,9 @@ def test_the_tiny_config_runs_end_to_end_through_peeropt_figures(tmp_path):
         s = data["summary"][name]
         assert 0.0 <= s["within_dof"] <= 1.0
         assert sum(b["n"] for b in s["by"]["density"]) == config["scenes"]
+        flagged = [row["results"][name] for row in data["scenes"] if row["results"][name]["warnings"]]
+        assert s["warned"] == {"n": len(flagged), "within_dof": sum(r["within_dof"] for r in flagged)}
+        assert s["warned"]["n"] + s["unwarned"]["n"] == config["scenes"]
         assert out["key_numbers"][f"{name}: within the 1-px depth of field"] == s["within_dof"]
     assert out["key_numbers"]["scenes"] == config["scenes"]
     assert "## autofocus_eval" in (tmp_path / "README.md").read_text()

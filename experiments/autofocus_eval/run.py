@@ -108,13 +108,14 @@ def evaluate(rec, truth: dict, options: dict, masks: str | None = None) -> dict:
     except Exception as exc:  # noqa: BLE001 - a failure is a result of the evaluation
         return {"distance": None, "error_px": math.inf, "within_dof": False, "closest": "none", "peaks": [],
                 "peak_scores": [], "chosen_peak": None, "reason": None, "seconds": time.perf_counter() - t0,
-                "layers": None, "error": f"{type(exc).__name__}: {exc}"}
+                "layers": None, "error": f"{type(exc).__name__}: {exc}", "warnings": []}
     seconds = time.perf_counter() - t0
     err = dof_error_px(r.distance, truth["distance"], truth["focal_px"], truth["aperture"])
     return {"distance": float(r.distance), "error_px": err, "within_dof": within_dof(err),
             "closest": _closest(r.distance, truth), "peaks": [float(p.distance) for p in r.peaks],
             "peak_scores": [float(p.score) for p in r.peaks], "chosen_peak": int(r.chosen_peak),
-            "reason": str(r.reason), "seconds": seconds, "layers": _layers_of(r), "error": None}
+            "reason": str(r.reason), "seconds": seconds, "layers": _layers_of(r), "error": None,
+            "warnings": list(r.warnings)}
 
 
 def _binned(rows: list[dict], name: str, key: str) -> list[dict]:
@@ -135,6 +136,11 @@ def _by_category(rows: list[dict], name: str, key: str) -> dict:
     return out
 
 
+def _warned(res: list[dict], flagged: bool) -> dict:
+    sel = [x for x in res if bool(x.get("warnings")) == flagged]
+    return {"n": len(sel), "within_dof": int(sum(x["within_dof"] for x in sel))}
+
+
 def summarize(rows: list[dict], variants: list[dict]) -> dict:
     """Per variant: the fraction within the depth of field overall, by bins and by category."""
     summary = {}
@@ -148,6 +154,8 @@ def summarize(rows: list[dict], variants: list[dict]) -> dict:
             "on_an_occluder": float(np.mean([c.startswith("occluder") for c in closest])),
             "errors": int(sum(x["error"] is not None for x in res)),
             "median_seconds": float(np.median([x["seconds"] for x in res])),
+            # the results that flag themselves (`AutofocusResult.warnings`) and how often each group is right
+            "warned": _warned(res, True), "unwarned": _warned(res, False),
             "by": {**{k: _binned(rows, name, k) for k in BINS}, **{k: _by_category(rows, name, k) for k in CATEGORIES}},
         }
     return summary
@@ -237,6 +245,9 @@ def run(config: dict, out_dir: Path = FIGURES, progress: bool = True) -> dict:
         key[f"{v['name']}: within the 1-px depth of field"] = s["within_dof"]
         key[f"{v['name']}: on an occluder layer"] = s["on_an_occluder"]
         key[f"{v['name']}: median error (px)"] = s["median_error_px"]
+        w, u = s["warned"], s["unwarned"]
+        key[f"{v['name']}: right when flagged / unflagged"] = (
+            f"{w['within_dof']} of {w['n']} / {u['within_dof']} of {u['n']}")
     key["scenes"] = len(rows)
     return {"summary": summary, "figure": f"{name}.png", "key_numbers": key}
 
