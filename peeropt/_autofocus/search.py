@@ -365,8 +365,8 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
 
 # A result is flagged (`AutofocusResult.warnings`) when its chosen consistency layer is less significant than
 # this (robust sd above the median vote). Why: on the independent evaluation sets (docs/autofocus_eval.md, the
-# default search at e4dc28f) such choices were right in 2 of 7 tuning and 3 of 5 held-out scenes, against 73 of
-# 90 and 72 of 91 above it; the threshold was read off the tuning set.
+# default search at 0dfcf0e) such choices were right in 2 of 7 tuning and 3 of 5 held-out scenes, against 73 of
+# 90 and 72 of 91 unflagged results; the threshold was read off the tuning set.
 WEAK_LAYER_SD = 5.0
 
 
