@@ -56,6 +56,7 @@ def main() -> None:
     out, rep = refine_poses(noisy, plane, options=opts)
     first = time.perf_counter() - t0
     print(f"# first call {first:.1f} s", flush=True)
+    _stages("first call", rep)
     times = []
     for _ in range(args.repeat):
         t0 = time.perf_counter()
@@ -68,6 +69,15 @@ def main() -> None:
     print("|---|---|---|---|")
     warm = f"{min(times):.1f}" if times else "-"
     print(f"| {first:.1f} | {warm} | {rms(noisy) * 100:.2f} / {rms(out) * 100:.2f} | {rep.steps} |")
+    if times:
+        _stages("last warm call", rep)
+
+
+def _stages(what: str, rep) -> None:
+    """The report's per-level stage seconds (`RefineReport.timings`), one line per level."""
+    for t in rep.timings:
+        print(f"# {what}, level {t['factor']:g}: images {t['level']:.2f} s, depth sweep {t['depth']:.2f} s, "
+              f"objective {t['objective']:.2f} s, solve {t['solve']:.2f} s", flush=True)
 
 
 if __name__ == "__main__":

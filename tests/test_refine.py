@@ -63,6 +63,12 @@ def test_refinement_recovers_perturbed_poses_with_the_view_fixed(truth):
     np.testing.assert_allclose(rep.translation_m, out.translation - noisy.translation, atol=1e-12)
     back = po.RefineReport.from_dict(json.loads(json.dumps(rep.to_dict())))
     assert back.to_dict() == rep.to_dict()
+    # One entry of stage timings per level, its stages within the call's wall time (no depth sweep: 0 s).
+    assert [t["factor"] for t in rep.timings] == [float(f) for f in LEVELS]
+    for t in rep.timings:
+        assert set(t) == {"factor", "level", "depth", "objective", "solve"} and t["depth"] < 0.05
+        assert all(t[k] >= 0 for k in t) and t["solve"] > 0
+    assert sum(t["level"] + t["depth"] + t["objective"] + t["solve"] for t in rep.timings) <= rep.seconds
 
 
 def test_in_plane_dof_and_mean_gauge(truth):

@@ -73,6 +73,7 @@ def test_depth_auto_sweeps_only_unmasked_recordings_with_enough_views():
     assert rep.depth == "sweep" and len(rep.off_surface) == 2 and all(0 <= f <= 1 for f in rep.off_surface)
     back = po.RefineReport.from_dict(json.loads(json.dumps(rep.to_dict())))
     assert back.depth == "sweep" and back.off_surface == rep.off_surface
+    assert back.timings == rep.timings and all(t["depth"] > 0 for t in rep.timings)  # the sweep ran per level
     masked = rec.with_masks(np.ones(rec.images.shape[:3], np.float32))
     stack = po.stack_surfaces([plane, po.Plane.at_distance(1.0)])
     few = rec.subset(slice(0, AUTO_SWEEP_VIEWS - 1))

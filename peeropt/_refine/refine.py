@@ -11,6 +11,7 @@ import dataclasses
 import time
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -75,11 +76,17 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
     transform = grey_transform(recording, opts.exposure)  # the images' grey values (no copy of them)
     masks = hard_masks(recording.masks, opts.mask_threshold)  # once for every level
     before, after, converged, steps, off_surface = [], [], np.ones(len(recording), bool), 0, []
+    timings = []
     factors = level_factors(recording, opts.levels)
     for k, factor in enumerate(_progress(factors, progress)):
         # The finest level is not blurred: its detail sets the precision.
-        level = make_level(recording, transform, masks, view, factor, opts.blur_px if k < len(factors) - 1 else 0.0)
-        z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts, depth, aperture)
+        t_level = time.perf_counter()
+        level = jax.block_until_ready(
+            make_level(recording, transform, masks, view, factor, opts.blur_px if k < len(factors) - 1 else 0.0))
+        times = {"factor": float(factor), "level": time.perf_counter() - t_level}
+        z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts, depth, aperture,
+                                       times)
+        timings.append(times)
         off_surface.append(stats[4])
         before.append(stats[0])
         after.append(stats[1])
@@ -88,7 +95,7 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
     R, t = apply_corrections(recording.rotation, recording.translation, corr)
     out = dataclasses.replace(recording, rotation=R, translation=t)
     report = _report(recording, opts, view, factors, before, after, corr, t - recording.translation, bound,
-                     converged, steps, surface, time.perf_counter() - t0, depth, off_surface)
+                     converged, steps, surface, time.perf_counter() - t0, depth, off_surface, timings)
     return out, report
 
 
@@ -139,9 +146,11 @@ def _resolve_surface(recording: Recording, surface, view: int, opts: RefinePoses
 
 
 def _run_level(z, bound, free, level: Level, recording: Recording, view: int, surface: Surface, opts,
-               depth: str = "surface", aperture: float = 0.0):
+               depth: str = "surface", aperture: float = 0.0, times: dict | None = None):
     """One level: (z, surface, (objective before, after, converged (N,), steps, the fraction of the surface's
-    pixels the depth sweep moved off it (0 for depth "surface"))); `aperture` (m) is the sweep's."""
+    pixels the depth sweep moved off it (0 for depth "surface"))); `aperture` (m) is the sweep's; `times`, when
+    given, receives the seconds of the stages "depth", "objective" and "solve"."""
+    times = {} if times is None else times
     from .._integrate.api import _surface_batch
 
     R_v, c_v = recording.rotation[view], recording.translation[view]
@@ -151,12 +160,18 @@ def _run_level(z, bound, free, level: Level, recording: Recording, view: int, su
         raise SurfaceError(f"the view (image {view}) does not see the focal surface {surface!r}")
     b = jnp.asarray(bound, jnp.float32)
     off = 0.0
+    t = time.perf_counter()
     if depth == "sweep":
         pts, hit, off = depth_points(z, b, level, pts, hit, view, aperture, opts.depth_range,
                                      float(opts.depth_step_px), float(opts.depth_margin))
+        pts, hit = jax.block_until_ready((pts, hit))
+    times["depth"] = time.perf_counter() - t
     free_j = jnp.asarray(free)
     objective = lambda zz, p, h: _objective(zz, b, level, p, h, opts)  # noqa: E731
+    t = time.perf_counter()
     before = objective(z, pts, hit)
+    times["objective"] = time.perf_counter() - t
+    t = time.perf_counter()
     steps = 0
     if opts.objective == "sharpness":
         res = sharpness_solve(z, b, free_j, level, pts, hit, opts.rtol, opts.atol, opts.max_steps)
@@ -174,7 +189,11 @@ def _run_level(z, bound, free, level: Level, recording: Recording, view: int, su
                                - float(surface.offset))
                 surface = refine_offset(z, b, level, surface, R_v, c_v, max(distance, 1e-3), _fit(opts))
                 pts, hit = view_points(surface, level, R_v, c_v)
-    return z, surface, (before, objective(z, pts, hit), converged, steps, off)
+    times["solve"] = time.perf_counter() - t
+    t = time.perf_counter()
+    after = objective(z, pts, hit)
+    times["objective"] += time.perf_counter() - t
+    return z, surface, (before, after, converged, steps, off)
 
 
 def _objective(z, bound, level: Level, pts, hit, opts) -> float:
@@ -209,7 +228,7 @@ def _progress(factors, progress: bool):
 
 
 def _report(recording, opts, view, factors, before, after, corr, moved, bound, converged, steps, surface,
-            seconds, depth="surface", off_surface=()) -> RefineReport:
+            seconds, depth="surface", off_surface=(), timings=()) -> RefineReport:
     safe = np.where(bound > 0, bound, np.inf)
     at_bound = np.any(np.abs(corr) > opts.bound_fraction * safe[None, :], axis=1)
     not_conv = tuple(int(i) for i in np.flatnonzero(~np.asarray(converged)))
@@ -221,5 +240,5 @@ def _report(recording, opts, view, factors, before, after, corr, moved, bound, c
         not_converged=not_conv,
         solver="successful" if not not_conv else f"{len(not_conv)} of {len(recording)} images did not converge",
         steps=int(steps), surface=surface, names=recording.names, seconds=float(seconds), depth=depth,
-        off_surface=tuple(float(v) for v in off_surface),
+        off_surface=tuple(float(v) for v in off_surface), timings=tuple(timings),
     )

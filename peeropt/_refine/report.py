@@ -33,6 +33,8 @@ class RefineReport:
         depth: where the view's pixels lay: "surface" or "sweep" (each at its own depth where a plane sweep
             fitted it clearly better, `RefinePosesOptions.depth`); off_surface: per level, the fraction of the
             surface's pixels the sweep moved off it (0 with "surface").
+        timings: per level, seconds of each stage: "level" (its images made), "depth" (the depth sweep; 0
+            with "surface"), "objective" (the objective before and after) and "solve" (the rounds).
     """
 
     objective: str
@@ -54,6 +56,7 @@ class RefineReport:
     seconds: float
     depth: str = "surface"
     off_surface: tuple[float, ...] = ()
+    timings: tuple[dict, ...] = ()
 
     def to_dict(self) -> dict:
         """A JSON-ready description; `RefineReport.from_dict` reads it back."""
@@ -68,6 +71,7 @@ class RefineReport:
             "at_bound": list(self.at_bound), "not_converged": list(self.not_converged), "solver": self.solver,
             "steps": self.steps, "surface": surface_to_dict(self.surface), "seconds": self.seconds,
             "depth": self.depth, "off_surface": list(self.off_surface),
+            "timings": [dict(t) for t in self.timings],
         }
 
     @classmethod
@@ -86,6 +90,7 @@ class RefineReport:
             solver=d["solver"], steps=int(d["steps"]), surface=surface_from_dict(d["surface"]),
             names=tuple(e["name"] for e in images), seconds=float(d["seconds"]),
             depth=str(d.get("depth", "surface")), off_surface=tuple(float(v) for v in d.get("off_surface", ())),
+            timings=tuple({k: float(v) for k, v in t.items()} for t in d.get("timings", ())),
         )
 
     @property
