@@ -37,7 +37,7 @@ def _options(args):
     return RefinePosesOptions(dof=args.dof, objective=args.objective, gauge=args.gauge, levels=args.levels,
                               max_translation=args.max_translation, max_rotation=math.radians(args.max_rotation_deg),
                               view=args.view, refine_surface=args.refine_surface, depth=args.depth,
-                              exposure=args.exposure)
+                              exposure=args.exposure, loss=args.loss)
 
 
 def cmd_refine_poses(args) -> int:
@@ -81,7 +81,7 @@ def cmd_refine_poses(args) -> int:
 
 
 def register(subparsers) -> None:
-    from .._refine.options import DEPTHS, DOFS, EXPOSURES, GAUGES, OBJECTIVES
+    from .._refine.options import DEPTHS, DOFS, EXPOSURES, GAUGES, LOSSES, OBJECTIVES
     from .main import add_recording_args, add_surface_args, add_view_arg
     from .options import positive_float
 
@@ -117,6 +117,10 @@ def register(subparsers) -> None:
                    help="match: bring every image to the recording's typical median and spread first and fit each "
                    "image's brightness offset (auto exposure, a thermal camera's drifting offset); none: compare the "
                    "values as recorded (default: match)")
+    p.add_argument("--loss", default="charbonnier", choices=LOSSES,
+                   help="the robust residual: charbonnier (a far outlier still pulls, default) or geman-mcclure "
+                        "(bounded: better with occluders and no masks, worse on clean high-contrast texture; "
+                        "docs/refine_poses.md)")
     p.add_argument("--report", type=Path, help="also write the report (per level and image) as JSON")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_refine_poses)

@@ -44,12 +44,10 @@ class RefinePosesOptions:
         max_steps: solver steps per image and round (consistency) or per level (sharpness).
         rtol, atol: the solvers' tolerances; for the consistency solves a step of z (the corrections in units
             of their bounds, see `corrections`) below `atol + rtol |z|` has converged.
-        robust_scale: scale c of the robust residual (in units of the mean brightness): differences well above c
-            (occluders, specularities) count far less than e^2.
-        loss: "geman-mcclure" (the default; e / (1 + (e / c)^2)^(1/2): bounded, an occluder pixel pulls no more
-            than c) or "charbonnier" (e / (1 + (e / c)^2)^(1/4): about c |e| beyond c), see `objective.robust`.
-            Why the bounded one: on the 20 simulated runs and 12 independent scenes of the tuning seed it gave a
-            larger median error reduction with masks and without (docs/refine_poses.md, 2026-12-25).
+        robust_scale: scale c of the robust residual e / (1 + (e / c)^2)^(1/4) (in units of the mean brightness):
+            differences well above c (occluders, specularities) count like |e| rather than e^2.
+        loss: "charbonnier" or "geman-mcclure" (bounded: an occluder pixel pulls no more than c), see
+            `objective.robust`.
         template: what each view is compared with: "mean" (the mean of the other views) or "median" (the median
             of every view: robust to occluders that masks do not remove).
         blur_px: Gaussian blur (standard deviation, pixels of the level) applied to the images of every level but
@@ -95,7 +93,7 @@ class RefinePosesOptions:
     rtol: float = 1e-3
     atol: float = 1e-3
     robust_scale: float = 0.1
-    loss: str = "geman-mcclure"
+    loss: str = "charbonnier"
     template: str = "mean"
     blur_px: float = 1.0
     min_other_weight: float = 1.0
