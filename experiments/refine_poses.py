@@ -194,7 +194,7 @@ def _f0(config: dict) -> dict | None:
     e0, e1 = _errors(noisy, rec, view), _errors(back, rec, view)
     from experiments.refine_poses_eval import alignment_px
 
-    floor = {"normal": [0.0, 0.0, 1.0], "offset": float(config["f0_world_z"])}  # world z = offset, as Plane.world_z
+    floor = {"normal": np.asarray(plane.normal, np.float64).tolist(), "offset": float(plane.offset)}
     a0, a1 = alignment_px(noisy, rec, view, floor), alignment_px(back, rec, view, floor)
     t0 = time.perf_counter()
     refined, rep = po.refine_poses(rec, plane, options=opts)

@@ -266,14 +266,12 @@ def test_cli_refines_refuses_existing_output_and_bad_options(truth, tmp_path, ca
     assert main(args[:-1] + [str(tmp_path / "o.toml"), "--loss", "huber"]) == 2
     assert not (tmp_path / "o.toml").exists()
     # --loss reaches the options (the default stays charbonnier: docs/refine_poses.md, 2026-12-25)
-    import argparse
-
+    from peeropt._cli.main import build_parser
     from peeropt._cli.refine import _options
 
-    ns = argparse.Namespace(dof="all", objective="consistency", gauge="view", levels=(2, 1), max_translation=0.1,
-                            max_rotation_deg=1.0, view=None, refine_surface=False, depth="auto", exposure="match",
-                            loss="geman-mcclure")
-    assert _options(ns).loss == "geman-mcclure" and po.RefinePosesOptions().loss == "charbonnier"
+    parsed = build_parser().parse_args(args + ["--loss", "geman-mcclure"])
+    assert _options(parsed).loss == "geman-mcclure"
+    assert _options(build_parser().parse_args(args)).loss == po.RefinePosesOptions().loss == "charbonnier"
 
 
 def test_soft_mask_edges_are_made_hard_before_they_weight_samples():

@@ -346,6 +346,7 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
     view_index, cam_view, roi = resolve_target(recording, view, roi)
     recording, fixed_fraction = without_fixed_content(recording, static_mask, opts.fixed_content)
     prep = prepare(recording, cam_view, view_index, roi, surface, opts)
+    lay_info = None
     if opts.search in ("combined", "layers") and surface in LAYER_KINDS:
         lay_info = find_target_layer(recording, prep, cam_view, view_index, roi, surface, opts)
         if lay_info["layers"]:
@@ -357,10 +358,10 @@ def autofocus(recording: Recording, view: Camera | int | None = None, *, surface
             by_sharpness = _sharpness_result(recording, cam_view, view_index, roi, surface, opts, prep, t_sharp,
                                              t_sharp, fixed_fraction, None)
             return _with_warnings(combine(by_layers, by_sharpness, prep.focal_px * prep.aperture, fixed_fraction))
-        return _with_warnings(_sharpness_result(recording, cam_view, view_index, roi, surface, opts, prep, t_start,
-                                                time.perf_counter(), fixed_fraction, lay_info), fallback=True)
+    # The sharpness search: alone, or where the layers search found no layer (`lay_info` then says so).
     return _with_warnings(_sharpness_result(recording, cam_view, view_index, roi, surface, opts, prep, t_start,
-                                            time.perf_counter(), fixed_fraction, None))
+                                            time.perf_counter(), fixed_fraction, lay_info),
+                          fallback=lay_info is not None)
 
 
 # A result is flagged (`AutofocusResult.warnings`) when its chosen consistency layer is less significant than
@@ -382,7 +383,7 @@ def result_warnings(result: AutofocusResult, *, fallback: bool = False) -> tuple
                    "evaluation sets that fallback was right in none of 7 scenes; give occluder masks or the range "
                    "(near / far) by hand, and read the sweep before trusting this distance")
     taken = [lay for lay in result.layers if lay.role == "target"]
-    if taken and taken[0].significance < WEAK_LAYER_SD and result.search in ("layers", "combined"):
+    if taken and taken[0].significance < WEAK_LAYER_SD:
         out.append(f"the chosen layer is weak ({taken[0].significance:.1f} robust sd above the median vote, below "
                    f"{WEAK_LAYER_SD:g}): on the independent evaluation sets such choices were right in 5 of 12 "
                    "scenes, against 4 in 5 above it")

@@ -146,11 +146,10 @@ def _resolve_surface(recording: Recording, surface, view: int, opts: RefinePoses
 
 
 def _run_level(z, bound, free, level: Level, recording: Recording, view: int, surface: Surface, opts,
-               depth: str = "surface", aperture: float = 0.0, times: dict | None = None):
+               depth: str, aperture: float, times: dict):
     """One level: (z, surface, (objective before, after, converged (N,), steps, the fraction of the surface's
-    pixels the depth sweep moved off it (0 for depth "surface"))); `aperture` (m) is the sweep's; `times`, when
-    given, receives the seconds of the stages "depth", "objective" and "solve"."""
-    times = {} if times is None else times
+    pixels the depth sweep moved off it (0 for depth "surface"))); `aperture` (m) is the sweep's; `times`
+    receives the seconds of the stages "depth", "objective" and "solve"."""
     from .._integrate.api import _surface_batch
 
     R_v, c_v = recording.rotation[view], recording.translation[view]
