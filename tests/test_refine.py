@@ -127,11 +127,22 @@ def _box_reference(a, f):
     return a[:, : h // f * f, : w // f * f].reshape(n, h // f, f, w // f, f).mean(axis=(2, 4))
 
 
+def _blur_reference(a, sigma, r=8):
+    """Gaussian blur of (N, H, W) with 2 r + 1 normalised taps and edge-replicated borders, as direct sums."""
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    h, w = a.shape[1:]
+    pad = np.pad(a.astype(np.float64), ((0, 0), (r, r), (r, r)), mode="edge")
+    rows = sum(k[j] * pad[:, j:j + h, :] for j in range(2 * r + 1))
+    return sum(k[j] * rows[:, :, j:j + w] for j in range(2 * r + 1))
+
+
 @pytest.mark.parametrize("kind", ["grey", "rgb-masked", "thermal"])
 def test_levels_are_the_grey_images_box_averaged(kind):
     """A level's images are the full-resolution grey images (`grey_images`) box-averaged by its factor (the last
-    rows and columns dropped), with masks as normalised convolutions, although the levels apply the grey
-    transform after box-averaging: on an odd-sized RGB recording with masks and on thermal-like counts."""
+    rows and columns dropped) and blurred (a Gaussian of `blur_px`, edges replicated), with masks as normalised
+    convolutions, although the levels apply the grey transform after filtering: on an odd-sized RGB recording
+    with masks and on thermal-like counts."""
     from peeropt._refine.objective import grey_images, grey_transform, hard_masks, make_level
 
     rec, _ = po.plane_recording(width=37, height=22, samples=5, aperture=0.2, distance=3.0,
@@ -147,18 +158,20 @@ def test_levels_are_the_grey_images_box_averaged(kind):
         rec = dataclasses.replace(rec, images=counts.astype(np.uint16)[..., None])
     full = grey_images(rec)
     masks = hard_masks(rec.masks, 0.99)
-    for f in (1, 2, 3):
-        level = make_level(rec, grey_transform(rec), masks, 2, f, 0.0)
+    for f, blur in ((1, 0.0), (2, 0.0), (3, 0.0), (1, 1.3), (2, 0.7)):
+        level = make_level(rec, grey_transform(rec), masks, 2, f, blur)
         h, w = rec.height // f, rec.width // f
         assert (level.width, level.height) == (w, h)
         got = np.asarray(level.images).reshape(len(rec), h, w)
+        filt = (lambda a: a) if blur == 0 else (lambda a: _blur_reference(a, blur))  # noqa: E731
         if masks is None:
-            np.testing.assert_allclose(got, _box_reference(full, f), rtol=0, atol=2e-5)
+            np.testing.assert_allclose(got, filt(_box_reference(full, f)), rtol=0, atol=2e-5)
         else:
-            al = _box_reference(masks, f)
-            ref = np.where(al > 1e-3, _box_reference(full * masks, f) / np.maximum(al, 1e-3), 0.0)
+            al = filt(_box_reference(masks, f))
+            ref = np.where(al > 1e-3, filt(_box_reference(full * masks, f)) / np.maximum(al, 1e-3), 0.0)
             np.testing.assert_allclose(got, ref, rtol=0, atol=2e-5)
-            np.testing.assert_allclose(np.asarray(level.alpha).reshape(len(rec), h, w), al, rtol=0, atol=1e-6)
+            np.testing.assert_allclose(np.asarray(level.alpha).reshape(len(rec), h, w), np.clip(al, 0, 1),
+                                       rtol=0, atol=1e-6)
     # Contrast units: above the dark level and divided by the mean (masked where there are masks).
     w8 = None if masks is None else np.asarray(rec.masks)
     assert float(np.average(full, weights=w8)) == pytest.approx(1.0, abs=1e-4)

@@ -78,17 +78,23 @@ def _apply_transform(values: np.ndarray, scale, shift) -> np.ndarray:
     return (values - zero) * scale.astype(np.float32)
 
 
-@jax.jit
-def _blur(images, sigma):
-    """Separable Gaussian blur of (N, H, W) by `sigma` pixels (static radius of 3 sigma, at most 8 pixels);
-    borders by edge replication."""
-    r = 8
-    x = jnp.arange(-r, r + 1, dtype=images.dtype)
-    k = jnp.exp(-0.5 * (x / jnp.maximum(sigma, 1e-3)) ** 2)
-    k = k / jnp.sum(k)
-    pad = jnp.pad(images, ((0, 0), (r, r), (r, r)), mode="edge")
-    rows = sum(k[j] * pad[:, j:j + images.shape[1], :] for j in range(2 * r + 1))
-    return sum(k[j] * rows[:, :, j:j + images.shape[2]] for j in range(2 * r + 1))
+BLUR_RADIUS = 8  # `_blur_kernel`'s taps on each side of the centre
+
+
+def _blur_kernel(sigma: float) -> np.ndarray:
+    """(2 * BLUR_RADIUS + 1,) float32 normalised Gaussian taps of standard deviation `sigma` pixels, truncated at
+    `BLUR_RADIUS` pixels (so at 3 sigma for sigma up to 8/3)."""
+    x = np.arange(-BLUR_RADIUS, BLUR_RADIUS + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (x / max(float(sigma), 1e-3)) ** 2)
+    return (k / k.sum()).astype(np.float32)
+
+
+def _blur_one(a: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Separable blur of one float32 (H, W) by `kernel` (`_blur_kernel`), borders by edge replication.
+
+    On the host with OpenCV, inside `make_level`'s thread pool: the images are host arrays here anyway, and the
+    same filter as a jitted sum of shifted slices took 66 s to compile on an H200 for every level's shape."""
+    return cv2.sepFilter2D(a, cv2.CV_32F, kernel, kernel, borderType=cv2.BORDER_REPLICATE)
 
 
 BLACK_PERCENTILE = 1.0  # the recording's dark level: this percentile of its (kept) grey values
@@ -215,35 +221,33 @@ def make_level(recording: Recording, transform: tuple[np.ndarray, np.ndarray], m
 
     With masks, images are filtered as normalised convolutions, `filter(g a) / filter(a)`, so an occluder's
     (alpha 0) values never leak into the kept pixels beside it; the level's alpha is `filter(a)`. Box and blur
-    are linear and keep constants, so the transform is applied after them."""
+    are linear and keep constants, so the transform's shift (the dark level) is subtracted before them, in
+    float32 as `_apply_transform` does, and its scale applied after them."""
     stored = recording.images
     n = len(recording)
     h, w = recording.height // factor, recording.width // factor
     images = np.empty((n, h, w), np.float32)
     al = None if masks is None else np.empty((n, h, w), np.float32)
+    scale64, shift64 = (np.broadcast_to(np.asarray(x, np.float64), (n,)) for x in transform)
+    scale, zero = scale64.astype(np.float32), (-shift64 / scale64).astype(np.float32)
+    kernel = _blur_kernel(blur_px) if blur_px > 0 else None
+    filt = (lambda a: a) if kernel is None else (lambda a: _blur_one(a, kernel))  # noqa: E731
 
     def one(i):
-        g = _channel_mean(stored[i])
+        g = _channel_mean(stored[i]) - zero[i]
         if masks is None:
-            images[i] = _box_one(g, factor)
+            images[i] = filt(_box_one(g, factor)) * scale[i]
         else:
             m = np.asarray(masks[i], np.float32)
-            images[i], al[i] = _box_one(g * m, factor), _box_one(m, factor)
+            images[i], al[i] = filt(_box_one(g * m, factor)), filt(_box_one(m, factor))
 
     # numpy's conversions and OpenCV's resampling release the GIL: the images on every core.
     with ThreadPoolExecutor(max_workers=min(n, os.cpu_count() or 1)) as pool:
         list(pool.map(one, range(n)))
-    if blur_px > 0:
-        images = np.asarray(_blur(jnp.asarray(images), jnp.float32(blur_px)))
-        if al is not None:
-            al = np.asarray(_blur(jnp.asarray(al), jnp.float32(blur_px)))
-    scale, shift = (np.asarray(x, np.float64)[:, None, None] for x in transform)
     alpha = None
-    if al is None:
-        images = _apply_transform(images, scale, shift)
-    else:
+    if al is not None:
         seen = al > 1e-3
-        images = np.where(seen, _apply_transform(images / np.maximum(al, 1e-3), scale, shift), 0.0)
+        images = np.where(seen, images / np.maximum(al, 1e-3) * scale[:, None, None], 0.0).astype(np.float32)
         alpha = np.where(seen, np.clip(al, 0.0, 1.0), 0.0)
     R, c = recording.rotation, recording.translation
     Rt = np.swapaxes(R, -1, -2)
