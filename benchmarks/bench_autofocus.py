@@ -38,7 +38,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--images", type=int, default=30)
     ap.add_argument("--size", type=int, default=512)
-    ap.add_argument("--only", nargs="+", choices=("sharpness", "layers", "combined"), help="only these searches")
+    ap.add_argument("--only", nargs="+", choices=("sharpness", "layers-xla", "layers", "layers-split", "combined"),
+                    help="only these searches (layers: the default search; -xla: with the XLA spreads; -split: "
+                         "split=True)")
     ap.add_argument("--compile-cache", metavar="DIR", help="JAX's persistent compilation cache in DIR")
     ap.add_argument("--profile", action="store_true", help="cProfile one more warm call of each search")
     ap.add_argument("--spread-batching", choices=("map", "vmap"), default="map",
@@ -57,11 +59,10 @@ def main() -> None:
     print("| search | run | total s | evaluations | sweep planes | downsample | error px |")
     print("|---|---|---|---|---|---|---|")
     medians = {}
-    runs = [("sharpness", None, False), ("layers", "xla", False), ("layers", None, False), ("layers", None, True),
-            ("combined", None, False)]
-    if args.only:
-        runs = [r for r in runs if r[0] in args.only]
-    for search, spreads, split in runs:
+    runs = {"sharpness": ("sharpness", None, False), "layers-xla": ("layers", "xla", False),
+            "layers": ("layers", None, False), "layers-split": ("layers", None, True),
+            "combined": ("combined", None, False)}
+    for search, spreads, split in (runs[k] for k in runs if not args.only or k in args.only):
         layers.SPREAD_METHOD = spreads
         name = search if spreads is None else f"{search} ({spreads} spreads)"
         name += " + split" if split else ""
