@@ -173,6 +173,35 @@ def test_recording_validation_errors():
         po.Recording(**{**ok, "fx": np.array([10.0, -1.0, 10.0])})
 
 
+
+def test_with_poses_checks_the_poses_and_shares_the_rest():
+    """`Recording.with_poses` gives the new poses (float64 copies of the input's values) with this recording's
+    images, intrinsics, masks and names (the same arrays), leaves the original alone, and refuses bad poses as
+    the constructor does, naming the image."""
+    n, h, w = 3, 6, 9
+    rec = po.Recording(images=np.arange(n * h * w, dtype=np.float32).reshape(n, h, w, 1),
+                       rotation=np.tile(np.eye(3), (n, 1, 1)), translation=np.zeros((n, 3)), fx=10.0, fy=11.0,
+                       cx=4.5, cy=2.5, masks=np.ones((n, h, w), np.float32), names=("a", "b", "c"))
+    R = np.stack([_rot(0.1 * i, -0.2, 0.3) for i in range(n)]).astype(np.float32)
+    t = np.arange(3 * n, dtype=np.float32).reshape(n, 3)
+    out = rec.with_poses(R, t)
+    assert out.rotation.dtype == out.translation.dtype == np.float64
+    np.testing.assert_array_equal(out.rotation, R)
+    np.testing.assert_array_equal(out.translation, t)
+    assert out.images is rec.images and out.masks is rec.masks and out.fy is rec.fy and out.names == rec.names
+    np.testing.assert_array_equal(rec.translation, 0.0)
+    bad = R.astype(np.float64)
+    bad[2] *= 1.01
+    with pytest.raises(po.RecordingError, match=r"pose 2 \(c\) is not a rigid"):
+        rec.with_poses(bad, t)
+    t_bad = t.astype(np.float64)
+    t_bad[1, 0] = np.nan
+    with pytest.raises(po.RecordingError, match=r"pose 1 \(b\) has a non-finite translation"):
+        rec.with_poses(R, t_bad)
+    with pytest.raises(po.RecordingError, match=r"3 images but poses"):
+        rec.with_poses(R[:2], t[:2])
+
+
 # ------------------------------------------------------------------------------------------- manifests
 
 

@@ -5,6 +5,7 @@ Poses are stored in float64 as `T_world_camera` (camera -> world), OpenCV camera
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -148,6 +149,20 @@ class Recording:
             masks=None if self.masks is None else self.masks[idx],
             names=tuple(self.names[i] for i in idx),
         )
+
+    def with_poses(self, rotation, translation) -> Recording:
+        """The recording with other camera poses (`R_world_camera` (N, 3, 3), `t_world_camera` (N, 3)), checked as
+        the constructor checks them; the images, intrinsics, masks and names are this recording's, not copied and
+        not checked again (`dataclasses.replace` re-reads every float pixel: 0.1-1 s for 300 images of 1080 x
+        1080).
+
+        Raises:
+            RecordingError: poses of the wrong shape, non-finite or not rigid (naming the image)."""
+        rot, trans = _checked_poses(rotation, translation, self.names, self.source or "recording")
+        out = copy.copy(self)
+        object.__setattr__(out, "rotation", rot)
+        object.__setattr__(out, "translation", trans)
+        return out
 
     def with_masks(self, masks: np.ndarray | None) -> Recording:
         return dataclasses.replace(self, masks=masks)

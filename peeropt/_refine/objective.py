@@ -125,15 +125,25 @@ def matched_exposure(grey: np.ndarray, weights: np.ndarray | None = None) -> np.
     return g * gain[:, None, None].astype(np.float32) + offset[:, None, None].astype(np.float32)
 
 
+def _each_image(fn, n: int) -> None:
+    """`fn(i)` for every image index i < n, on every core (numpy's reductions and partitions release the GIL:
+    300 images of 1080 x 1080 took 0.76 s on one core for `grey_transform`'s statistics)."""
+    with ThreadPoolExecutor(max_workers=max(1, min(n, os.cpu_count() or 1))) as pool:
+        list(pool.map(fn, range(n)))
+
+
 def _exposure_fit(sample: np.ndarray, kept: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """(gain (N,), offset (N,)) of `matched_exposure` from each image's strided sample (N, S) and where it is kept
     (N, S) bool or None (an image with fewer than 16 kept samples uses all of them)."""
     n = sample.shape[0]
     med, mad = np.empty(n), np.empty(n)
-    for i in range(n):
+
+    def one(i):
         x = sample[i] if kept is None or kept[i].sum() < 16 else sample[i][kept[i]]
         med[i] = np.median(x)
         mad[i] = np.median(np.abs(x - med[i]))
+
+    _each_image(one, n)
     ref_med, ref_mad = float(np.median(med)), float(np.median(mad))
     gain = np.where(mad > 0, ref_mad / np.where(mad > 0, mad, 1.0), 1.0)
     gain = np.clip(gain, *GAIN_RANGE)
@@ -182,7 +192,12 @@ def grey_transform(recording: Recording, exposure: str = "match") -> tuple[np.nd
                          for i in range(n)])
         count = weights.sum(axis=1, dtype=np.float64)
     else:
-        sums = flat.reshape(n, -1).sum(axis=1, dtype=np.float64) / c
+        sums = np.empty(n)
+
+        def one(i):
+            sums[i] = flat[i].sum(dtype=np.float64) / c
+
+        _each_image(one, n)
         count = np.full(n, float(hw))
     mean = float(np.sum(gain * sums + (offset - black) * count) / np.sum(count))
     d = mean if mean > 0 else 1.0
@@ -241,9 +256,7 @@ def make_level(recording: Recording, transform: tuple[np.ndarray, np.ndarray], m
             m = np.asarray(masks[i], np.float32)
             images[i], al[i] = filt(_box_one(g * m, factor)), filt(_box_one(m, factor))
 
-    # numpy's conversions and OpenCV's resampling release the GIL: the images on every core.
-    with ThreadPoolExecutor(max_workers=min(n, os.cpu_count() or 1)) as pool:
-        list(pool.map(one, range(n)))
+    _each_image(one, n)  # numpy's conversions and OpenCV's resampling release the GIL
     alpha = None
     if al is not None:
         seen = al > 1e-3

@@ -7,7 +7,6 @@ imposed after each, the objective before and after; finally the corrected record
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import equinox as eqx
@@ -93,7 +92,7 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
         converged, steps = stats[2], steps + stats[3]
     corr = bound * np.tanh(z)
     R, t = apply_corrections(recording.rotation, recording.translation, corr)
-    out = dataclasses.replace(recording, rotation=R, translation=t)
+    out = recording.with_poses(R, t)
     report = _report(recording, opts, view, factors, before, after, corr, t - recording.translation, bound,
                      converged, steps, surface, time.perf_counter() - t0, depth, off_surface, timings)
     return out, report
