@@ -40,6 +40,8 @@ def main() -> None:
     ap.add_argument("--levels", default="8,4,2")
     ap.add_argument("--depth", default="auto", choices=("auto", "surface", "sweep"),
                     help="RefinePosesOptions.depth (auto: the sweep here, the recording has no masks)")
+    ap.add_argument("--loss", default="charbonnier", choices=("charbonnier", "geman-mcclure"),
+                    help="RefinePosesOptions.loss")
     args = ap.parse_args()
     t0 = time.perf_counter()
     rec, _ = plane_recording(width=args.size, height=args.size, samples=args.images, aperture=0.25, distance=4.0,
@@ -49,7 +51,8 @@ def main() -> None:
     dt, dr = rng.normal(0, 0.03, (n, 3)), rng.normal(0, math.radians(0.3), (n, 3))
     dt[v], dr[v] = 0.0, 0.0
     noisy = dataclasses.replace(rec, rotation=rec.rotation @ _rodrigues(dr), translation=rec.translation + dt)
-    opts = RefinePosesOptions(levels=tuple(int(f) for f in args.levels.split(",")), depth=args.depth)
+    opts = RefinePosesOptions(levels=tuple(int(f) for f in args.levels.split(",")), depth=args.depth,
+                              loss=args.loss)
     plane = Plane.at_distance(4.0)
     print(f"# recording rendered in {time.perf_counter() - t0:.1f} s", flush=True)
     t0 = time.perf_counter()

@@ -155,8 +155,9 @@ def downsampled_view_noise(recording: Recording, view_index: int | None, s: int)
 
 
 def _one_view_noise(image, alpha) -> float:
-    img = jnp.asarray(image, jnp.float32)  # the polish keeps uint8 images
-    w = jnp.ones(img.shape[:2], jnp.float32) if alpha is None else jnp.asarray(alpha, jnp.float32)
+    # On the host: device conversions and fills compile programs of their own on a first call.
+    img = np.asarray(image, np.float32)  # the polish keeps uint8 images
+    w = np.ones(img.shape[:2], np.float32) if alpha is None else np.asarray(alpha, np.float32)
     return float(_view_noise_jit(img, w))
 
 

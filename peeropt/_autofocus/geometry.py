@@ -58,13 +58,18 @@ def centre_ray(view: Camera, roi) -> np.ndarray:
 
 def surface_depth(surface: Surface, view: Camera, direction_view: Float[ArrayLike, " 3"]) -> float:
     """View-frame depth where the view ray along `direction_view` (z = 1) meets `surface`; NaN on a miss."""
-    d = jnp.asarray(direction_view, jnp.float32)
-    if surface.frame == "view":
-        t, hit = surface.intersect(jnp.zeros(3, jnp.float32), d)
-    else:
-        R, c = view.T_world_camera.rotation, view.T_world_camera.translation
-        t, hit = surface.intersect(c, R @ d)
+    d = np.asarray(direction_view, np.float32)
+    t, hit = _ray_depth(surface, view.T_world_camera.rotation, view.T_world_camera.translation, d)
     return float(t) if bool(hit) else float("nan")
+
+
+@jax.jit
+def _ray_depth(surface: Surface, R, c, d):
+    """(t, hit) of the view ray along d (view frame) on `surface`; one compiled program for the handful of
+    operations (a first call compiled each of them alone: 80-90 ms apiece on a GPU)."""
+    if surface.frame == "view":
+        return surface.intersect(jnp.zeros(3, jnp.float32), d)
+    return surface.intersect(c, R @ d)
 
 
 def view_distance(surface: Surface, view: Camera, roi_ray: Float[ArrayLike, " 3"]) -> float:

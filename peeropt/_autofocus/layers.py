@@ -471,8 +471,15 @@ def strided_view(view, stride: int):
         return view
     w, h = max(1, (intr.width - 1) // stride + 1), max(1, (intr.height - 1) // stride + 1)
     ox, oy = ((intr.width - 1) - stride * (w - 1)) // 2, ((intr.height - 1) - stride * (h - 1)) // 2
-    return type(view)(type(intr)(intr.fx / stride, intr.fy / stride, (intr.cx - ox) / stride,
-                                 (intr.cy - oy) / stride, w, h), view.T_world_camera)
+    values = (intr.fx, intr.fy, intr.cx, intr.cy)
+    stride_of = _strided if all(isinstance(a, jax.Array) for a in values) else _strided.__wrapped__
+    return type(view)(type(intr)(*stride_of(*values, stride, ox, oy), w, h), view.T_world_camera)
+
+
+@jax.jit
+def _strided(fx, fy, cx, cy, stride, ox, oy):
+    """`strided_view`'s intrinsics as one program for JAX arrays (eagerly, one compilation per operation)."""
+    return fx / stride, fy / stride, (cx - ox) / stride, (cy - oy) / stride
 
 
 def view_frame_planes(planes, Rv: np.ndarray, cv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

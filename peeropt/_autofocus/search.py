@@ -115,6 +115,7 @@ import dataclasses
 import math
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -132,7 +133,7 @@ from .evaluation import (
     evaluation_setup,
     polish_setup,
 )
-from .geometry import centre_ray, concrete, surface_depth, sweep_geometry, view_distance
+from .geometry import centre_ray, surface_depth, sweep_geometry, view_distance
 from .layers import (
     INFINITY_PX,
     LAYER_PIXELS,
@@ -208,10 +209,12 @@ def view_aux(view: Camera, roi, surface: str) -> dict:
     """
     ray = centre_ray(view, roi)
     g = float((np.asarray(view.T_world_camera.rotation, np.float64) @ ray)[2])
-    cz = float(view.T_world_camera.translation[2])
+    cz = float(np.asarray(view.T_world_camera.translation)[2])
     if surface == "world-plane" and abs(g) < 1e-3:
         raise SurfaceError("the view axis is parallel to the world plane Z = const: no world plane is in front")
-    return {"ray": jnp.asarray(ray, jnp.float32), "g": jnp.asarray(g, jnp.float32), "cz": jnp.asarray(cz, jnp.float32)}
+    # Converted on the host: a device conversion compiles a program of its own on the first call.
+    f32 = lambda a: jnp.asarray(np.asarray(a, np.float32))  # noqa: E731
+    return {"ray": f32(ray), "g": f32(g), "cz": f32(cz)}
 
 
 @dataclasses.dataclass
@@ -561,7 +564,10 @@ def _with_split(found: tuple, chosen, reason: str, split) -> tuple[tuple, int | 
 
 
 def _plane_of(kind: str, u: float, aux: dict):
-    return concrete(sweep_plane(kind, float(u), aux))
+    return _sweep_plane(kind, jnp.float32(u), aux)
+
+
+_sweep_plane = jax.jit(sweep_plane, static_argnums=0)  # one program, not each of the plane's eager operations
 
 
 def _layer_result(recording: Recording, view: Camera, view_index, roi, surface: str, opts: AutofocusOptions,

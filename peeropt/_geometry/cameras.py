@@ -141,14 +141,16 @@ class Intrinsics(eqx.Module):
     def resized(self, width: int, height: int) -> Intrinsics:
         """The same field of view at another resolution (pixel-centre convention kept)."""
         sx, sy = width / self.width, height / self.height
-        return Intrinsics(
-            self.fx * sx,
-            self.fy * sy,
-            (self.cx + 0.5) * sx - 0.5,
-            (self.cy + 0.5) * sy - 0.5,
-            int(width),
-            int(height),
-        )
+        values = (self.fx, self.fy, self.cx, self.cy)
+        resize = _resized if all(isinstance(a, jax.Array) for a in values) else _resized.__wrapped__
+        return Intrinsics(*resize(*values, sx, sy), int(width), int(height))
+
+
+@jax.jit
+def _resized(fx, fy, cx, cy, sx, sy):
+    """`Intrinsics.resized`'s arithmetic as one program for JAX arrays (eagerly, each operation compiled alone
+    on its first call: 80-90 ms apiece on a GPU); `__wrapped__` keeps numpy values in numpy."""
+    return fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5
 
 
 def pinhole_from_fov(fov_deg: float, width: int, height: int) -> Intrinsics:

@@ -110,12 +110,12 @@ class Recording:
     def intrinsics(self, dtype=jnp.float32) -> Intrinsics:
         """Batched (N,) intrinsics as jax arrays."""
         return Intrinsics(
-            *(jnp.asarray(getattr(self, k), dtype) for k in ("fx", "fy", "cx", "cy")), self.width, self.height
+            *(_on_device(getattr(self, k), dtype) for k in ("fx", "fy", "cx", "cy")), self.width, self.height
         )
 
     def poses(self, dtype=jnp.float32) -> Pose:
         """Batched (N,) `T_world_camera` as jax arrays."""
-        return Pose(jnp.asarray(self.rotation, dtype), jnp.asarray(self.translation, dtype))
+        return Pose(_on_device(self.rotation, dtype), _on_device(self.translation, dtype))
 
     def cameras(self, dtype=jnp.float32) -> Camera:
         """All N cameras as one batched `Camera`."""
@@ -177,6 +177,12 @@ class Recording:
         from .masks import apply_static_mask
 
         return self.with_masks(apply_static_mask(self.masks, mask, len(self), (self.height, self.width), what))
+
+
+def _on_device(a: np.ndarray, dtype) -> jnp.ndarray:
+    """The float64 host array `a` as a JAX array of `dtype`, converted on the host (the same rounding; a device
+    conversion compiles a program of its own on a first call)."""
+    return jnp.asarray(np.asarray(a, dtype))
 
 
 # ------------------------------------------------------------------------------------------- validation
