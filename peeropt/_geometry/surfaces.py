@@ -89,6 +89,15 @@ class Surface(eqx.Module):
         return out
 
 
+@jax.jit
+def _plane_at_distance(distance, tilt_x, tilt_y):
+    """(normal, offset) of `Plane.at_distance`, as one program (eagerly, each of its dozen operations compiled
+    alone on a first call: 80-90 ms apiece on a GPU)."""
+    n = matmul(rotation_xyz(tilt_x, tilt_y, 0.0), jnp.array([0.0, 0.0, 1.0], jnp.result_type(float)))
+    n = n.astype(jnp.result_type(distance, jnp.float32))
+    return n, jnp.asarray(distance, n.dtype) * n[2]
+
+
 class Plane(Surface):
     """The plane `normal . X = offset` (the normal need not be unit length)."""
 
@@ -103,9 +112,7 @@ class Plane(Surface):
     def at_distance(distance, tilt_x=0.0, tilt_y=0.0) -> Plane:
         """The view-frame plane through (0, 0, distance) with the view axis tilted by `tilt_x` about x, then
         `tilt_y` about y (radians), as its normal."""
-        n = matmul(rotation_xyz(tilt_x, tilt_y, 0.0), jnp.array([0.0, 0.0, 1.0], jnp.result_type(float)))
-        n = n.astype(jnp.result_type(distance, jnp.float32))
-        return Plane(n, jnp.asarray(distance, n.dtype) * n[2], frame="view")
+        return Plane(*_plane_at_distance(distance, tilt_x, tilt_y), frame="view")
 
     @staticmethod
     def world_z(z) -> Plane:
