@@ -51,8 +51,9 @@ def plane_depths(f_aperture: float, near: float, far: float, step_px: float) -> 
     return 1.0 / np.linspace(1.0 / near, 1.0 / far, k)
 
 
+@eqx.filter_jit
 def _subset(level: Level, z, use):
-    """The level and corrections of the images `use` only."""
+    """The level and corrections of the images `use` only (one program per level shape, not one per gather)."""
     pick = lambda x: None if x is None else x[use]  # noqa: E731
     return level._replace(images=level.images[use], alpha=pick(level.alpha), A=level.A[use], b=level.b[use],
                           K=level.K[use]), z[use]

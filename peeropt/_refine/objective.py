@@ -12,6 +12,7 @@ that aligns the samples aligns the integral.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -279,11 +280,17 @@ def view_points(surface: Surface, level: Level, R_world_view, c_world_view, laye
     """View-frame points ((h, w) arrays X, Y, Z) where the view's rays meet `surface`, and the hit mask (h, w);
     with `layers`, `surface` is a stack of K surfaces and each array gains a leading axis K.
 
-    `R_world_view`, `c_world_view` place a world-frame surface; they are not used for a view-frame one."""
+    `R_world_view`, `c_world_view` place a world-frame surface; they are not used for a view-frame one.
+    One jitted program per level shape (eagerly, each of its twenty operations compiled alone for every level)."""
+    return _view_points(surface, level.view, R_world_view, c_world_view, level.width, level.height, layers)
+
+
+@functools.partial(jax.jit, static_argnames=("width", "height", "layers"))
+def _view_points(surface: Surface, view, R_world_view, c_world_view, width: int, height: int, layers: bool):
     if layers:
-        return jax.vmap(lambda s: view_points(s, level, R_world_view, c_world_view))(surface)
-    fx, fy, cx, cy = (level.view[k] for k in range(4))
-    rays = Intrinsics(fx, fy, cx, cy, level.width, level.height).rays(dtype=jnp.float32)
+        return jax.vmap(lambda s: _view_points(s, view, R_world_view, c_world_view, width, height, False))(surface)
+    fx, fy, cx, cy = (view[k] for k in range(4))
+    rays = Intrinsics(fx, fy, cx, cy, width, height).rays(dtype=jnp.float32)
     if surface.frame == "view":
         t, hit = surface.intersect(jnp.zeros(3, jnp.float32), rays)
     else:
