@@ -1,0 +1,57 @@
+#!/bin/bash
+# One GPU session's measurements, in the order benchmarks/README.md gives, within a time budget.
+#
+#   STEPS="suite af afc prof gpu refine" BUDGET=560 OUT=results/ bash benchmarks/gpu_session.sh
+#
+# Run from the repository root on the GPU machine. WHEELS (default .whl/) may hold wheels the machine's image
+# lacks (tomli_w, beartype, mujoco, mujoco-mjx); they are installed into /tmp/site without dependencies.
+# Each step's output goes to $OUT/<step>.txt; a step starts only while at least 20 s of BUDGET (seconds, from
+# the start) are left, and is cut at the budget.
+#   suite    the test suite, 6 workers sharing the card
+#   af       bench_autofocus 300 x 1080^2, the sharpness and the default search, compilation cache off
+#   afc      the same twice with one persistent compilation cache: the second run is a fresh process's first
+#            call with the cache filled (the command line's case after its first run)
+#   compiles compile_log.py over the first call of `af` (every compilation and its seconds)
+#   prof     profile_gpu_call.py (one integrate call step by step)
+#   gpu      bench_gpu.py (integrate, kernel, focal stack, half-sphere against PyTorch grid_sample)
+#   refine   bench_refine 300 x 1080^2 with its stage lines
+#   refine30 bench_refine 30 x 512^2
+set -u
+export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
+OUT=${OUT:-gpu_out}; mkdir -p "$OUT"
+T0=$(date +%s)
+left() { echo $(( ${BUDGET:-560} - ($(date +%s) - T0) )); }
+cap() { local l; l=$(left); [ "$l" -gt "$1" ] && echo "$1" || echo $((l - 5)); }
+echo "== env"; nvidia-smi -L
+python3 -c "import jax, numpy; print(jax.__version__, jax.devices(), numpy.__version__)"
+WHEELS=${WHEELS:-.whl}
+if ls "$WHEELS"/*.whl >/dev/null 2>&1; then
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site \
+    "$WHEELS"/*.whl && export PYTHONPATH=/tmp/site:$PWD
+else
+  export PYTHONPATH=$PWD
+fi
+python3 -c "import peeropt" || exit 3
+AF="benchmarks/bench_autofocus.py --repeat 3 --images 300 --size 1080 --only sharpness layers"
+for s in ${STEPS:-suite af afc prof refine}; do
+  L=$(left); [ "$L" -lt 20 ] && { echo "== skip $s (left $L s)"; continue; }
+  echo "== $s (left $L s) $(date +%T)"
+  case $s in
+    suite) timeout $((L - 5)) python3 -m pytest -q -n 6 -p no:cacheprovider tests 2>&1 | tail -40 | tee "$OUT/suite.txt" ;;
+    af) timeout $((L - 5)) python3 $AF 2>&1 | grep -v Warning | tee "$OUT/af.txt" ;;
+    afc) rm -rf /tmp/peeropt-jcc
+         for i in 1 2; do
+           timeout "$(cap 200)" python3 $AF --compile-cache /tmp/peeropt-jcc 2>&1 | grep -v Warning | tee "$OUT/afc$i.txt"
+         done ;;
+    compiles) timeout "$(cap 200)" python3 benchmarks/compile_log.py --dump-every 0 --min-seconds 0.3 $AF 2>&1 \
+                | grep -v Warning | tee "$OUT/compiles.txt" ;;
+    prof) timeout $((L - 5)) python3 benchmarks/profile_gpu_call.py --repeat 10 2>&1 | tee "$OUT/prof.txt" ;;
+    gpu) timeout $((L - 5)) python3 benchmarks/bench_gpu.py --repeat 10 2>&1 | tee "$OUT/gpu.txt" ;;
+    refine) timeout "$(cap 250)" python3 benchmarks/bench_refine.py --images 300 --size 1080 --repeat 1 2>&1 \
+              | tee "$OUT/refine.txt" ;;
+    refine30) timeout "$(cap 100)" python3 benchmarks/bench_refine.py --images 30 --size 512 --repeat 1 2>&1 \
+                | tee "$OUT/refine30.txt" ;;
+    *) echo "unknown step $s" ;;
+  esac
+done
+echo "== done $(date +%T), $(( $(date +%s) - T0 )) s"
