@@ -14,7 +14,7 @@ from .._geometry.cameras import Camera
 from .._geometry.surfaces import Surface
 from .._io.recordings import Recording
 
-__all__ = ["sweep_geometry", "centre_ray", "surface_depth", "view_distance", "concrete"]
+__all__ = ["sweep_geometry", "centre_ray", "surface_depth", "view_distance"]
 
 
 def sweep_geometry(recording: Recording, view: Camera) -> tuple[float, float]:
@@ -79,8 +79,3 @@ def view_distance(surface: Surface, view: Camera, roi_ray: Float[ArrayLike, " 3"
     if not math.isfinite(depth):
         depth = surface_depth(surface, view, roi_ray)
     return depth
-
-
-def concrete(surface: Surface) -> Surface:
-    """The surface with its leaves as fresh device arrays (no tracers or views into solver outputs)."""
-    return jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), surface)

@@ -17,6 +17,7 @@ also "dem" (the `HeightField`, offset 0) and "dem_level" (its median height), fr
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -27,7 +28,8 @@ from .._errors import SurfaceError
 from .._geometry.heightfield import HeightField
 from .._geometry.surfaces import Cylinder, HalfSphere, Plane
 
-__all__ = ["N_PARAMS", "EVALS_PER_STEP", "inverse_distance", "build_surface", "initial_starts", "dem_aux"]
+__all__ = ["N_PARAMS", "EVALS_PER_STEP", "inverse_distance", "build_surface", "built_surface", "initial_starts",
+           "dem_aux"]
 
 # Number of parameters each kind refines.
 N_PARAMS = {"plane": 1, "world-plane": 1, "tilted-plane": 3, "cylinder": 3, "half-sphere": 4, "dem": 1}
@@ -76,6 +78,17 @@ def build_surface(kind: str, y, bracket, aux, du=0.0):
         sx, sy, sz = (r0 * jnp.exp(y[k]) for k in (1, 2, 3))
         return HalfSphere.create(front[2], sx=sx, sy=sy, sz=sz, tx=front[0], ty=front[1])
     raise SurfaceError(f"unknown surface kind {kind!r}")
+
+
+def built_surface(kind: str, y, bracket, aux):
+    """`build_surface` for concrete parameters, as one compiled program per kind (eagerly, each of its dozen
+    operations compiled alone on a first call: 80-90 ms apiece on a GPU); fresh device arrays."""
+    return _built_surface(kind, jnp.asarray(y), jnp.asarray(bracket), aux)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _built_surface(kind, y, bracket, aux):
+    return build_surface(kind, y, bracket, aux)
 
 
 def initial_starts(kind: str, n_starts: int):

@@ -15,9 +15,9 @@ from .._geometry.cameras import Camera
 from .._geometry.surfaces import Surface
 from .._io.recordings import Recording
 from .evaluation import polish_setup, raw_view_noise, same_intrinsics
-from .geometry import concrete, view_distance
+from .geometry import view_distance
 from .options import AutofocusOptions
-from .parameters import build_surface
+from .parameters import build_surface, built_surface
 from .scoring import detrended_score, score
 
 __all__ = ["Polished", "polish_window", "polish_peak"]
@@ -101,7 +101,7 @@ def polish_peak(recording: Recording, view: Camera, view_index: int | None, roi,
         jnp.asarray(half, jnp.float32), kind=kind, measure=measure, max_steps=n_steps, detrend=detrended,
         relative=options.relative)
     du = float(du)
-    surface = concrete(build_surface(kind, jnp.asarray(y), bracket + du, aux))
+    surface = built_surface(kind, y, bracket + du, aux)
     distance = view_distance(surface, view, aux["ray"])
     info = {"shift_px": du / du_full, "window_px": half / du_full,
             "detrend_px": float(options.detrend_px) if detrended else 0.0, "crop": list(crop), "steps": int(p_steps),

@@ -6,14 +6,13 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import jax.numpy as jnp
 import numpy as np
 
 from .._geometry.cameras import Camera
 from .._geometry.surfaces import Surface, surface_from_dict, surface_to_dict
-from .geometry import concrete, view_distance
+from .geometry import view_distance
 from .layers import Layer
-from .parameters import build_surface
+from .parameters import built_surface
 
 __all__ = ["Peak", "AutofocusResult", "result_to_dict", "build_peaks"]
 
@@ -224,7 +223,7 @@ def build_peaks(kind: str, u: np.ndarray, sweep_scores: np.ndarray, fit, aux: di
         if index in seen:
             continue
         seen.add(index)
-        surface = concrete(build_surface(kind, jnp.asarray(fit.ys[j]), fit.brackets[j], aux))
+        surface = built_surface(kind, fit.ys[j], fit.brackets[j], aux)
         peaks.append(Peak(index=int(index), sweep_distance=float(1.0 / u[index]),
                           sweep_score=float(sweep_scores[index]), prominence=float(prominence),
                           distance=view_distance(surface, view, aux["ray"]), score=float(fit.scores[j]),
