@@ -11,7 +11,6 @@ calls and the RMS translation error before and after.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import platform
 import time
@@ -20,6 +19,7 @@ import jax
 import numpy as np
 
 from peeropt import Plane, RefinePosesOptions, plane_recording, random_texture, refine_poses
+from peeropt._refine.options import LOSSES
 
 
 def _rodrigues(r: np.ndarray) -> np.ndarray:
@@ -40,8 +40,7 @@ def main() -> None:
     ap.add_argument("--levels", default="8,4,2")
     ap.add_argument("--depth", default="auto", choices=("auto", "surface", "sweep"),
                     help="RefinePosesOptions.depth (auto: the sweep here, the recording has no masks)")
-    ap.add_argument("--loss", default="charbonnier", choices=("charbonnier", "geman-mcclure"),
-                    help="RefinePosesOptions.loss")
+    ap.add_argument("--loss", default="charbonnier", choices=LOSSES, help="RefinePosesOptions.loss")
     args = ap.parse_args()
     t0 = time.perf_counter()
     rec, _ = plane_recording(width=args.size, height=args.size, samples=args.images, aperture=0.25, distance=4.0,
@@ -50,7 +49,7 @@ def main() -> None:
     n, v = len(rec), args.images // 2
     dt, dr = rng.normal(0, 0.03, (n, 3)), rng.normal(0, math.radians(0.3), (n, 3))
     dt[v], dr[v] = 0.0, 0.0
-    noisy = dataclasses.replace(rec, rotation=rec.rotation @ _rodrigues(dr), translation=rec.translation + dt)
+    noisy = rec.with_poses(rec.rotation @ _rodrigues(dr), rec.translation + dt)
     opts = RefinePosesOptions(levels=tuple(int(f) for f in args.levels.split(",")), depth=args.depth,
                               loss=args.loss)
     plane = Plane.at_distance(4.0)
