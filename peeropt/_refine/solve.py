@@ -73,36 +73,39 @@ def consistency_round(z, bound, free_images, level: Level, pts, hit, fit: Fit, r
 def damped_gauss_newton(fn, z0, args, max_steps: int, rtol: float, atol: float):
     """Minimise |fn(z, args)|^2 over a small z (6,) by Gauss-Newton steps damped Levenberg-Marquardt style: a
     step that raises the cost is refused and the damping raised tenfold, an accepted one lowers it threefold.
-    The residuals and their Jacobian (six columns) come from one `jax.linearize` at each tried point, kept with
-    the point when the step is accepted: one sampling of the image (and six tangents) per step, where evaluating
-    the residuals, the Jacobian and the tried point apart took three; the step comes from the 6 x 6 normal
-    equations.
+    The residuals and their Jacobian (six columns) come from one `jax.linearize` at each tried point: one
+    sampling of the image (and six tangents) per step, where evaluating the residuals, the Jacobian and the tried
+    point apart took three. Only the cost and the 6 x 6 normal equations are kept with the point when the step is
+    accepted; keeping the residuals and the Jacobian instead (and selecting them between steps) made the finest
+    level's solve of 300 x 1080^2 ten times slower on an H100 (8.54 s against 0.82 s warm, BENCHMARKS.md).
 
     Returns (z, converged: the last accepted step moved no component by more than atol + rtol |z|, steps)."""
     eye = jnp.eye(z0.shape[0], dtype=z0.dtype)
 
-    def value_and_jacobian(z):
+    def normal_equations(z):
+        """(cost |r|^2, J^T J (6, 6), J^T r (6,)) at z: only these leave the linearisation, so the (P, 6)
+        Jacobian is neither kept in the loop's state nor selected between steps (at 300 x 540^2 pixels it is
+        2.1 GB a step)."""
         r, tangent = jax.linearize(lambda zz: fn(zz, args), z)
-        return r, jax.vmap(tangent, out_axes=1)(eye)
+        Jr = jnp.concatenate([jax.vmap(tangent, out_axes=1)(eye), r[:, None]], axis=1)  # (P, 7): [J | r]
+        # One product gives all three (XLA's CPU code computed J once per product otherwise), at full float32
+        # precision on every backend (a GPU would otherwise take TF32 for float32 products).
+        M = jnp.matmul(Jr.T, Jr, precision=jax.lax.Precision.HIGHEST)
+        return M[-1, -1], M[:-1, :-1], M[:-1, -1]
 
     def step(_, state):
-        z, r, J, cost, lam, moved, taken = state
-        JtJ = J.T @ J
-        g = J.T @ r
+        z, cost, JtJ, g, lam, moved, taken = state
         damp = lam * (jnp.trace(JtJ) / z.shape[0] + 1e-12)
         dz = -jnp.linalg.solve(JtJ + damp * eye + 1e-12 * eye, g)
         dz = jnp.clip(dz, -0.5, 0.5)  # at most half a bound's tanh unit per step
-        r_new, J_new = value_and_jacobian(z + dz)
-        cost_new = jnp.sum(r_new * r_new)
+        cost_new, JtJ_new, g_new = normal_equations(z + dz)
         better = cost_new <= cost
         z = jnp.where(better, z + dz, z)
         moved = jnp.where(better, jnp.max(jnp.abs(dz) - rtol * jnp.abs(z)), moved)
-        return (z, jnp.where(better, r_new, r), jnp.where(better, J_new, J), jnp.where(better, cost_new, cost),
+        return (z, jnp.where(better, cost_new, cost), jnp.where(better, JtJ_new, JtJ), jnp.where(better, g_new, g),
                 jnp.where(better, lam / 3.0, lam * 10.0), moved, taken + better.astype(jnp.int32))
 
-    r0, J0 = value_and_jacobian(z0)
-    init = (z0, r0, J0, jnp.sum(r0 * r0), jnp.asarray(1e-3, z0.dtype), jnp.asarray(jnp.inf, z0.dtype),
-            jnp.int32(0))
+    init = (z0, *normal_equations(z0), jnp.asarray(1e-3, z0.dtype), jnp.asarray(jnp.inf, z0.dtype), jnp.int32(0))
     z, _, _, _, _, moved, taken = jax.lax.fori_loop(0, max_steps, step, init)
     return z, moved <= atol, jnp.int32(max_steps)
 
