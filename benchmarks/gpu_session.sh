@@ -7,10 +7,12 @@
 # lacks (tomli_w, beartype, mujoco, mujoco-mjx); they are installed into /tmp/site without dependencies.
 # Each step's output goes to $OUT/<step>.txt; a step starts only while at least 20 s of BUDGET (seconds, from
 # the start) are left, and is cut at the budget.
-#   suite    the test suite, 6 workers sharing the card
+#   suite    the test suite, 6 workers sharing the card (SUITE: the test paths, default tests)
 #   af       bench_autofocus 300 x 1080^2, the sharpness and the default search, compilation cache off
 #   afc      the same twice with one persistent compilation cache: the second run is a fresh process's first
 #            call with the cache filled (the command line's case after its first run)
+#   afl      the default (layers) search alone: a fresh process's first call without a compilation cache, then
+#            twice with one cache (the second run: the first call with the cache filled)
 #   compiles compile_log.py over the first call of `af` (every compilation and its seconds)
 #   prof     profile_gpu_call.py (one integrate call step by step)
 #   gpu      bench_gpu.py (integrate, kernel, focal stack, half-sphere against PyTorch grid_sample)
@@ -37,11 +39,17 @@ for s in ${STEPS:-suite af afc prof refine}; do
   L=$(left); [ "$L" -lt 20 ] && { echo "== skip $s (left $L s)"; continue; }
   echo "== $s (left $L s) $(date +%T)"
   case $s in
-    suite) timeout $((L - 5)) python3 -m pytest -q -n 6 -p no:cacheprovider tests 2>&1 | tail -40 | tee "$OUT/suite.txt" ;;
+    suite) timeout $((L - 5)) python3 -m pytest -q -n 6 -p no:cacheprovider ${SUITE:-tests} 2>&1 | tail -40 | tee "$OUT/suite.txt" ;;
     af) timeout $((L - 5)) python3 $AF 2>&1 | grep -v Warning | tee "$OUT/af.txt" ;;
     afc) rm -rf /tmp/peeropt-jcc
          for i in 1 2; do
            timeout "$(cap 200)" python3 $AF --compile-cache /tmp/peeropt-jcc 2>&1 | grep -v Warning | tee "$OUT/afc$i.txt"
+         done ;;
+    afl) AFL="benchmarks/bench_autofocus.py --repeat 3 --images 300 --size 1080 --only layers"
+         timeout "$(cap 150)" python3 $AFL 2>&1 | grep -v Warning | tee "$OUT/afl0.txt"
+         rm -rf /tmp/peeropt-jcc-afl
+         for i in 1 2; do
+           timeout "$(cap 150)" python3 $AFL --compile-cache /tmp/peeropt-jcc-afl 2>&1 | grep -v Warning | tee "$OUT/afl$i.txt"
          done ;;
     compiles) timeout "$(cap 200)" python3 benchmarks/compile_log.py --dump-every 0 --min-seconds 0.3 $AF 2>&1 \
                 | grep -v Warning | tee "$OUT/compiles.txt" ;;
