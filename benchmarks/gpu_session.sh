@@ -13,6 +13,7 @@
 #            call with the cache filled (the command line's case after its first run)
 #   afl      the default (layers) search alone: a fresh process's first call without a compilation cache, then
 #            twice with one cache (the second run: the first call with the cache filled)
+#   first    bench_first_call.py: integrate's first call in a fresh process, cache off, then twice with one cache
 #   compiles compile_log.py over the first call of `af` (every compilation and its seconds)
 #   prof     profile_gpu_call.py (one integrate call step by step)
 #   gpu      bench_gpu.py (integrate, kernel, focal stack, half-sphere against PyTorch grid_sample)
@@ -51,6 +52,12 @@ for s in ${STEPS:-suite af afc prof refine}; do
          for i in 1 2; do
            timeout "$(cap 150)" python3 $AFL --compile-cache /tmp/peeropt-jcc-afl 2>&1 | grep -v Warning | tee "$OUT/afl$i.txt"
          done ;;
+    first) timeout "$(cap 120)" python3 benchmarks/bench_first_call.py 2>&1 | tee "$OUT/first0.txt"
+           rm -rf /tmp/peeropt-jcc-first
+           for i in 1 2; do
+             timeout "$(cap 120)" python3 benchmarks/bench_first_call.py --compile-cache /tmp/peeropt-jcc-first 2>&1 \
+               | tee "$OUT/first$i.txt"
+           done ;;
     compiles) timeout "$(cap 200)" python3 benchmarks/compile_log.py --dump-every 0 --min-seconds 0.3 $AF 2>&1 \
                 | grep -v Warning | tee "$OUT/compiles.txt" ;;
     prof) timeout $((L - 5)) python3 benchmarks/profile_gpu_call.py --repeat 10 2>&1 | tee "$OUT/prof.txt" ;;
