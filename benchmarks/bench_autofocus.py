@@ -78,6 +78,7 @@ def main() -> None:
             print(f"| {name} | {i} | {r.timings['total']:.3f} | {r.evaluations} | {len(r.sweep_distances)} | "
                   f"{r.downsample} | {err:.2f} |")
         medians[name] = float(np.median(totals))
+        print(f"# {name}, the last run's stages: " + ", ".join(f"{k} {v:.3f} s" for k, v in r.timings.items()))
         if args.profile:
             prof = cProfile.Profile()
             prof.runcall(autofocus, rec, search=search, split=split)

@@ -14,6 +14,7 @@
 #   afl      the default (layers) search alone: a fresh process's first call without a compilation cache, then
 #            twice with one cache (the second run: the first call with the cache filled)
 #   first    bench_first_call.py: integrate's first call in a fresh process, cache off, then twice with one cache
+#   afprof   bench_autofocus.py --only layers --profile at 300 x 1080^2: cProfile of one warm default search
 #   compiles compile_log.py over the first call of `af` (every compilation and its seconds)
 #   prof     profile_gpu_call.py (one integrate call step by step)
 #   gpu      bench_gpu.py (integrate, kernel, focal stack, half-sphere against PyTorch grid_sample)
@@ -58,6 +59,8 @@ for s in ${STEPS:-suite af afc prof refine}; do
              timeout "$(cap 120)" python3 benchmarks/bench_first_call.py --compile-cache /tmp/peeropt-jcc-first 2>&1 \
                | tee "$OUT/first$i.txt"
            done ;;
+    afprof) timeout "$(cap 120)" python3 benchmarks/bench_autofocus.py --repeat 2 --images 300 --size 1080 \
+              --only layers --profile 2>&1 | grep -v Warning | head -90 | tee "$OUT/afprof.txt" ;;
     compiles) timeout "$(cap 200)" python3 benchmarks/compile_log.py --dump-every 0 --min-seconds 0.3 $AF 2>&1 \
                 | grep -v Warning | tee "$OUT/compiles.txt" ;;
     prof) timeout $((L - 5)) python3 benchmarks/profile_gpu_call.py --repeat 10 2>&1 | tee "$OUT/prof.txt" ;;
