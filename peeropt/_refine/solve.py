@@ -76,8 +76,11 @@ def damped_gauss_newton(fn, z0, args, max_steps: int, rtol: float, atol: float):
     The residuals and their Jacobian (six columns) come from one `jax.linearize` at each tried point: one
     sampling of the image (and six tangents) per step, where evaluating the residuals, the Jacobian and the tried
     point apart took three. Only the cost and the 6 x 6 normal equations are kept with the point when the step is
-    accepted; keeping the residuals and the Jacobian instead (and selecting them between steps) made the finest
-    level's solve of 300 x 1080^2 ten times slower on an H100 (8.54 s against 0.82 s warm, BENCHMARKS.md).
+    accepted. On an H100 at 300 x 1080^2 (BENCHMARKS.md) the finest level's solve took 8.5 s warm when the loop
+    kept the residuals and the Jacobian, 0.8 s with the two products J^T J and J^T r, and 8.5 s again with one
+    full-precision product of [J | r] (P, 7) (whether the concatenation or the precision cost that was not
+    established). The products take the backend's default precision; the cost that accepts or refuses a step is
+    a plain sum of squares.
 
     Returns (z, converged: the last accepted step moved no component by more than atol + rtol |z|, steps)."""
     eye = jnp.eye(z0.shape[0], dtype=z0.dtype)
@@ -87,11 +90,8 @@ def damped_gauss_newton(fn, z0, args, max_steps: int, rtol: float, atol: float):
         Jacobian is neither kept in the loop's state nor selected between steps (at 300 x 540^2 pixels it is
         2.1 GB a step)."""
         r, tangent = jax.linearize(lambda zz: fn(zz, args), z)
-        Jr = jnp.concatenate([jax.vmap(tangent, out_axes=1)(eye), r[:, None]], axis=1)  # (P, 7): [J | r]
-        # One product gives all three (XLA's CPU code computed J once per product otherwise), at full float32
-        # precision on every backend (a GPU would otherwise take TF32 for float32 products).
-        M = jnp.matmul(Jr.T, Jr, precision=jax.lax.Precision.HIGHEST)
-        return M[-1, -1], M[:-1, :-1], M[:-1, -1]
+        J = jax.vmap(tangent, out_axes=1)(eye)
+        return jnp.sum(r * r), J.T @ J, J.T @ r
 
     def step(_, state):
         z, cost, JtJ, g, lam, moved, taken = state
