@@ -451,6 +451,21 @@ def test_cpu_kernels_read_uint8_rgb_as_stored_with_the_sums_of_packed_words(mask
                                                                                       maps, hit))
 
 
+@pytest.mark.parametrize("channels", [1, 3, 4])
+def test_device_copy_of_uint8_images_holds_the_packed_words_of_every_image(channels):
+    # The XLA and Pallas samplers' copy of uint8 pixels is packed on the device a block of images at a time; the
+    # last block overlaps the one before it when the block does not divide N. Every image's words must be its
+    # own, whatever the block, N and channel count (a block written at a clamped offset would repeat images).
+    from peeropt._integrate import api as _integrate
+
+    images = np.random.default_rng(channels).integers(0, 256, size=(11, H, W, channels), dtype=np.uint8)
+    want = _packed_source(images, None).words
+    for block in (1, 4, 8, 11, 16):
+        got = np.asarray(_integrate._pack_to_device(images, block=block))
+        assert got.dtype == np.int32 and got.shape == (11, H * W)
+        np.testing.assert_array_equal(got, want, err_msg=f"block {block}")
+
+
 def test_cpu_kernels_sample_the_last_pixels_of_the_last_rgb_image():
     # The kernels load two RGB pixels in eight bytes; at the very end of the images those loads are kept
     # inside the array. A view that is the last image's own camera samples every pixel of it exactly, its

@@ -629,23 +629,30 @@ def _device_arrays(recording: Recording):
     return _device_pixels(recording) + (_device_cameras(recording),)
 
 
-def _pack_to_device(images: np.ndarray, block: int = 4):
-    """`_kernels.pack_pixels` of host images, packed and sent a few images at a time into a device array
-    updated in place, so that the only full-size allocation is the packed copy itself."""
-    n, h, w, c = images.shape
+def _pack_to_device(images: np.ndarray, block: int = 8):
+    """`_kernels.pack_pixels` of host uint8 images (N, H, W, C), sent a few images at a time as they are stored
+    and packed on the device into a device array updated in place, so that the only full-size allocation is the
+    packed copy itself. The last block ends at image N - 1 and may overlap the one before it (those rows are
+    written again with the same words), so that every block has one shape.
+
+    Why on the device: packing 300 x 1080^2 RGB with numpy on the host took 3.1-4.2 s on the 2-core VM, and a
+    new recording's first `integrate` on an H100 took 3.7-3.9 s with every program compiled (BENCHMARKS.md); the
+    bytes as stored are also 3/4 of the packed words to transfer."""
+    n = images.shape[0]
+    h, w = images.shape[1], images.shape[2]
     out = jnp.zeros((n, h * w), jnp.int32)
+    block = max(1, min(int(block), n))
     for s in range(0, n, block):
-        x = images[s:s + block].reshape(-1, h * w, c)
-        acc = x[..., 0].astype(np.uint32)
-        for k in range(1, c):
-            acc |= x[..., k].astype(np.uint32) << (8 * k)
-        out = _put_rows(out, jnp.asarray(acc.view(np.int32)), s)
+        s = min(s, n - block)
+        out = _put_packed(out, jnp.asarray(images[s:s + block]), s)
     return out
 
 
 @functools.partial(jax.jit, donate_argnums=0)
-def _put_rows(out, rows, start):
-    return jax.lax.dynamic_update_slice(out, rows, (start, 0))
+def _put_packed(out, images, start):
+    """`out` (N, H * W) int32 with rows start .. start + B - 1 replaced by the packed words of `images` (B, H, W,
+    C) uint8."""
+    return jax.lax.dynamic_update_slice(out, _kernels.pack_pixels(images), (start, 0))
 
 
 def default_view(recording: Recording) -> Camera:
