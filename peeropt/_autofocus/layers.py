@@ -45,6 +45,7 @@ from .._integrate import xla as _kernels
 from .._integrate.api import _numba_installed, _view_points
 from .._integrate.robust import _samples
 from .._io.grey import channel_mean
+from .._threads import each_index
 from .sweep import sweep_plane
 
 __all__ = ["Layer", "LayerSweep", "MAX_VIEWS", "FRACTION", "BLUR", "DIP_PX", "STEP_PX", "MIN_SIGNIFICANCE",
@@ -157,21 +158,36 @@ def consistency_source(images, alpha, view_index: int | None, max_views: int = M
     # Each view's median and MAD from every `every`-th pixel of the whole image (at least 65536 of them): as
     # exact for the exposure match, and a quarter of the time for 512 x 512 images.
     every = max(1, (H * W) // 65536)
-    grey = np.empty((len(use), h, w), np.float32)
-    sub, ksub = [], []
+    m_use = len(use)
+    grey = np.empty((m_use, h, w), np.float32)
+    kept = [np.empty(0, np.float32)] * m_use  # each view's kept subsample
     r = int(np.flatnonzero(use == ref)[0]) if ref in use else len(use) // 2
-    ref_whole = None
-    for j, i in enumerate(use):
-        img = np.asarray(images[int(i)])
-        img = img.reshape(H, W, -1)
-        sub.append(channel_mean(img.reshape(H * W, -1)[::every]))
-        ksub.append(np.ones(len(sub[-1]), bool) if a_full is None else a_full[j].reshape(-1)[::every] >= 0.5)
-        if j == r:
-            ref_whole = channel_mean(img)
+
+    # Per view on every core (`each_index`): at 300 x 1080^2 the medians alone took 0.2 s of a 0.53 s warm
+    # search on one core of a GPU machine (BENCHMARKS.md). The results are those of one loop, bit for bit.
+    def read(j):
+        img = np.asarray(images[int(use[j])]).reshape(H, W, -1)
+        f = channel_mean(img.reshape(H * W, -1)[::every])
+        kept[j] = f if a_full is None else f[a_full[j].reshape(-1)[::every] >= 0.5]
         x0, y0 = int(x0s[j]), int(y0s[j])
         grey[j] = channel_mean(img[y0:y0 + h, x0:x0 + w])
-    med = np.array([np.median(f[k]) if k.any() else 0.0 for f, k in zip(sub, ksub)])
-    mad = np.array([np.median(np.abs(f[k] - m)) if k.any() else 0.0 for f, k, m in zip(sub, ksub, med)])
+
+    each_index(read, m_use)
+    ref_whole = channel_mean(np.asarray(images[int(use[r])]).reshape(H, W, -1))
+    meds, mads = [0.0] * m_use, [0.0] * m_use
+
+    def median(j):
+        if kept[j].size:
+            meds[j] = np.median(kept[j])
+
+    def spread(j):
+        if kept[j].size:
+            mads[j] = np.median(np.abs(kept[j] - med[j]))
+
+    each_index(median, m_use)
+    med = np.array(meds)
+    each_index(spread, m_use)
+    mad = np.array(mads)
     mad = np.where(mad > 0, mad, 1.0)
 
     def matched(j, values):  # view j's grey with the median and MAD of the reference view
@@ -183,8 +199,10 @@ def consistency_source(images, alpha, view_index: int | None, max_views: int = M
     lo, hi = np.percentile(ref_vals, [0.5, 99.5])
     span = max(float(hi - lo), 1e-12)
     lo32, scale = np.float32(lo), np.float32(1.0 / span)
-    for j in range(len(use)):
+    def blurred(j):
         grey[j] = cv2.GaussianBlur((matched(j, grey[j]) - lo32) * scale, (0, 0), BLUR)
+
+    each_index(blurred, m_use)
     src = jnp.asarray(grey.reshape(len(use), -1, 1))
     if a_full is None:
         return src, None, use

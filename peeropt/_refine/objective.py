@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
-from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import cv2
@@ -28,6 +26,7 @@ from .._geometry.surfaces import Surface
 from .._integrate import xla
 from .._io.grey import channel_mean
 from .._io.recordings import Recording
+from .._threads import each_index
 from .corrections import rodrigues, to_corrections
 
 __all__ = ["Level", "Fit", "grey_transform", "grey_images", "matched_exposure", "hard_masks", "make_level",
@@ -127,10 +126,9 @@ def matched_exposure(grey: np.ndarray, weights: np.ndarray | None = None) -> np.
 
 
 def _each_image(fn, n: int) -> None:
-    """`fn(i)` for every image index i < n, on every core (numpy's reductions and partitions release the GIL:
-    300 images of 1080 x 1080 took 0.76 s on one core for `grey_transform`'s statistics)."""
-    with ThreadPoolExecutor(max_workers=max(1, min(n, os.cpu_count() or 1))) as pool:
-        list(pool.map(fn, range(n)))
+    """`fn(i)` for every image index i < n, on every core (`peeropt._threads.each_index`: 300 images of 1080 x 1080
+    took 0.76 s on one core for `grey_transform`'s statistics)."""
+    each_index(fn, n)
 
 
 def _exposure_fit(sample: np.ndarray, kept: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
