@@ -137,6 +137,45 @@ def sweep_views(n: int, view_index: int | None, max_views: int = MAX_VIEWS) -> n
     return np.unique(np.concatenate([np.round(np.linspace(0, n - 1, max_views)).astype(int), [ref]]))
 
 
+def _read_views(images, use, a_full, x0s, y0s, w: int, h: int):
+    """(grey (M, h, w) float32: the windows (x0s, y0s, w, h) of the images `use` as channel means, med (M,),
+    mad (M,) > 0: each image's median and MAD over every `every`-th pixel of the whole image (at least 65536 of
+    them: as exact for the exposure match, a quarter of the time for 512 x 512 images), over the pixels whose
+    alpha `a_full` (M, H * W) reaches 1/2 when given).
+
+    Per image on every core (`each_index`): at 300 x 1080^2 the medians alone took 0.2 s of a 0.53 s warm search
+    on one core of a GPU machine (BENCHMARKS.md). The results are those of one loop, bit for bit."""
+    H, W = int(images.shape[1]), int(images.shape[2])
+    every = max(1, (H * W) // 65536)
+    m = len(use)
+    grey = np.empty((m, h, w), np.float32)
+    kept = [np.empty(0, np.float32)] * m  # each view's kept subsample
+
+    def read(j):
+        img = np.asarray(images[int(use[j])]).reshape(H, W, -1)
+        f = channel_mean(img.reshape(H * W, -1)[::every])
+        kept[j] = f if a_full is None else f[a_full[j].reshape(-1)[::every] >= 0.5]
+        x0, y0 = int(x0s[j]), int(y0s[j])
+        grey[j] = channel_mean(img[y0:y0 + h, x0:x0 + w])
+
+    each_index(read, m)
+    meds, mads = [0.0] * m, [0.0] * m
+
+    def median(j):
+        if kept[j].size:
+            meds[j] = np.median(kept[j])
+
+    def spread(j):
+        if kept[j].size:
+            mads[j] = np.median(np.abs(kept[j] - med[j]))
+
+    each_index(median, m)
+    med = np.array(meds)
+    each_index(spread, m)
+    mad = np.array(mads)
+    return grey, med, np.where(mad > 0, mad, 1.0)
+
+
 def consistency_source(images, alpha, view_index: int | None, max_views: int = MAX_VIEWS, crops=None):
     """(src (M, h * w, 1) float32, alpha (M, h * w) or None, the image indices used) of the consistency
     sweep: grey, each image's median and MAD matched to the view's image (the middle one when the view is
@@ -155,40 +194,9 @@ def consistency_source(images, alpha, view_index: int | None, max_views: int = M
     # Only the views used are read, one at a time (a full-resolution polish of 300 images of 1080 x 1080 spent
     # most of its time converting and stacking whole arrays).
     a_full = None if alpha is None else np.asarray(alpha if len(use) == n else alpha[use], np.float32)
-    # Each view's median and MAD from every `every`-th pixel of the whole image (at least 65536 of them): as
-    # exact for the exposure match, and a quarter of the time for 512 x 512 images.
-    every = max(1, (H * W) // 65536)
-    m_use = len(use)
-    grey = np.empty((m_use, h, w), np.float32)
-    kept = [np.empty(0, np.float32)] * m_use  # each view's kept subsample
+    grey, med, mad = _read_views(images, use, a_full, x0s, y0s, w, h)
     r = int(np.flatnonzero(use == ref)[0]) if ref in use else len(use) // 2
-
-    # Per view on every core (`each_index`): at 300 x 1080^2 the medians alone took 0.2 s of a 0.53 s warm
-    # search on one core of a GPU machine (BENCHMARKS.md). The results are those of one loop, bit for bit.
-    def read(j):
-        img = np.asarray(images[int(use[j])]).reshape(H, W, -1)
-        f = channel_mean(img.reshape(H * W, -1)[::every])
-        kept[j] = f if a_full is None else f[a_full[j].reshape(-1)[::every] >= 0.5]
-        x0, y0 = int(x0s[j]), int(y0s[j])
-        grey[j] = channel_mean(img[y0:y0 + h, x0:x0 + w])
-
-    each_index(read, m_use)
     ref_whole = channel_mean(np.asarray(images[int(use[r])]).reshape(H, W, -1))
-    meds, mads = [0.0] * m_use, [0.0] * m_use
-
-    def median(j):
-        if kept[j].size:
-            meds[j] = np.median(kept[j])
-
-    def spread(j):
-        if kept[j].size:
-            mads[j] = np.median(np.abs(kept[j] - med[j]))
-
-    each_index(median, m_use)
-    med = np.array(meds)
-    each_index(spread, m_use)
-    mad = np.array(mads)
-    mad = np.where(mad > 0, mad, 1.0)
 
     def matched(j, values):  # view j's grey with the median and MAD of the reference view
         return (values - np.float32(med[j])) * np.float32(mad[r] / mad[j]) + np.float32(med[r])
@@ -199,10 +207,11 @@ def consistency_source(images, alpha, view_index: int | None, max_views: int = M
     lo, hi = np.percentile(ref_vals, [0.5, 99.5])
     span = max(float(hi - lo), 1e-12)
     lo32, scale = np.float32(lo), np.float32(1.0 / span)
+
     def blurred(j):
         grey[j] = cv2.GaussianBlur((matched(j, grey[j]) - lo32) * scale, (0, 0), BLUR)
 
-    each_index(blurred, m_use)
+    each_index(blurred, len(use))
     src = jnp.asarray(grey.reshape(len(use), -1, 1))
     if a_full is None:
         return src, None, use
