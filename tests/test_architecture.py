@@ -3,8 +3,8 @@
 Layers, lowest first (docs/architecture.md draws them):
     _errors -> _geometry -> _io -> _integrate -> _autofocus, _scenes -> _robot, _refine -> _planning -> _plots
     -> _demo -> _cli
-`_threads` (host work on every core) sits beside _errors, at the bottom; `_sweeps` (device sharding) beside _integrate; `_plots` (matplotlib, lazily imported) below _demo, which
-draws its figures with it.
+`_threads` (host work on every core) sits beside _errors, at the bottom; `_sweeps` (device sharding) beside
+_integrate; `_plots` (matplotlib, lazily imported) below _demo, which draws its figures with it.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "peeropt"
-LAYER = {"_errors": 0, "_threads": 0, "_geometry": 1, "_io": 2, "_integrate": 3, "_sweeps": 3, "_autofocus": 4, "_scenes": 4,
-         "_robot": 5, "_refine": 5, "_planning": 6, "_plots": 7, "_demo": 8, "_cli": 9, "__init__": 10}
+LAYER = {"_errors": 0, "_threads": 0, "_geometry": 1, "_io": 2, "_integrate": 3, "_sweeps": 3, "_autofocus": 4,
+         "_scenes": 4, "_robot": 5, "_refine": 5, "_planning": 6, "_plots": 7, "_demo": 8, "_cli": 9, "__init__": 10}
 
 
 def _unit(path: Path) -> str:
