@@ -26,6 +26,16 @@ OUT=${OUT:-gpu_out}; mkdir -p "$OUT"
 T0=$(date +%s)
 left() { echo $(( ${BUDGET:-560} - ($(date +%s) - T0) )); }
 cap() { local l; l=$(left); [ "$l" -gt "$1" ] && echo "$1" || echo $((l - 5)); }
+# cached NAME SECONDS SCRIPT ARGS...: the script twice with one fresh persistent compilation cache, each run
+# capped at SECONDS, into $OUT/NAME1.txt and NAME2.txt (the second: a fresh process with the cache filled)
+cached() {
+  local name=$1 secs=$2; shift 2
+  rm -rf "/tmp/peeropt-jcc-$name"
+  for i in 1 2; do
+    timeout "$(cap "$secs")" python3 "$@" --compile-cache "/tmp/peeropt-jcc-$name" 2>&1 | grep -v Warning \
+      | tee "$OUT/$name$i.txt"
+  done
+}
 echo "== env"; nvidia-smi -L
 python3 -c "import jax, numpy; print(jax.__version__, jax.devices(), numpy.__version__)"
 WHEELS=${WHEELS:-.whl}
@@ -43,22 +53,12 @@ for s in ${STEPS:-suite af afc prof refine}; do
   case $s in
     suite) timeout $((L - 5)) python3 -m pytest -q -n 6 -p no:cacheprovider ${SUITE:-tests} 2>&1 | tail -40 | tee "$OUT/suite.txt" ;;
     af) timeout $((L - 5)) python3 $AF 2>&1 | grep -v Warning | tee "$OUT/af.txt" ;;
-    afc) rm -rf /tmp/peeropt-jcc
-         for i in 1 2; do
-           timeout "$(cap 200)" python3 $AF --compile-cache /tmp/peeropt-jcc 2>&1 | grep -v Warning | tee "$OUT/afc$i.txt"
-         done ;;
+    afc) cached afc 200 $AF ;;
     afl) AFL="benchmarks/bench_autofocus.py --repeat 3 --images 300 --size 1080 --only layers"
          timeout "$(cap 150)" python3 $AFL 2>&1 | grep -v Warning | tee "$OUT/afl0.txt"
-         rm -rf /tmp/peeropt-jcc-afl
-         for i in 1 2; do
-           timeout "$(cap 150)" python3 $AFL --compile-cache /tmp/peeropt-jcc-afl 2>&1 | grep -v Warning | tee "$OUT/afl$i.txt"
-         done ;;
+         cached afl 150 $AFL ;;
     first) timeout "$(cap 120)" python3 benchmarks/bench_first_call.py 2>&1 | tee "$OUT/first0.txt"
-           rm -rf /tmp/peeropt-jcc-first
-           for i in 1 2; do
-             timeout "$(cap 120)" python3 benchmarks/bench_first_call.py --compile-cache /tmp/peeropt-jcc-first 2>&1 \
-               | tee "$OUT/first$i.txt"
-           done ;;
+           cached first 120 benchmarks/bench_first_call.py ;;
     afprof) timeout "$(cap 120)" python3 benchmarks/bench_autofocus.py --repeat 2 --images 300 --size 1080 \
               --only layers --profile 2>&1 | grep -v Warning | head -90 | tee "$OUT/afprof.txt" ;;
     compiles) timeout "$(cap 200)" python3 benchmarks/compile_log.py --dump-every 0 --min-seconds 0.3 $AF 2>&1 \

@@ -173,7 +173,6 @@ def test_recording_validation_errors():
         po.Recording(**{**ok, "fx": np.array([10.0, -1.0, 10.0])})
 
 
-
 def test_with_poses_checks_the_poses_and_shares_the_rest():
     """`Recording.with_poses` gives the new poses (float64 copies of the input's values) with this recording's
     images, intrinsics, masks and names (the same arrays), leaves the original alone, and refuses bad poses as

@@ -123,7 +123,7 @@ from .._errors import SurfaceError
 from .._geometry.cameras import Camera
 from .._integrate.api import resolve_view
 from .._io.masks import image_fixed_mask
-from .._io.recordings import Recording
+from .._io.recordings import Recording, _on_device
 from .errors import AutofocusError
 from .evaluation import (
     Evaluation,
@@ -212,9 +212,8 @@ def view_aux(view: Camera, roi, surface: str) -> dict:
     cz = float(np.asarray(view.T_world_camera.translation)[2])
     if surface == "world-plane" and abs(g) < 1e-3:
         raise SurfaceError("the view axis is parallel to the world plane Z = const: no world plane is in front")
-    # Converted on the host: a device conversion compiles a program of its own on the first call.
-    f32 = lambda a: jnp.asarray(np.asarray(a, np.float32))  # noqa: E731
-    return {"ray": f32(ray), "g": f32(g), "cz": f32(cz)}
+    # Converted on the host (`_on_device`): a device conversion compiles a program of its own on the first call.
+    return {"ray": _on_device(ray, np.float32), "g": _on_device(g, np.float32), "cz": _on_device(cz, np.float32)}
 
 
 @dataclasses.dataclass

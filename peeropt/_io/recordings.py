@@ -179,9 +179,9 @@ class Recording:
         return self.with_masks(apply_static_mask(self.masks, mask, len(self), (self.height, self.width), what))
 
 
-def _on_device(a: np.ndarray, dtype) -> jnp.ndarray:
-    """The float64 host array `a` as a JAX array of `dtype`, converted on the host (the same rounding; a device
-    conversion compiles a program of its own on a first call)."""
+def _on_device(a: ArrayLike, dtype) -> jnp.ndarray:
+    """The host value `a` (an array or a number, float64 here) as a JAX array of `dtype`, converted on the host (the
+    same rounding; a device conversion compiles a program of its own on a first call)."""
     return jnp.asarray(np.asarray(a, dtype))
 
 

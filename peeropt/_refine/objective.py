@@ -125,12 +125,6 @@ def matched_exposure(grey: np.ndarray, weights: np.ndarray | None = None) -> np.
     return g * gain[:, None, None].astype(np.float32) + offset[:, None, None].astype(np.float32)
 
 
-def _each_image(fn, n: int) -> None:
-    """`fn(i)` for every image index i < n, on every core (`peeropt._threads.each_index`: 300 images of 1080 x 1080
-    took 0.76 s on one core for `grey_transform`'s statistics)."""
-    each_index(fn, n)
-
-
 def _exposure_fit(sample: np.ndarray, kept: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """(gain (N,), offset (N,)) of `matched_exposure` from each image's strided sample (N, S) and where it is kept
     (N, S) bool or None (an image with fewer than 16 kept samples uses all of them)."""
@@ -142,7 +136,7 @@ def _exposure_fit(sample: np.ndarray, kept: np.ndarray | None) -> tuple[np.ndarr
         med[i] = np.median(x)
         mad[i] = np.median(np.abs(x - med[i]))
 
-    _each_image(one, n)
+    each_index(one, n)  # on every core: 300 images of 1080 x 1080 took 0.76 s on one
     ref_med, ref_mad = float(np.median(med)), float(np.median(mad))
     gain = np.where(mad > 0, ref_mad / np.where(mad > 0, mad, 1.0), 1.0)
     gain = np.clip(gain, *GAIN_RANGE)
@@ -196,7 +190,7 @@ def grey_transform(recording: Recording, exposure: str = "match") -> tuple[np.nd
         def one(i):
             sums[i] = flat[i].sum(dtype=np.float64) / c
 
-        _each_image(one, n)
+        each_index(one, n)
         count = np.full(n, float(hw))
     mean = float(np.sum(gain * sums + (offset - black) * count) / np.sum(count))
     d = mean if mean > 0 else 1.0
@@ -255,7 +249,7 @@ def make_level(recording: Recording, transform: tuple[np.ndarray, np.ndarray], m
             m = np.asarray(masks[i], np.float32)
             images[i], al[i] = filt(_box_one(g * m, factor)), filt(_box_one(m, factor))
 
-    _each_image(one, n)  # numpy's conversions and OpenCV's resampling release the GIL
+    each_index(one, n)  # numpy's conversions and OpenCV's resampling release the GIL
     alpha = None
     if al is not None:
         seen = al > 1e-3
