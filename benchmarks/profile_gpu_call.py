@@ -84,6 +84,11 @@ def main(argv=None) -> None:
         variants += [dict(tile=(16, 32), unroll=u, num_warps=w) for u in (1, 3, 4) for w in (2, 4)]
         variants += [dict(tile=(32, 32), num_warps=4), dict(tile=(8, 32), num_warps=2), dict(tile=(16, 64), unroll=1),
                      dict(tile=(16, 32), num_warps=2, masked=True)]
+        # 8-bit fixed-point weights and integer sums (`fixed`), at the launch shapes that matter.
+        variants += [dict(fixed=True), dict(fixed=True, masked=True), dict(fixed=True, tile=None)]
+        variants += [dict(fixed=True, unroll=u, num_warps=w) for u in (1, 4) for w in (2, 4, 8)]
+        variants += [dict(fixed=True, tile=(32, 32), num_warps=8), dict(fixed=True, tile=(8, 32), num_warps=2),
+                     dict(fixed=True, ablate=("divide",))]
         # Stages left out (wrong sums, for timing only): what each costs is the difference to the default.
         variants += [dict(ablate=a) for a in (("unpack",), ("taps",), ("divide",), ("unpack", "taps"),
                                               ("unpack", "taps", "divide"), ("loop",))]
@@ -103,7 +108,17 @@ def main(argv=None) -> None:
                   dict(tile=(8, 32), layers_per_program=5, unroll=1)]:
             add(f"    stack kernel {args.layers} layers, one launch, {v}", lambda v=v:
                 jax.block_until_ready(_pallas.plane_sums(src, maps_k, hit_k, **v, **kw)))
+        for v in [dict(tile=(16, 32), fixed=True), dict(tile=(8, 32), fixed=True, num_warps=2)]:
+            add(f"    stack kernel {args.layers} layers, one launch, {v}", lambda v=v:
+                jax.block_until_ready(_pallas.plane_sums(src, maps_k, hit_k, **v, **kw)))
         ref = _pallas.plane_sums(src, maps, hit, tile=None, **kw)
+        fx = _pallas.plane_sums(src, maps, hit, fixed=True, **kw)
+        fl = _pallas.plane_sums(src, maps, hit, **kw)
+        w = np.maximum(np.asarray(fl[1]), 1.0)
+        per = [np.abs(np.asarray(a) - np.asarray(b)) / w for a, b in zip(fx[0], fl[0])]
+        print("fixed - float, per sample (grey levels): max", max(float(p.max()) for p in per),
+              "mean", float(np.mean([p.mean() for p in per])), "weights equal:",
+              bool(jnp.array_equal(fx[1], fl[1])))
         got = _pallas.plane_sums(src, maps, hit, tile=(16, 32), masked=True, **kw)
         grouped = _pallas.plane_sums(src, maps_k, hit_k, tile=(8, 32), layers_per_program=5, **kw)
         single = _pallas.plane_sums(src, maps_k, hit_k, **kw)

@@ -108,3 +108,39 @@ def test_pallas_focal_stack_in_one_launch_equals_one_launch_per_layer():
     same = np.asarray(weight) == np.asarray(ref.weight)
     assert same.mean() > 0.95
     assert np.abs(np.asarray(image) - np.asarray(ref.image))[same].max() < 2e-2
+
+
+@pytest.mark.parametrize("channels", [1, 3, 4])
+def test_pallas_fixed_point_weights_stay_within_a_level_of_the_float_blend(channels):
+    """`fixed=True` (8-bit weights, integer sums) against the float kernel on random uint8 pixels, the worst case
+    for interpolation (neighbouring taps up to 255 apart): the coverage is the same, each mean differs by at
+    most one grey level and by a tenth of one on average, and a constant image's sums are exact (the four weights
+    sum to 256)."""
+    rng = np.random.default_rng(channels)
+    rec = _recording(n=5, seed=channels)
+    images = rng.integers(0, 256, size=(5, H, W, channels), dtype=np.uint8)
+    view = po.view_camera(po.Pose(po.rotation_xyz(0.02, -0.03, 0.01), jnp.array([0.1, -0.05, 0.0])), 23, 14,
+                          fov_deg=55.0)
+    plane = po.Plane.at_distance(4.0, 0.1, -0.05)
+    _, hit = _integrate._view_points(plane, view, jnp.float32)
+    n, d = _integrate._view_plane(plane, view, jnp.float32)
+    for pixels, exact in ((images, False), (np.full_like(images, 201), True)):
+        r = po.Recording(images=pixels, rotation=rec.rotation, translation=rec.translation, fx=rec.fx, fy=rec.fy,
+                         cx=rec.cx, cy=rec.cy)
+        src, packed, cams = _integrate._device_arrays(r)
+        assert packed == channels
+        maps = _kernels.plane_maps(cams, view, n, d, jnp.float32)
+        kw = dict(channels=packed, width=W, height=H, view_width=23, view_height=14, interpret=True)
+        fl = _pallas.plane_sums(src, maps, hit, tile=(8, 16), **kw)
+        fx = _pallas.plane_sums(src, maps, hit, tile=(8, 16), fixed=True, **kw)
+        np.testing.assert_array_equal(np.asarray(fx[1]), np.asarray(fl[1]))
+        count = np.asarray(fl[1])
+        assert (count >= 3).mean() > 0.5
+        for a, b in zip(fx[0], fl[0]):
+            if exact:
+                np.testing.assert_array_equal(np.asarray(a), 201.0 * count)
+            per_sample = np.abs(np.asarray(a) - np.asarray(b))[count > 0] / count[count > 0]
+            assert per_sample.max() <= 1.0, per_sample.max()
+            assert per_sample.mean() <= 0.1, per_sample.mean()
+    with pytest.raises(ValueError, match="fixed=True"):
+        _pallas.plane_sums(src, maps, hit, fixed=True, ablate=("unpack",), **kw)

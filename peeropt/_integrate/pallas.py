@@ -17,7 +17,10 @@ from jax import lax
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as plt
 
-__all__ = ["available", "plane_sums"]
+__all__ = ["FIXED_MAX_IMAGES", "available", "plane_sums"]
+
+# Images whose fixed-point sums (at most 255 * 256 each) fit the kernel's 32-bit unsigned accumulators.
+FIXED_MAX_IMAGES = (2**32 - 1) // (255 * 256)
 
 
 def available(src, packed_channels: int, alpha) -> bool:
@@ -26,12 +29,12 @@ def available(src, packed_channels: int, alpha) -> bool:
 
 
 @functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "block",
-                                             "unroll", "tile", "num_warps", "masked", "layers_per_program", "ablate",
-                                             "interpret"))
+                                             "unroll", "tile", "num_warps", "masked", "layers_per_program", "fixed",
+                                             "ablate", "interpret"))
 def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_width: int, view_height: int,
                block: int = 256, unroll: int = 2, tile: tuple[int, int] | None = (16, 32), num_warps: int | None = None,
-               masked: bool = False, layers_per_program: int = 1, ablate: tuple[str, ...] = (),
-               interpret: bool = False):
+               masked: bool = False, layers_per_program: int = 1, fixed: bool = False,
+               ablate: tuple[str, ...] = (), interpret: bool = False):
     """(tuple of C sums, weight sum), each (Hv, Wv), of packed images `src` (N, H * W) under plane `maps`
     (N, 4, 3) for the view pixels where `hit` (Hv, Wv) is true.
 
@@ -49,6 +52,11 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
             (the same sums, fewer instructions per sample).
         layers_per_program: layers of a focal stack one program sums together (its tile of every image is read
             once for all of them; the layers' sample positions lie close together), when `tile` is set.
+        fixed: 8-bit fixed-point bilinear weights, as a GPU's texture units filter: the four weights are
+            integers summing to 256, two channels of a packed word are blended at once in the 16-bit halves of
+            one integer, and the sums are integers (exact, divided by 256 at the end). Each sample then differs
+            from the float blend by at most half a level per 256 of the taps' range (`FIXED_MAX_IMAGES` images
+            at most).
         ablate: for profiling only, stages left out (the sums are then wrong): "unpack" (channel 0 alone is
             unpacked and blended, its sum written to every channel), "taps" (one tap instead of four),
             "divide" (no perspective divide), "loop" (no image loop: image 0 alone).
@@ -70,9 +78,11 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
     else:
         th, tw = tile
         grid = (pl.cdiv(k_layers, group), pl.cdiv(view_height, th), pl.cdiv(view_width, tw))
-    unknown = set(ablate) - {"unpack", "taps", "divide", "loop"}
+    unknown = set(ablate) - ({"divide", "loop"} if fixed else {"unpack", "taps", "divide", "loop"})
     if unknown:
-        raise ValueError(f"unknown ablate stages {sorted(unknown)}")
+        raise ValueError(f"unknown ablate stages {sorted(unknown)}" + (" with fixed=True" if fixed else ""))
+    if fixed and n > FIXED_MAX_IMAGES:
+        raise ValueError(f"fixed=True sums at most {FIXED_MAX_IMAGES} images exactly, not {n}")
     n_loop = 1 if "loop" in ablate else n
 
     def kernel(src_ref, maps_ref, hit_ref, *out_refs):
@@ -130,6 +140,8 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
                 taps = [plt.load(src_ref.at[i00 + o], mask=inside, other=0) for o in offsets]
             if len(taps) == 1:
                 taps = taps * 4
+            if fixed:
+                return fixed_blend(taps, fu, fv, inside, acc)
             mf = inside.astype(jnp.float32)
             out = []
             for c in range(1 if "unpack" in ablate else channels):
@@ -144,6 +156,23 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
             out.append(acc[channels] + mf)
             return tuple(out)
 
+        def fixed_blend(taps, fu, fv, inside, acc):
+            # Integer weights summing to 256 (each rounded: none is negative); the words' bytes 0 and 2 blend in
+            # the two 16-bit halves of one integer, bytes 1 and 3 in another (255 * 256 fits in a half).
+            fu8 = (fu * 256.0 + 0.5).astype(jnp.int32).astype(jnp.uint32)
+            fv8 = (fv * 256.0 + 0.5).astype(jnp.int32).astype(jnp.uint32)
+            w11 = (fu8 * fv8 + jnp.uint32(128)) >> 8
+            weights = (jnp.uint32(256) + w11 - fu8 - fv8, fu8 - w11, fv8 - w11, w11)
+            words = [t.astype(jnp.uint32) for t in taps]
+            halves = []
+            for j in range(min(2, channels)):
+                lanes = [(w >> (8 * j)) & jnp.uint32(0x00FF00FF) for w in words]
+                total = lanes[0] * weights[0] + lanes[1] * weights[1] + lanes[2] * weights[2] + lanes[3] * weights[3]
+                halves.append(jnp.where(inside, total, jnp.uint32(0)))
+            out = [acc[c] + ((halves[c % 2] >> (16 * (c // 2))) & jnp.uint32(0xFFFF)) for c in range(channels)]
+            out.append(acc[channels] + inside.astype(jnp.uint32))
+            return tuple(out)
+
         def body(j, accs):
             # `unroll` images per step: independent gathers the GPU can keep in flight together; within an
             # image, the program's layers one after the other (their taps lie close together in the image).
@@ -154,8 +183,12 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
                     accs[g] = sample(jnp.minimum(i, n_loop - 1), accs[g], i < n_loop, g)
             return tuple(accs)
 
-        init = tuple(tuple(jnp.zeros(shape, jnp.float32) for _ in range(channels + 1)) for _ in range(group))
+        acc_type = jnp.uint32 if fixed else jnp.float32
+        init = tuple(tuple(jnp.zeros(shape, acc_type) for _ in range(channels + 1)) for _ in range(group))
         sums = lax.fori_loop(0, pl.cdiv(n_loop, unroll), body, init)
+        if fixed:
+            sums = tuple(tuple(a.astype(jnp.float32) * (1.0 / 256.0) for a in g[:-1]) + (g[-1].astype(jnp.float32),)
+                         for g in sums)
         for g in range(group):
             layer = pl.program_id(0) * group + g
             for ref, s in zip(out_refs, sums[g]):
