@@ -31,12 +31,15 @@ from bench_integrate import plane_homographies  # noqa: E402
 import peeropt as po  # noqa: E402
 
 
-def geometry_recording(images: np.ndarray, *, rotate_deg: float = 3.0, aperture: float = 2.0, seed: int = 0):
+def geometry_recording(images: np.ndarray, *, rotate_deg: float = 3.0, aperture: float = 2.0, seed: int = 0,
+                       z_jitter: float = 0.05):
+    """Cameras on a square grid of `aperture` metres, turned by up to `rotate_deg` about each axis and moved by
+    up to `z_jitter` m along their axes (both 0: pure translations of the view on fronto-parallel planes)."""
     n, h, w, _ = images.shape
     rng = np.random.default_rng(seed)
     side = math.ceil(math.sqrt(n))
     gx, gy = np.meshgrid(np.linspace(-aperture / 2, aperture / 2, side), np.linspace(-aperture / 2, aperture / 2, side))
-    t = np.stack([gx.ravel()[:n], gy.ravel()[:n], rng.uniform(-0.05, 0.05, n)], -1)
+    t = np.stack([gx.ravel()[:n], gy.ravel()[:n], rng.uniform(-z_jitter, z_jitter, n)], -1)
     angles = np.radians(rng.uniform(-rotate_deg, rotate_deg, size=(n, 3)))
     R = np.stack([np.asarray(po.rotation_xyz(*a)) for a in angles]).astype(np.float64)
     f = (w / 2) / math.tan(math.radians(50.0) / 2)

@@ -126,6 +126,8 @@ def main(argv=None) -> None:
               all(bool(jnp.array_equal(a, b)) for a, b in zip(grouped[0] + (grouped[1],), single[0] + (single[1],))))
         print("tiled masked == 1D kernel:", all(bool(jnp.array_equal(a, b)) for a, b in zip(ref[0] + (ref[1],),
                                                                                    got[0] + (got[1],))))
+    if gpu:
+        shifts(images, plane, view, args, add)
     dists = list(np.linspace(10.0, 40.0, args.layers))
     add(f"focal_stack {args.layers} layers (whole call)",
         lambda: po.focal_stack(rec, dists, view).image.block_until_ready(), max(3, args.repeat // 2))
@@ -141,6 +143,41 @@ def main(argv=None) -> None:
     print("|---|---|---|")
     for name, t, first in rows:
         print(f"| {name} | {t * 1e3:.3f} | {first:.2f} |")
+
+
+def shifts(images, plane, view, args, add) -> None:
+    """The same images on parallel cameras (pure translations of the view): the gather-free form of the kernel
+    (`shift=True`, what "auto" takes there) against the general kernel on the same data."""
+    rec = geometry_recording(images, rotate_deg=0.0, z_jitter=0.0)
+    s = images.shape[1]
+    cam = _integrate.resolve_view(rec, view)
+    assert _integrate._parallel_cameras(rec, cam) and _integrate._is_shift(rec, plane, cam)
+    add("translations: integrate (whole call, auto: pallas-shift)",
+        lambda: po.integrate(rec, plane, view).image.block_until_ready())
+    add("translations: integrate (whole call, method='pallas': the general kernel)",
+        lambda: po.integrate(rec, plane, view, method="pallas").image.block_until_ready())
+    src, _, cams = _integrate._device_arrays(rec)
+    nv, dv = _integrate._view_plane(plane, cam, jnp.float32)
+    maps = jax.jit(lambda c, v: _kernels.plane_maps(c, v, nv, dv, jnp.float32))(cams, cam)
+    hit = jax.jit(lambda v: _integrate._view_points(plane, v, jnp.float32)[1])(cam)
+    kw = dict(channels=3, width=s, height=s, view_width=s, view_height=s)
+    for v in [dict(), dict(shift=True), dict(shift=True, fixed=True), dict(shift=True, masked=True),
+              dict(shift=True, unroll=4), dict(shift=True, unroll=1), dict(shift=True, num_warps=8),
+              dict(shift=True, tile=(32, 32), num_warps=8), dict(shift=True, tile=(8, 64)),
+              dict(shift=True, fixed=True, unroll=4), dict(shift=True, fixed=True, masked=True)]:
+        add(f"translations: kernel {v or 'general'}", lambda v=v: jax.block_until_ready(
+            _pallas.plane_sums(src, maps, hit, **v, **kw)))
+    general = _pallas.plane_sums(src, maps, hit, **kw)
+    fast = _pallas.plane_sums(src, maps, hit, shift=True, **kw)
+    same = np.asarray(general[1]) == np.asarray(fast[1])
+    diff = max(float(np.abs(np.asarray(a) - np.asarray(b))[same].max()) for a, b in zip(general[0], fast[0]))
+    print(f"translations: shift kernel vs general: coverage equal at {same.mean():.6f} of the pixels, "
+          f"sums within {diff:.4f} there")
+    dists = list(np.linspace(10.0, 40.0, args.layers))
+    add(f"translations: focal_stack {args.layers} layers (whole call, auto)",
+        lambda: po.focal_stack(rec, dists, view).image.block_until_ready(), max(3, args.repeat // 2))
+    add(f"translations: focal_stack {args.layers} layers (whole call, method='pallas')",
+        lambda: po.focal_stack(rec, dists, view, method="pallas").image.block_until_ready(), max(3, args.repeat // 2))
 
 
 if __name__ == "__main__":

@@ -12,18 +12,20 @@ from peeropt._integrate import api
 from peeropt._integrate.dispatch import METHODS, Backend, Facts, Method, parse_method, pick
 
 
-def _facts(plane=True, pallas=False, cpu=False, shift=False, cpu_error=None):
+def _facts(plane=True, pallas=False, cpu=False, shift=False, cpu_error=None, pallas_shift=None):
     def check_cpu():
         if cpu_error:
             raise ValueError(cpu_error)
 
     return Facts(plane=plane, pallas_applies=lambda: pallas, cpu_applies=lambda: cpu, check_cpu=check_cpu,
-                 is_shift=lambda: shift)
+                 is_shift=lambda: shift, pallas_shift=lambda: shift if pallas_shift is None else pallas_shift)
 
 
 # (method, facts, backend): every rule of `pick`, for planes and other surfaces.
 CASES = [
-    ("auto", _facts(pallas=True, cpu=True, shift=True), Backend.PALLAS),  # GPU, concrete packed uint8
+    ("auto", _facts(pallas=True, cpu=True), Backend.PALLAS),  # GPU, concrete packed uint8
+    ("auto", _facts(pallas=True, cpu=True, shift=True), Backend.PALLAS_SHIFT),  # pure translations
+    ("auto", _facts(pallas=True, shift=True, pallas_shift=False), Backend.PALLAS),  # turned cameras: not asked
     ("auto", _facts(plane=False, pallas=True, cpu=True), Backend.CPU),  # pallas is planar only
     ("auto", _facts(cpu=True), Backend.CPU),  # CPU backend, concrete
     ("auto", _facts(cpu=True, shift=True), Backend.CPU_SHIFT),
@@ -40,6 +42,7 @@ CASES = [
     ("reference", _facts(cpu=True), Backend.REFERENCE),
     ("reference", _facts(plane=False), Backend.REFERENCE),
     ("pallas", _facts(), Backend.PALLAS),
+    ("pallas", _facts(shift=True), Backend.PALLAS),  # as asked: the general kernel
     ("cpu", _facts(), Backend.CPU),
     ("cpu", _facts(shift=True), Backend.CPU_SHIFT),
     ("cpu", _facts(plane=False, shift=True), Backend.CPU),
@@ -103,6 +106,9 @@ def test_the_entry_points_give_pick_the_facts_of_the_call(monkeypatch):
     fastest = {"gpu": Backend.PALLAS, "cpu": Backend.CPU if api._numba_installed() else Backend.PLANE}
     po.integrate(rec, plane, 1)
     assert seen[-1] is fastest.get(jax.default_backend(), Backend.PLANE)
+    po.integrate(flat, plane, 1)  # pure translations
+    cpu_flat = Backend.CPU_SHIFT if api._numba_installed() else Backend.SHIFT
+    assert seen[-1] is {"gpu": Backend.PALLAS_SHIFT, "cpu": cpu_flat}.get(jax.default_backend(), Backend.SHIFT)
     po.integrate(flat, plane, 1, method="plane")
     assert seen[-1] is Backend.SHIFT
     po.integrate(flat, plane, 1, method="xla")
@@ -119,3 +125,16 @@ def test_the_entry_points_give_pick_the_facts_of_the_call(monkeypatch):
     assert seen[-1] is Backend.PLANE
     with pytest.raises(ValueError, match="method must be one of"):
         po.integrate_arrays(images, cams, view, plane, method="fastest")
+
+
+def test_parallel_cameras_precheck_admits_translations_and_rejects_turned_cameras_or_other_intrinsics():
+    """The Pallas kernel's cheap test before `_is_shift`: it must hold wherever translations do (else the
+    gather-free kernel is never taken), and may reject only cameras that are turned or differ in intrinsics."""
+    flat, turned = _recording(rotate=False), _recording()
+    plane = po.Plane.at_distance(4.0)
+    for i in range(len(flat)):
+        view = api.resolve_view(flat, i)
+        assert api._is_shift(flat, plane, view) and api._parallel_cameras(flat, view)
+        assert not api._parallel_cameras(turned, api.resolve_view(turned, i))
+    other = po.view_camera(po.Pose(jnp.eye(3), jnp.zeros(3)), 16, 12, fov_deg=55.0)
+    assert not api._parallel_cameras(flat, other)

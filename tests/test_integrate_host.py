@@ -144,3 +144,66 @@ def test_pallas_fixed_point_weights_stay_within_a_level_of_the_float_blend(chann
             assert per_sample.mean() <= 0.1, per_sample.mean()
     with pytest.raises(ValueError, match="fixed=True"):
         _pallas.plane_sums(src, maps, hit, fixed=True, ablate=("unpack",), **kw)
+
+
+def _flat_recording(n, channels, seed, offsets_px=None):
+    """Parallel cameras moved in x and y (pure translations of the view on fronto-parallel planes); with
+    `offsets_px`, integer disparities at 4 m, some of them beyond the image."""
+    rng = np.random.default_rng(seed)
+    f = 25.0
+    if offsets_px is None:
+        t = np.concatenate([rng.uniform(-0.3, 0.3, (n, 2)), np.zeros((n, 1))], 1)
+    else:
+        t = np.zeros((n, 3))
+        t[:, :2] = np.asarray(offsets_px, np.float64) * 4.0 / f
+    images = rng.integers(0, 256, size=(n, H, W, channels), dtype=np.uint8)
+    return po.Recording(images=images, rotation=np.tile(np.eye(3), (n, 1, 1)), translation=t, fx=f, fy=f,
+                        cx=(W - 1) / 2, cy=(H - 1) / 2)
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_pallas_shift_kernel_equals_the_xla_shift_path(channels):
+    """`shift=True` (one offset and one set of weights per image) gives the coverage and the float sums of
+    `xla.accumulate_shift` for sub-pixel and integer offsets, samples on the last row and column, cameras that
+    see nothing of the view, every launch shape and a focal stack; with `fixed=True` the coverage is the same
+    and each mean within a grey level."""
+    recs = [_flat_recording(6, channels, 7 + channels),
+            _flat_recording(5, channels, 8, offsets_px=[(-60, 0), (-2, 1), (0, 0), (3, -5), (45, 0)])]
+    views = [((2, 4.0), (0, 4.0), (5, 2.5)), ((2, 4.0), (1, 4.0), (3, 2.5))]
+    for rec, rec_views in zip(recs, views):
+        src, packed, cams = _integrate._device_arrays(rec)
+        for view_index, dist in rec_views:
+            view = _integrate.resolve_view(rec, view_index)
+            plane = po.Plane.at_distance(dist)
+            assert _integrate._is_shift(rec, plane, view)
+            _, hit = _integrate._view_points(plane, view, jnp.float32)
+            n, d = _integrate._view_plane(plane, view, jnp.float32)
+            maps = _kernels.plane_maps(cams, view, n, d, jnp.float32)
+            ref = _kernels.accumulate_shift(src, packed, maps, hit, W, H, None, jnp.float32)
+            kw = dict(channels=packed, width=W, height=H, view_width=W, view_height=H, shift=True, interpret=True)
+            for opts in (dict(tile=(8, 16)), dict(tile=None, block=64, unroll=3), dict(tile=(8, 16), masked=True)):
+                got = _pallas.plane_sums(src, maps, hit, **opts, **kw)
+                np.testing.assert_array_equal(np.asarray(got[1]), np.asarray(ref[1]))
+                for a, b in zip(got[0], ref[0]):
+                    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-3)
+            fx = _pallas.plane_sums(src, maps, hit, tile=(8, 16), fixed=True, **kw)
+            count = np.asarray(ref[1])
+            np.testing.assert_array_equal(np.asarray(fx[1]), count)
+            assert (count >= 2).mean() > 0.2
+            for a, b in zip(fx[0], ref[0]):
+                assert (np.abs(np.asarray(a) - np.asarray(b))[count > 0] / count[count > 0]).max() <= 1.0
+    # A stack of layers in one launch, each layer its own offsets.
+    rec = recs[0]
+    src, packed, cams = _integrate._device_arrays(rec)
+    view = _integrate.resolve_view(rec, 2)
+    layers = [po.Plane.at_distance(d) for d in (2.0, 3.0, 7.0)]
+    maps = [_kernels.plane_maps(cams, view, *_integrate._view_plane(s, view, jnp.float32), jnp.float32)
+            for s in layers]
+    hits = [_integrate._view_points(s, view, jnp.float32)[1] for s in layers]
+    kw = dict(channels=packed, width=W, height=H, view_width=W, view_height=H, interpret=True)
+    stack = _pallas.plane_sums(src, jnp.stack(maps), jnp.stack(hits), tile=(8, 16), shift=True, **kw)
+    for k in range(len(layers)):
+        ref = _kernels.accumulate_shift(src, packed, maps[k], hits[k], W, H, None, jnp.float32)
+        np.testing.assert_array_equal(np.asarray(stack[1][k]), np.asarray(ref[1]))
+        for a, b in zip(stack[0], ref[0]):
+            np.testing.assert_allclose(np.asarray(a[k]), np.asarray(b), rtol=0, atol=1e-3)

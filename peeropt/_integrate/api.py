@@ -180,12 +180,12 @@ def _integrate_one(src, packed_channels, width, height, cameras, view, surface, 
         n, d = _view_plane(surface, view, dtype)
         maps = _kernels.plane_maps(cameras, view, n, d, dtype)
         return _kernels.accumulate_shift(src, packed_channels, maps, hit, width, height, alpha, dtype)
-    if method == "pallas":
+    if method in ("pallas", "pallas-shift"):
         _, hit = _view_points(surface, view, dtype)
         n, d = _view_plane(surface, view, dtype)
         maps = _kernels.plane_maps(cameras, view, n, d, dtype)
         return _pallas.plane_sums(src, maps, hit, channels=packed_channels, width=width, height=height,
-                                  view_width=hit.shape[1], view_height=hit.shape[0])
+                                  view_width=hit.shape[1], view_height=hit.shape[0], shift=method == "pallas-shift")
     if method == "plane":
         _, hit = _view_points(surface, view, dtype)
         n, d = _view_plane(surface, view, dtype)
@@ -247,6 +247,29 @@ def _is_shift(recording_or_cameras, surface: Plane, view: Camera) -> bool:
     return True
 
 
+def _parallel_cameras(recording: Recording, view: Camera) -> bool:
+    """Whether every image and the view share one rotation and one set of intrinsics (to 1e-6, a little looser
+    than a translation needs): what the usual pure translations have, tested in microseconds (the recording's
+    part once per recording) before `_is_shift`'s full test on the plane."""
+    same = _PARALLEL.get(recording)
+    if same is None:
+        R = np.asarray(recording.rotation, np.float64)
+        k = np.stack([np.asarray(x, np.float64) for x in (recording.fx, recording.fy, recording.cx, recording.cy)])
+        same = bool(np.ptp(R, axis=0).max() <= PARALLEL_TOL and np.all(np.ptp(k, axis=1) <= PARALLEL_TOL * np.abs(
+            k[:, 0]).clip(1.0)))
+        _PARALLEL.put(recording, same)
+    if not same or not is_concrete(view):
+        return False
+    K, R, _ = _host_camera(view)
+    k0 = np.array([float(np.ravel(x)[0]) for x in (recording.fx, recording.fy, recording.cx, recording.cy)])
+    kv = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    return bool(np.abs(R - np.asarray(recording.rotation[0], np.float64)).max() <= PARALLEL_TOL
+                and np.all(np.abs(kv - k0) <= PARALLEL_TOL * np.abs(k0).clip(1.0)))
+
+
+PARALLEL_TOL = 1e-6
+
+
 class _ByIdentity:
     """Values kept per live object, keyed by its identity (cameras and surfaces are immutable but not
     hashable); an entry goes when its object is collected."""
@@ -265,6 +288,7 @@ class _ByIdentity:
 
 _HOST_CAMERAS = _ByIdentity()
 _HOST_SURFACES = _ByIdentity()
+_PARALLEL = _ByIdentity()
 
 
 def _host_cameras(cams: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -340,7 +364,7 @@ def _integrate_core(src, packed_channels: int, width: int, height: int, cameras:
     run = lambda s: _integrate_one(src, packed_channels, width, height, cameras, view, s, a, chunk, method, dtype)
     if batch is None:
         sums, wsum = run(surface)
-    elif method == "pallas":
+    elif method in ("pallas", "pallas-shift"):
         # Every layer in one kernel launch (the layers are an axis of its grid).
         def layer_maps(s):
             _, hit = _view_points(s, view, dtype)
@@ -349,7 +373,8 @@ def _integrate_core(src, packed_channels: int, width: int, height: int, cameras:
 
         maps, hit = jax.vmap(layer_maps)(surface)
         sums, wsum = _pallas.plane_sums(src, maps, hit, channels=packed_channels, width=width, height=height,
-                                        view_width=hit.shape[2], view_height=hit.shape[1])
+                                        view_width=hit.shape[2], view_height=hit.shape[1],
+                                        shift=method == "pallas-shift")
     elif method == "shift":
         # One pass per layer: a vmap would turn the shift path's per-image offsets into scatters.
         outs = [run(jax.tree.map(lambda x, k=k: x[k], surface)) for k in range(batch)]
@@ -801,6 +826,7 @@ def integrate(
         cpu_applies=lambda: _cpu_applies(recording.images.shape, cameras, cam_view, surface, a),
         check_cpu=lambda: _check_cpu(None, cameras, cam_view, surface, a, h, w),
         is_shift=lambda: _is_shift(recording, surface, cam_view),
+        pallas_shift=lambda: _parallel_cameras(recording, cam_view) and _is_shift(recording, surface, cam_view),
     )
     backend = pick(method, facts, type(surface).__name__)
     if backend is Backend.REFERENCE:

@@ -45,14 +45,16 @@ METHODS: tuple[str, ...] = tuple(m.value for m in Method)
 
 
 class Backend(enum.StrEnum):
-    """The code that runs: the XLA samplers (`SHIFT`, `PLANE`, `POINTS`, `REFERENCE`), the Pallas kernel, or the
-    numba kernels (`CPU`: homographies or surface points, `CPU_SHIFT`: pure translations)."""
+    """The code that runs: the XLA samplers (`SHIFT`, `PLANE`, `POINTS`, `REFERENCE`), the Pallas kernel
+    (`PALLAS`: homographies, `PALLAS_SHIFT`: pure translations), or the numba kernels (`CPU`: homographies or
+    surface points, `CPU_SHIFT`: pure translations)."""
 
     SHIFT = "shift"
     PLANE = "plane"
     POINTS = "points"
     REFERENCE = "reference"
     PALLAS = "pallas"
+    PALLAS_SHIFT = "pallas-shift"
     CPU = "cpu"
     CPU_SHIFT = "cpu-shift"
 
@@ -69,6 +71,9 @@ class Facts(NamedTuple):
         check_cpu: () -> None, raises ValueError naming what keeps an explicit `CPU` from running.
         is_shift: () -> bool, every image is a pure translation of the view on this plane, checked on the host
             for concrete inputs (False for traced ones).
+        pallas_shift: () -> bool, `is_shift` for the Pallas kernel's choice, asked only where the kernel
+            applies; it may answer False without the full test where translations are out of the question
+            (cameras turned against each other), since the general kernel gives the same sums.
     """
 
     plane: bool
@@ -76,6 +81,7 @@ class Facts(NamedTuple):
     cpu_applies: Callable[[], bool]
     check_cpu: Callable[[], None]
     is_shift: Callable[[], bool]
+    pallas_shift: Callable[[], bool] = lambda: False
 
 
 def parse_method(method: str | Method) -> Method:
@@ -102,10 +108,11 @@ def pick(method: str | Method, facts: Facts, surface_kind: str = "the surface") 
        its gather-free variant when the surface is a Plane and every image is a pure translation of the view.
     4. "plane" runs "shift" when the inputs are concrete and every image is a pure translation, else "plane".
     5. "xla" runs "plane" for a Plane, "points" otherwise.
-    6. "auto" runs, for a Plane, "pallas" where it applies (a GPU, packed uint8 pixels, no masks, concrete);
-       else, for any surface, the numba kernel where it applies (the CPU backend, numba, concrete float32
-       inputs), as in rule 3; else rule 4 for a Plane and "points" for other surfaces. A traced (jit, vmap,
-       grad) call thus always runs a differentiable XLA sampler.
+    6. "auto" runs, for a Plane, "pallas" where it applies (a GPU, packed uint8 pixels, no masks, concrete),
+       in its gather-free form where every image is a pure translation (`pallas_shift`); else, for any
+       surface, the numba kernel where it applies (the CPU backend, numba, concrete float32 inputs), as in
+       rule 3; else rule 4 for a Plane and "points" for other surfaces. A traced (jit, vmap, grad) call thus
+       always runs a differentiable XLA sampler.
 
     All backends give the same integral up to float32 rounding; "pallas" and "cpu" are forward only.
     """
@@ -121,7 +128,7 @@ def pick(method: str | Method, facts: Facts, surface_kind: str = "the surface") 
     if m is Method.XLA:
         return Backend.PLANE if facts.plane else Backend.POINTS
     if facts.plane and facts.pallas_applies():
-        return Backend.PALLAS
+        return Backend.PALLAS_SHIFT if facts.pallas_shift() else Backend.PALLAS
     if facts.cpu_applies():
         facts.check_cpu()
         return _cpu(facts)

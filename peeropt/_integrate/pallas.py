@@ -30,10 +30,10 @@ def available(src, packed_channels: int, alpha) -> bool:
 
 @functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "block",
                                              "unroll", "tile", "num_warps", "masked", "layers_per_program", "fixed",
-                                             "ablate", "interpret"))
+                                             "shift", "ablate", "interpret"))
 def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_width: int, view_height: int,
                block: int = 256, unroll: int = 2, tile: tuple[int, int] | None = (16, 32), num_warps: int | None = None,
-               masked: bool = False, layers_per_program: int = 1, fixed: bool = False,
+               masked: bool = False, layers_per_program: int = 1, fixed: bool = False, shift: bool = False,
                ablate: tuple[str, ...] = (), interpret: bool = False):
     """(tuple of C sums, weight sum), each (Hv, Wv), of packed images `src` (N, H * W) under plane `maps`
     (N, 4, 3) for the view pixels where `hit` (Hv, Wv) is true.
@@ -57,6 +57,10 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
             one integer, and the sums are integers (exact, divided by 256 at the end). Each sample then differs
             from the float blend by at most half a level per 256 of the taps' range (`FIXED_MAX_IMAGES` images
             at most).
+        shift: the maps are pure translations (`xla.is_shift`, checked by the caller): each image's offset and
+            blend weights are the same for every pixel, as in `xla.accumulate_shift` (whose coverage and float
+            arithmetic this reproduces), so no pixel computes coordinates, a divide or weights of its own, and
+            the taps are rows of neighbouring words.
         ablate: for profiling only, stages left out (the sums are then wrong): "unpack" (channel 0 alone is
             unpacked and blended, its sum written to every channel), "taps" (one tap instead of four),
             "divide" (no perspective divide), "loop" (no image loop: image 0 alone).
@@ -78,9 +82,11 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
     else:
         th, tw = tile
         grid = (pl.cdiv(k_layers, group), pl.cdiv(view_height, th), pl.cdiv(view_width, tw))
-    unknown = set(ablate) - ({"divide", "loop"} if fixed else {"unpack", "taps", "divide", "loop"})
+    stages = {"loop"} if shift else {"divide", "loop"} if fixed else {"unpack", "taps", "divide", "loop"}
+    unknown = set(ablate) - stages
     if unknown:
-        raise ValueError(f"unknown ablate stages {sorted(unknown)}" + (" with fixed=True" if fixed else ""))
+        raise ValueError(f"unknown ablate stages {sorted(unknown)}" + (" with shift=True" if shift else
+                                                                         " with fixed=True" if fixed else ""))
     if fixed and n > FIXED_MAX_IMAGES:
         raise ValueError(f"fixed=True sums at most {FIXED_MAX_IMAGES} images exactly, not {n}")
     n_loop = 1 if "loop" in ablate else n
@@ -93,8 +99,8 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
             p = pl.program_id(1) * block + jnp.arange(block, dtype=jnp.int32)
             live = p < npix
             pc = jnp.minimum(p, npix - 1)
-            uo = (pc % view_width).astype(jnp.float32)
-            vo = (pc // view_width).astype(jnp.float32)
+            rci, cci = pc // view_width, pc % view_width
+            uo, vo = cci.astype(jnp.float32), rci.astype(jnp.float32)
             shape = (block,)
         else:
             rows = pl.program_id(1) * th + jnp.arange(th, dtype=jnp.int32)[:, None]
@@ -103,15 +109,41 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
             rc = jnp.minimum(rows, view_height - 1)
             cc = jnp.minimum(cols, view_width - 1)
             pc = rc * view_width + cc
-            uo = jnp.broadcast_to(cc, (th, tw)).astype(jnp.float32)
-            vo = jnp.broadcast_to(rc, (th, tw)).astype(jnp.float32)
+            cci, rci = jnp.broadcast_to(cc, (th, tw)), jnp.broadcast_to(rc, (th, tw))
+            uo, vo = cci.astype(jnp.float32), rci.astype(jnp.float32)
             shape = (th, tw)
         # The program's layers (the last group's spare slots repeat the last layer and are not stored).
         layers = [jnp.minimum(pl.program_id(0) * group + g, k_layers - 1) for g in range(group)]
         seen = [hit_ref[layer * npix + pc] > 0 for layer in layers]
         bases = [layer * (n * 12) for layer in layers]
 
+        def sample_shift(i, acc, live_image, g):
+            # The map's translation (`xla.accumulate_shift`): integer offset and fractions for the whole image.
+            m2, m5, m8 = (maps_ref[bases[g] + i * 12 + k] for k in (2, 5, 8))
+            tx, ty = m2 / m8, m5 / m8
+            fx, fy = jnp.floor(tx), jnp.floor(ty)
+            fu, fv = tx - fx, ty - fy
+            x = cci + jnp.clip(fx, -view_width - 1.0, width + 1.0).astype(jnp.int32)
+            y = rci + jnp.clip(fy, -view_height - 1.0, height + 1.0).astype(jnp.int32)
+            # Columns 0 .. W - 2 are valid, and W - 1 only when fu == 0 (its right tap then has weight 0 and is
+            # read at the same pixel), likewise rows.
+            right, down = (fu > 0).astype(jnp.int32), (fv > 0).astype(jnp.int32)
+            inside = (seen[g] & live_image & (x >= 0) & (x <= width - 1 - right) & (y >= 0)
+                      & (y <= height - 1 - down))
+            i00 = i * (width * height) + y * width + x
+            offsets = (0, right, down * width, right + down * width)
+            if masked:
+                taps = [plt.load(src_ref.at[i00 + o], mask=inside, other=0) for o in offsets]
+            else:
+                i00 = jnp.where(inside, i00, 0)
+                taps = [src_ref[i00 + o] for o in offsets]
+            if fixed:
+                return fixed_blend(taps, fixed_weights(fu, fv), inside, acc)
+            return float_blend(taps, fu, fv, inside, acc)
+
         def sample(i, acc, live_image, g):
+            if shift:
+                return sample_shift(i, acc, live_image, g)
             m = [maps_ref[bases[g] + i * 12 + k] for k in range(12)]
             x = m[0] * uo + m[1] * vo + m[2]
             y = m[3] * uo + m[4] * vo + m[5]
@@ -141,7 +173,10 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
             if len(taps) == 1:
                 taps = taps * 4
             if fixed:
-                return fixed_blend(taps, fu, fv, inside, acc)
+                return fixed_blend(taps, fixed_weights(fu, fv), inside, acc)
+            return float_blend(taps, fu, fv, inside, acc)
+
+        def float_blend(taps, fu, fv, inside, acc):
             mf = inside.astype(jnp.float32)
             out = []
             for c in range(1 if "unpack" in ablate else channels):
@@ -156,13 +191,16 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
             out.append(acc[channels] + mf)
             return tuple(out)
 
-        def fixed_blend(taps, fu, fv, inside, acc):
-            # Integer weights summing to 256 (each rounded: none is negative); the words' bytes 0 and 2 blend in
-            # the two 16-bit halves of one integer, bytes 1 and 3 in another (255 * 256 fits in a half).
+        def fixed_weights(fu, fv):
+            # Integer weights summing to 256, each rounded (none is negative).
             fu8 = (fu * 256.0 + 0.5).astype(jnp.int32).astype(jnp.uint32)
             fv8 = (fv * 256.0 + 0.5).astype(jnp.int32).astype(jnp.uint32)
             w11 = (fu8 * fv8 + jnp.uint32(128)) >> 8
-            weights = (jnp.uint32(256) + w11 - fu8 - fv8, fu8 - w11, fv8 - w11, w11)
+            return jnp.uint32(256) + w11 - fu8 - fv8, fu8 - w11, fv8 - w11, w11
+
+        def fixed_blend(taps, weights, inside, acc):
+            # The words' bytes 0 and 2 blend in the two 16-bit halves of one integer, bytes 1 and 3 in another
+            # (255 * 256 fits in a half).
             words = [t.astype(jnp.uint32) for t in taps]
             halves = []
             for j in range(min(2, channels)):
