@@ -4,7 +4,11 @@ written once. Forward only (no gradients): `integrate` takes it only for concret
 differentiated call runs the XLA samplers of `_kernels`.
 
 Same arithmetic as `_kernels.accumulate` with plane maps: homography per image, the front test, the hull of
-pixel centres, bilinear taps of packed uint8 pixels (docs/conventions.md).
+pixel centres, bilinear taps of packed uint8 pixels (docs/conventions.md). Two forms: the general one (each
+pixel's own homography, divide, weights and four gathered taps) and, for maps that are pure translations
+(`shift=True`, the parallel cameras of a sideways peering sweep), that of `_kernels.accumulate_shift`: one
+offset and one set of weights per image, taps at the pixel's neighbours. Either can blend with 8-bit
+fixed-point weights (`fixed=True`).
 """
 
 from __future__ import annotations
