@@ -50,6 +50,7 @@ def main(argv=None) -> None:
         jsync()
         first = time.perf_counter() - t0
         rows.append((name, timed(fn, repeat, jsync), first))
+        print(f"  {name}: {rows[-1][1] * 1e3:.3f} ms (first call {first:.2f} s)", flush=True)  # if cut short
 
     add("integrate (whole call)", lambda: po.integrate(rec, plane, view).image.block_until_ready())
     cam = _integrate.resolve_view(rec, view)
