@@ -16,7 +16,7 @@
 #   first    bench_first_call.py: integrate's first call in a fresh process, cache off, then twice with one cache
 #   afprof   bench_autofocus.py --only layers --profile at 300 x 1080^2: cProfile of one warm default search
 #   compiles compile_log.py over the first call of `af` (every compilation and its seconds)
-#   prof     profile_gpu_call.py (one integrate call step by step)
+#   prof     profile_gpu_call.py (one integrate call step by step; PROF_S caps its seconds)
 #   gpu      bench_gpu.py (integrate, kernel, focal stack, half-sphere against PyTorch grid_sample)
 #   refine   bench_refine 300 x 1080^2 with its stage lines
 #   refine30 bench_refine 30 x 512^2
@@ -63,7 +63,7 @@ for s in ${STEPS:-suite af afc prof refine}; do
               --only layers --profile 2>&1 | grep -v Warning | head -90 | tee "$OUT/afprof.txt" ;;
     compiles) timeout "$(cap 200)" python3 benchmarks/compile_log.py --dump-every 0 --min-seconds 0.3 $AF 2>&1 \
                 | grep -v Warning | tee "$OUT/compiles.txt" ;;
-    prof) timeout $((L - 5)) python3 benchmarks/profile_gpu_call.py --repeat 10 2>&1 | tee "$OUT/prof.txt" ;;
+    prof) timeout "$(cap ${PROF_S:-600})" python3 benchmarks/profile_gpu_call.py --repeat 10 2>&1 | tee "$OUT/prof.txt" ;;
     gpu) timeout $((L - 5)) python3 benchmarks/bench_gpu.py --repeat 10 2>&1 | tee "$OUT/gpu.txt" ;;
     refine) timeout "$(cap 250)" python3 benchmarks/bench_refine.py --images 300 --size 1080 --repeat 1 2>&1 \
               | tee "$OUT/refine.txt" ;;
