@@ -207,3 +207,54 @@ def test_pallas_shift_kernel_equals_the_xla_shift_path(channels):
         np.testing.assert_array_equal(np.asarray(stack[1][k]), np.asarray(ref[1]))
         for a, b in zip(stack[0], ref[0]):
             np.testing.assert_allclose(np.asarray(a[k]), np.asarray(b), rtol=0, atol=1e-3)
+
+
+def _translation_error_px(rec, surface, view):
+    """The definition `_is_shift` tests, from `xla.plane_maps_np` one image and layer at a time: the largest
+    deviation (pixels) of the view's corners, edge midpoints and centre from a translation, inf where one lies
+    behind a camera."""
+    K = np.zeros((len(rec), 3, 3))
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = rec.fx, rec.fy, rec.cx, rec.cy, 1.0
+    Kv, Rv, cv = _integrate._host_camera(view)
+    w, h = view.intrinsics.width, view.intrinsics.height
+    us, vs = np.meshgrid([0.0, (w - 1) / 2, w - 1.0], [0.0, (h - 1) / 2, h - 1.0])
+    p = np.stack([us.ravel(), vs.ravel(), np.ones(us.size)])
+    worst = 0.0
+    for layer in _integrate._host_layers(surface):
+        n, d = np.asarray(layer.normal, np.float64), float(layer.offset)
+        if layer.frame == "world":
+            n, d = n @ Rv, d - float(n @ cv)
+        for m in _kernels.plane_maps_np(K, rec.rotation, rec.translation, Kv, Rv, cv, n, d):
+            q = m @ p
+            if np.any(q[3] <= 0) or np.any(q[2] <= 0):
+                return np.inf
+            tx, ty = m[0, 2] / m[2, 2], m[1, 2] / m[2, 2]
+            worst = max(worst, np.abs(q[0] / q[2] - p[0] - tx).max(), np.abs(q[1] / q[2] - p[1] - ty).max())
+    return worst
+
+
+def test_is_shift_tests_every_image_and_layer_at_once_as_the_plane_maps_define_it():
+    """Random recordings (parallel or turned cameras, depth offsets, unequal focal lengths), planes (fronto-
+    parallel, tilted, world, behind the view, stacks) and views (recorded, or a camera of other intrinsics)."""
+    rng = np.random.default_rng(5)
+    shifts = 0
+    for _ in range(60):
+        n = int(rng.integers(2, 7))
+        f = float(rng.uniform(20, 200))
+        angles = rng.uniform(-0.05, 0.05, (n, 3)) * (rng.random() < 0.3)
+        R = np.stack([np.asarray(po.rotation_xyz(*a), np.float64) for a in angles])
+        t = np.concatenate([rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(-0.1, 0.1, (n, 1)) * (rng.random() < 0.3)], 1)
+        rec = po.Recording(images=np.zeros((n, 12, 17, 3), np.uint8), rotation=R, translation=t, fx=f,
+                           fy=f * (1.1 if rng.random() < 0.2 else 1.0), cx=8.0, cy=5.5)
+        surface = [po.Plane.at_distance(float(rng.uniform(-2, 10))),
+                   po.Plane.at_distance(float(rng.uniform(1, 10)), float(rng.uniform(-0.01, 0.01)), 0.0),
+                   po.Plane.world_z(float(rng.uniform(-3, 10))),
+                   po.stack_surfaces([po.Plane.at_distance(float(x)) for x in rng.uniform(0.5, 10, 3)])][
+            int(rng.integers(0, 4))]
+        other = po.view_camera(po.Pose(jnp.asarray(R[0], jnp.float32), jnp.zeros(3)), 17, 12, fov_deg=50.0)
+        for view in (_integrate.resolve_view(rec, int(rng.integers(0, n))), other):
+            err = _translation_error_px(rec, surface, view)
+            assert not 0.5e-4 < err < 2e-4  # no case at the tolerance, where rounding could decide
+            assert _integrate._is_shift(rec, surface, view) == (err <= 1e-4)
+            shifts += err <= 1e-4
+    assert 10 <= shifts <= 100

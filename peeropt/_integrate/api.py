@@ -226,25 +226,36 @@ def _is_shift(recording_or_cameras, surface: Plane, view: Camera) -> bool:
         return False
     if not is_concrete((recording_or_cameras, surface, view)):
         return False
-    # In float64 numpy on the host: a handful of 3 x 3 products per image, no device round trips.
-    cams = recording_or_cameras
-    if isinstance(recording_or_cameras, Recording):
-        rec = recording_or_cameras
-        K = np.zeros((len(rec), 3, 3))
-        K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = rec.fx, rec.fy, rec.cx, rec.cy, 1.0
-        R, t = np.asarray(rec.rotation, np.float64), np.asarray(rec.translation, np.float64)
-    else:
-        K, R, t = _host_cameras(cams)
     Kv, Rv, cv = _host_camera(view)
+    normals, offsets = [], []
     for layer in _host_layers(surface):
         n = np.asarray(layer.normal, np.float64)
         d = float(np.asarray(layer.offset, np.float64))
         if layer.frame == "world":
             n, d = n @ Rv, d - float(n @ cv)
-        maps = _kernels.plane_maps_np(K, R, t, Kv, Rv, cv, n, d)
-        if not _kernels.is_shift(maps, view.intrinsics.width, view.intrinsics.height):
-            return False
-    return True
+        normals.append(n)
+        offsets.append(d)
+    return _kernels.is_shift(_shift_setup(recording_or_cameras, view), np.stack(normals), np.array(offsets),
+                             view.intrinsics.width, view.intrinsics.height)
+
+
+def _shift_setup(source, view: Camera):
+    """`xla.shift_setup` of the images of `source` (a Recording or batched cameras) and the view, in float64
+    numpy on the host (no device round trips), remembered for the last source of each view while both live:
+    integrals of one recording and view on new planes then pay only the planes' part of the test."""
+    got = _SHIFT_SETUPS.get(view)
+    if got is not None and got[0]() is source:
+        return got[1]
+    if isinstance(source, Recording):
+        K = np.zeros((len(source), 3, 3))
+        K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = (source.fx, source.fy, source.cx, source.cy,
+                                                                      1.0)
+        R, t = np.asarray(source.rotation, np.float64), np.asarray(source.translation, np.float64)
+    else:
+        K, R, t = _host_cameras(source)
+    setup = _kernels.shift_setup(K, R, t, *_host_camera(view))
+    _SHIFT_SETUPS.put(view, (weakref.ref(source), setup))
+    return setup
 
 
 def _parallel_cameras(recording: Recording, view: Camera) -> bool:
@@ -289,6 +300,7 @@ class _ByIdentity:
 _HOST_CAMERAS = _ByIdentity()
 _HOST_SURFACES = _ByIdentity()
 _PARALLEL = _ByIdentity()
+_SHIFT_SETUPS = _ByIdentity()
 
 
 def _host_cameras(cams: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

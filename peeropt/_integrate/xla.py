@@ -207,22 +207,41 @@ def plane_maps_np(K, R, t, Kv, Rv, cv, n, d):
     return np.concatenate([H, front[:, None, :]], axis=1)
 
 
-def is_shift(maps_f64, view_width: int, view_height: int, tol_px: float = 1e-4) -> bool:
-    """Whether host-side (N, 4, 3) plane maps are pure translations of the view's pixel grid: every image
-    pixel is (u + tx, v + ty) to within `tol_px` over the view, and every view pixel is in front of every camera.
-    """
+def shift_setup(K, R, t, Kv, Rv, cv):
+    """(A (N, 3, 4), Kv^-1) in float64: the part of `plane_maps_np` that does not depend on the plane, so that
+    `is_shift` tests any number of planes with a few array operations (`plane_maps_np` = A @ lift @ Kv^-1)."""
     import numpy as np
 
-    m = np.asarray(maps_f64, np.float64)
+    Rt = np.swapaxes(R, -1, -2)
+    A = K @ np.concatenate([Rt @ Rv, Rt @ (cv - t)[..., None]], axis=-1)
+    return A, np.linalg.inv(Kv)
+
+
+def is_shift(setup, normals, offsets, view_width: int, view_height: int, tol_px: float = 1e-4) -> bool:
+    """Whether the plane maps of view-frame planes n . X = d (`normals` (L, 3), `offsets` (L,), float64) are
+    pure translations of the view's pixel grid for every image of `setup` (`shift_setup`): every image pixel is
+    (u + tx, v + ty) to within `tol_px` at the view's corners, edge midpoints and centre, and those view pixels
+    are in front of every camera. The maps' rows applied to the test pixels are those of `plane_maps_np`."""
+    import numpy as np
+
+    A, Kv_inv = setup
     us, vs = np.meshgrid([0.0, (view_width - 1) / 2, view_width - 1.0], [0.0, (view_height - 1) / 2,
                                                                            view_height - 1.0])
     p = np.stack([us.ravel(), vs.ravel(), np.ones(us.size)], 0)  # (3, 9)
-    q = m @ p  # (N, 4, 9)
-    if not np.all(q[:, 3] > 0) or not np.all(q[:, 2] > 0):
+    nd = np.asarray(normals, np.float64) / np.asarray(offsets, np.float64)[:, None]  # (L, 3)
+    rays = Kv_inv @ p  # (3, 9)
+    lifted = np.concatenate([np.broadcast_to(rays, (len(nd),) + rays.shape), (nd @ rays)[:, None]], axis=1)
+    last = np.concatenate([np.broadcast_to(Kv_inv[:, 2], nd.shape), nd @ Kv_inv[:, 2:]], axis=1)  # (L, 4)
+    # One product for every image, plane and test pixel: (N * 3, 4) @ (4, L * 10), the tenth column being the
+    # maps' last column (their translation).
+    cols = np.concatenate([lifted, last[:, :, None]], axis=2)  # (L, 4, 10)
+    q = (A.reshape(-1, 4) @ cols.transpose(1, 0, 2).reshape(4, -1)).reshape(len(A), 3, len(nd), 10)
+    x, y, z = q[:, 0, :, :9], q[:, 1, :, :9], q[:, 2, :, :9]  # (N, L, 9)
+    front = z - MIN_DEPTH * (nd @ rays)[None]
+    if not np.all(front > 0) or not np.all(z > 0):
         return False
-    u, v = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
-    tx, ty = m[:, 0, 2] / m[:, 2, 2], m[:, 1, 2] / m[:, 2, 2]
-    err = max(np.abs(u - p[0] - tx[:, None]).max(), np.abs(v - p[1] - ty[:, None]).max())
+    tx, ty = q[:, 0, :, 9:] / q[:, 2, :, 9:], q[:, 1, :, 9:] / q[:, 2, :, 9:]
+    err = max(np.abs(x / z - p[0] - tx).max(), np.abs(y / z - p[1] - ty).max())
     return bool(np.isfinite(err) and err <= tol_px)
 
 
