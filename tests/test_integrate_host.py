@@ -258,3 +258,21 @@ def test_is_shift_tests_every_image_and_layer_at_once_as_the_plane_maps_define_i
             assert _integrate._is_shift(rec, surface, view) == (err <= 1e-4)
             shifts += err <= 1e-4
     assert 10 <= shifts <= 100
+
+
+def test_pallas_kernel_refuses_recordings_beyond_its_int32_indices():
+    """1,900 images of 1080 x 1080 (8.9 GB packed, within an 80 GB card) would wrap the kernel's int32 pixel
+    indices: refused at trace time (no memory is allocated here), and `available` leaves such calls to XLA."""
+    n, s = 1900, 1080
+    src = jax.ShapeDtypeStruct((n, s * s), jnp.int32)
+    maps = jax.ShapeDtypeStruct((n, 4, 3), jnp.float32)
+    hit = jax.ShapeDtypeStruct((s, s), jnp.bool_)
+    with pytest.raises(ValueError, match="int32"):
+        jax.eval_shape(lambda a, m, h: _pallas.plane_sums(a, m, h, channels=3, width=s, height=s, view_width=s,
+                                                          view_height=s, interpret=True), src, maps, hit)
+    small = jax.ShapeDtypeStruct((300, s * s), jnp.int32)
+    out = jax.eval_shape(lambda a, m, h: _pallas.plane_sums(a, m, h, channels=3, width=s, height=s, view_width=s,
+                                                            view_height=s, interpret=True),
+                         small, jax.ShapeDtypeStruct((300, 4, 3), jnp.float32), hit)
+    assert out[1].shape == (s, s)
+    assert n * s * s > _pallas.MAX_WORDS >= 300 * s * s

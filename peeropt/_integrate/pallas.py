@@ -21,15 +21,20 @@ from jax import lax
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as plt
 
-__all__ = ["FIXED_MAX_IMAGES", "available", "plane_sums"]
+__all__ = ["FIXED_MAX_IMAGES", "MAX_WORDS", "available", "plane_sums"]
+
+# The kernel addresses the packed words of every image with int32 indices (and the last taps one row and
+# column beyond a pixel): more words than this would wrap around.
+MAX_WORDS = 2**31 - 1 - 2**16
 
 # Images whose fixed-point sums (at most 255 * 256 each) fit the kernel's 32-bit unsigned accumulators.
 FIXED_MAX_IMAGES = (2**32 - 1) // (255 * 256)
 
 
 def available(src, packed_channels: int, alpha) -> bool:
-    """Whether the kernel applies: a GPU, packed uint8 pixels, no masks."""
-    return jax.default_backend() == "gpu" and packed_channels > 0 and alpha is None and src.ndim == 2
+    """Whether the kernel applies: a GPU, packed uint8 pixels, no masks, at most `MAX_WORDS` pixels in all."""
+    return (jax.default_backend() == "gpu" and packed_channels > 0 and alpha is None and src.ndim == 2
+            and src.size <= MAX_WORDS)
 
 
 @functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "block",
@@ -91,6 +96,9 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
     if unknown:
         raise ValueError(f"unknown ablate stages {sorted(unknown)}" + (" with shift=True" if shift else
                                                                          " with fixed=True" if fixed else ""))
+    if src.size > MAX_WORDS:
+        raise ValueError(f"the kernel indexes at most {MAX_WORDS} pixels with int32, got {src.size} "
+                         f"({n} images of {width} x {height})")
     if fixed and n > FIXED_MAX_IMAGES:
         raise ValueError(f"fixed=True sums at most {FIXED_MAX_IMAGES} images exactly, not {n}")
     n_loop = 1 if "loop" in ablate else n
