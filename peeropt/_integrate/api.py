@@ -258,6 +258,9 @@ def _shift_setup(source, view: Camera):
     return setup
 
 
+PARALLEL_TOL = 1e-6  # rotation entries and relative intrinsics that count as equal in `_parallel_cameras`
+
+
 def _parallel_cameras(recording: Recording, view: Camera) -> bool:
     """Whether every image and the view share one rotation and one set of intrinsics (to 1e-6, a little looser
     than a translation needs): what the usual pure translations have, tested in microseconds (the recording's
@@ -276,9 +279,6 @@ def _parallel_cameras(recording: Recording, view: Camera) -> bool:
     kv = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
     return bool(np.abs(R - np.asarray(recording.rotation[0], np.float64)).max() <= PARALLEL_TOL
                 and np.all(np.abs(kv - k0) <= PARALLEL_TOL * np.abs(k0).clip(1.0)))
-
-
-PARALLEL_TOL = 1e-6
 
 
 class _ByIdentity:
