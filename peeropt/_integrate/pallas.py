@@ -64,8 +64,9 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
         fixed: 8-bit fixed-point bilinear weights, as a GPU's texture units filter: the four weights are
             integers summing to 256, two channels of a packed word are blended at once in the 16-bit halves of
             one integer, and the sums are integers (exact, divided by 256 at the end). Each sample then differs
-            from the float blend by at most half a level per 256 of the taps' range (`FIXED_MAX_IMAGES` images
-            at most).
+            from the float blend by less than 2 / 256 of its taps' range (1.6 / 256 at most over 2 million
+            random samples: 1.5 grey levels where neighbouring taps are 255 apart; means over the views differ
+            far less). At most `FIXED_MAX_IMAGES` images.
         shift: the maps are pure translations (`xla.is_shift`, checked by the caller): each image's offset and
             blend weights are the same for every pixel, as in `xla.accumulate_shift` (whose coverage and float
             arithmetic this reproduces), so no pixel computes coordinates, a divide or weights of its own, and
