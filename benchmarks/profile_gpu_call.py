@@ -153,10 +153,25 @@ def shifts(images, plane, view, args, add) -> None:
     s = images.shape[1]
     cam = _integrate.resolve_view(rec, view)
     assert _integrate._parallel_cameras(rec, cam) and _integrate._is_shift(rec, plane, cam)
-    add("translations: integrate (whole call, auto: pallas-shift)",
+    add("translations: integrate (whole call, auto: the general kernel for one plane)",
         lambda: po.integrate(rec, plane, view).image.block_until_ready())
     add("translations: integrate (whole call, method='pallas': the general kernel)",
         lambda: po.integrate(rec, plane, view, method="pallas").image.block_until_ready())
+    # The single plane's whole call with each kernel form, alternated in rounds (host drift hits both alike):
+    # the general kernel through integrate, the shift form through the same core auto uses for stacks.
+    cam_s = _integrate.resolve_view(rec, view)
+    src_s, packed_s, cams_s = _integrate._device_arrays(rec)
+    core = {form: (lambda form=form: _integrate._integrate_core(src_s, packed_s, s, s, cams_s, cam_s, plane, None, 10,
+                                                               form).image.block_until_ready())
+            for form in ("pallas", "pallas-shift")}
+    for form, fn in core.items():
+        fn()
+    rounds = {form: [] for form in core}
+    for _ in range(5):
+        for form, fn in core.items():
+            rounds[form].append(timed(fn, max(3, args.repeat // 2), lambda: None))
+    print("translations: _integrate_core rounds (ms), " + "; ".join(
+        f"{form}: " + " ".join(f"{t * 1e3:.3f}" for t in ts) for form, ts in rounds.items()), flush=True)
     src, _, cams = _integrate._device_arrays(rec)
     nv, dv = _integrate._view_plane(plane, cam, jnp.float32)
     maps = jax.jit(lambda c, v: _kernels.plane_maps(c, v, nv, dv, jnp.float32))(cams, cam)
@@ -175,7 +190,7 @@ def shifts(images, plane, view, args, add) -> None:
     print(f"translations: shift kernel vs general: coverage equal at {same.mean():.6f} of the pixels, "
           f"sums within {diff:.4f} there")
     dists = list(np.linspace(10.0, 40.0, args.layers))
-    add(f"translations: focal_stack {args.layers} layers (whole call, auto)",
+    add(f"translations: focal_stack {args.layers} layers (whole call, auto: the shift form)",
         lambda: po.focal_stack(rec, dists, view).image.block_until_ready(), max(3, args.repeat // 2))
     add(f"translations: focal_stack {args.layers} layers (whole call, method='pallas')",
         lambda: po.focal_stack(rec, dists, view, method="pallas").image.block_until_ready(), max(3, args.repeat // 2))
