@@ -285,6 +285,11 @@ def test_cli_refines_refuses_existing_output_and_bad_options(truth, tmp_path, ca
     parsed = build_parser().parse_args(args + ["--loss", "geman-mcclure"])
     assert _options(parsed).loss == "geman-mcclure"
     assert _options(build_parser().parse_args(args)).loss == po.RefinePosesOptions().loss == "charbonnier"
+    # --template likewise (the default stays the mean; the median did better without masks, not yet adopted)
+    assert _options(build_parser().parse_args(args + ["--template", "median"])).template == "median"
+    assert _options(build_parser().parse_args(args)).template == po.RefinePosesOptions().template == "mean"
+    assert main(args[:-1] + [str(tmp_path / "o.toml"), "--template", "trimmed"]) == 2
+    assert not (tmp_path / "o.toml").exists()
 
 
 def test_soft_mask_edges_are_made_hard_before_they_weight_samples():

@@ -37,7 +37,7 @@ def _options(args):
     return RefinePosesOptions(dof=args.dof, objective=args.objective, gauge=args.gauge, levels=args.levels,
                               max_translation=args.max_translation, max_rotation=math.radians(args.max_rotation_deg),
                               view=args.view, refine_surface=args.refine_surface, depth=args.depth,
-                              exposure=args.exposure, loss=args.loss)
+                              exposure=args.exposure, loss=args.loss, template=args.template)
 
 
 def cmd_refine_poses(args) -> int:
@@ -76,12 +76,14 @@ def cmd_refine_poses(args) -> int:
     if rec.masks is None:
         print("note: no occluder masks (--masks, --vdvi): occluders the views also agree on can pull the poses; "
               "without masks the refinement made the alignment worse on some scenes (docs/refine_poses.md): "
-              "check the integral before using these poses")
+              "check the integral before using these poses"
+              + ("; --template median did better without masks on 14 of 20 simulated scenes"
+                 if args.template == "mean" else ""))
     return 0
 
 
 def register(subparsers) -> None:
-    from .._refine.options import DEPTHS, DOFS, EXPOSURES, GAUGES, LOSSES, OBJECTIVES
+    from .._refine.options import DEPTHS, DOFS, EXPOSURES, GAUGES, LOSSES, OBJECTIVES, TEMPLATES
     from .main import add_recording_args, add_surface_args, add_view_arg
     from .options import positive_float
 
@@ -121,6 +123,10 @@ def register(subparsers) -> None:
                    help="the robust residual: charbonnier (a far outlier still pulls, default) or geman-mcclure "
                         "(bounded: better with occluders and no masks, worse on clean high-contrast texture; "
                         "docs/refine_poses.md)")
+    p.add_argument("--template", default="mean", choices=TEMPLATES,
+                   help="what each view is compared with: mean (of the other views; default) or median (robust "
+                        "to occluders left in a minority of the views: without masks it aligned 14 of 20 simulated "
+                        "scenes better, docs/refine_poses.md)")
     p.add_argument("--report", type=Path, help="also write the report (per level and image) as JSON")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_refine_poses)
