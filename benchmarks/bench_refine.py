@@ -19,7 +19,7 @@ import jax
 import numpy as np
 
 from peeropt import Plane, RefinePosesOptions, plane_recording, random_texture, refine_poses
-from peeropt._refine.options import LOSSES
+from peeropt._refine.options import LOSSES, TEMPLATES
 
 
 def _rodrigues(r: np.ndarray) -> np.ndarray:
@@ -41,6 +41,7 @@ def main() -> None:
     ap.add_argument("--depth", default="auto", choices=("auto", "surface", "sweep"),
                     help="RefinePosesOptions.depth (auto: the sweep here, the recording has no masks)")
     ap.add_argument("--loss", default="charbonnier", choices=LOSSES, help="RefinePosesOptions.loss")
+    ap.add_argument("--template", default="mean", choices=TEMPLATES, help="RefinePosesOptions.template")
     args = ap.parse_args()
     t0 = time.perf_counter()
     rec, _ = plane_recording(width=args.size, height=args.size, samples=args.images, aperture=0.25, distance=4.0,
@@ -51,7 +52,7 @@ def main() -> None:
     dt[v], dr[v] = 0.0, 0.0
     noisy = rec.with_poses(rec.rotation @ _rodrigues(dr), rec.translation + dt)
     opts = RefinePosesOptions(levels=tuple(int(f) for f in args.levels.split(",")), depth=args.depth,
-                              loss=args.loss)
+                              loss=args.loss, template=args.template)
     plane = Plane.at_distance(4.0)
     print(f"# recording rendered in {time.perf_counter() - t0:.1f} s", flush=True)
     t0 = time.perf_counter()

@@ -20,6 +20,7 @@
 #   gpu      bench_gpu.py (integrate, kernel, focal stack, half-sphere against PyTorch grid_sample)
 #   refine   bench_refine 300 x 1080^2 with its stage lines
 #   refine30 bench_refine 30 x 512^2
+#   refmed   bench_refine 300 x 1080^2 with the median template (its cost against `refine`'s mean)
 set -u
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 OUT=${OUT:-gpu_out}; mkdir -p "$OUT"
@@ -69,6 +70,8 @@ for s in ${STEPS:-suite af afc prof refine}; do
               | tee "$OUT/refine.txt" ;;
     refine30) timeout "$(cap 100)" python3 benchmarks/bench_refine.py --images 30 --size 512 --repeat 1 2>&1 \
                 | tee "$OUT/refine30.txt" ;;
+    refmed) timeout "$(cap 250)" python3 benchmarks/bench_refine.py --images 300 --size 1080 --repeat 1 \
+              --template median 2>&1 | tee "$OUT/refmed.txt" ;;
     *) echo "unknown step $s" ;;
   esac
 done
