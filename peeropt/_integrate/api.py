@@ -240,7 +240,7 @@ def _is_shift(recording_or_cameras, surface: Plane, view: Camera) -> bool:
 
 
 def _shift_setup(source, view: Camera):
-    """`xla.shift_setup` of the images of `source` (a Recording or batched cameras) and the view, in float64
+    """`xla.plane_map_parts` of the images of `source` (a Recording or batched cameras) and the view, in float64
     numpy on the host (no device round trips), remembered for the last source of each view while both live:
     integrals of one recording and view on new planes then pay only the planes' part of the test."""
     got = _SHIFT_SETUPS.get(view)
@@ -253,7 +253,7 @@ def _shift_setup(source, view: Camera):
         R, t = np.asarray(source.rotation, np.float64), np.asarray(source.translation, np.float64)
     else:
         K, R, t = _host_cameras(source)
-    setup = _kernels.shift_setup(K, R, t, *_host_camera(view))
+    setup = _kernels.plane_map_parts(K, R, t, *_host_camera(view))
     _SHIFT_SETUPS.put(view, (weakref.ref(source), setup))
     return setup
 

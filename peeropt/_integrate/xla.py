@@ -198,18 +198,17 @@ def plane_maps_np(K, R, t, Kv, Rv, cv, n, d):
     view-frame plane n . X = d."""
     import numpy as np
 
-    Rt = np.swapaxes(R, -1, -2)
-    A = K @ np.concatenate([Rt @ Rv, Rt @ (cv - t)[..., None]], axis=-1)
+    A, Kv_inv = plane_map_parts(K, R, t, Kv, Rv, cv)
     lift = np.concatenate([np.eye(3), (n / d)[None, :]], axis=0)
-    Kv_inv = np.linalg.inv(Kv)
     H = A @ lift @ Kv_inv
     front = H[:, 2, :] - MIN_DEPTH * (n / d) @ Kv_inv
     return np.concatenate([H, front[:, None, :]], axis=1)
 
 
-def shift_setup(K, R, t, Kv, Rv, cv):
-    """(A (N, 3, 4), Kv^-1) in float64: the part of `plane_maps_np` that does not depend on the plane, so that
-    `is_shift` tests any number of planes with a few array operations (`plane_maps_np` = A @ lift @ Kv^-1)."""
+def plane_map_parts(K, R, t, Kv, Rv, cv):
+    """(A (N, 3, 4), Kv^-1) in float64: the part of `plane_maps_np` that does not depend on the plane
+    (`plane_maps_np` = A @ lift @ Kv^-1), which `is_shift` reuses to test any number of planes with a few array
+    operations."""
     import numpy as np
 
     Rt = np.swapaxes(R, -1, -2)
@@ -219,7 +218,7 @@ def shift_setup(K, R, t, Kv, Rv, cv):
 
 def is_shift(setup, normals, offsets, view_width: int, view_height: int, tol_px: float = 1e-4) -> bool:
     """Whether the plane maps of view-frame planes n . X = d (`normals` (L, 3), `offsets` (L,), float64) are
-    pure translations of the view's pixel grid for every image of `setup` (`shift_setup`): every image pixel is
+    pure translations of the view's pixel grid for every image of `setup` (`plane_map_parts`): every image pixel is
     (u + tx, v + ty) to within `tol_px` at the view's corners, edge midpoints and centre, and those view pixels
     are in front of every camera. The maps' rows applied to the test pixels are those of `plane_maps_np`."""
     import numpy as np
