@@ -153,12 +153,20 @@ def shifts(images, plane, view, args, add) -> None:
     s = images.shape[1]
     cam = _integrate.resolve_view(rec, view)
     assert _integrate._parallel_cameras(rec, cam) and _integrate._is_shift(rec, plane, cam)
-    add("translations: integrate (whole call, auto: the general kernel for one plane)",
+    add("translations: integrate (whole call, auto: the shift form)",
         lambda: po.integrate(rec, plane, view).image.block_until_ready())
     add("translations: integrate (whole call, method='pallas': the general kernel)",
         lambda: po.integrate(rec, plane, view, method="pallas").image.block_until_ready())
     # The single plane's whole call with each kernel form, alternated in rounds (host drift hits both alike):
-    # the general kernel through integrate, the shift form through the same core auto uses for stacks.
+    # `integrate` itself (auto, host test included, against the general kernel), then the core alone.
+    whole = {"auto (shift)": lambda: po.integrate(rec, plane, view).image.block_until_ready(),
+             "pallas": lambda: po.integrate(rec, plane, view, method="pallas").image.block_until_ready()}
+    rounds_whole = {form: [] for form in whole}
+    for _ in range(5):
+        for form, fn in whole.items():
+            rounds_whole[form].append(timed(fn, max(3, args.repeat // 2), lambda: None))
+    print("translations: integrate rounds (ms), " + "; ".join(
+        f"{form}: " + " ".join(f"{t * 1e3:.3f}" for t in ts) for form, ts in rounds_whole.items()), flush=True)
     cam_s = _integrate.resolve_view(rec, view)
     src_s, packed_s, cams_s = _integrate._device_arrays(rec)
     core = {form: (lambda form=form: _integrate._integrate_core(src_s, packed_s, s, s, cams_s, cam_s, plane, None, 10,

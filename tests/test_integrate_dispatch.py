@@ -106,9 +106,9 @@ def test_the_entry_points_give_pick_the_facts_of_the_call(monkeypatch):
     fastest = {"gpu": Backend.PALLAS, "cpu": Backend.CPU if api._numba_installed() else Backend.PLANE}
     po.integrate(rec, plane, 1)
     assert seen[-1] is fastest.get(jax.default_backend(), Backend.PLANE)
-    po.integrate(flat, plane, 1)  # pure translations: on a GPU the general kernel for one plane, the shift
-    cpu_flat = Backend.CPU_SHIFT if api._numba_installed() else Backend.SHIFT  # form for stacks
-    assert seen[-1] is {"gpu": Backend.PALLAS, "cpu": cpu_flat}.get(jax.default_backend(), Backend.SHIFT)
+    po.integrate(flat, plane, 1)  # pure translations: the gather-free forms, for one plane and for stacks
+    cpu_flat = Backend.CPU_SHIFT if api._numba_installed() else Backend.SHIFT
+    assert seen[-1] is {"gpu": Backend.PALLAS_SHIFT, "cpu": cpu_flat}.get(jax.default_backend(), Backend.SHIFT)
     po.focal_stack(flat, [3.0, 4.0], 1)
     assert seen[-1] is {"gpu": Backend.PALLAS_SHIFT, "cpu": cpu_flat}.get(jax.default_backend(), Backend.SHIFT)
     po.integrate(flat, plane, 1, method="plane")

@@ -838,10 +838,9 @@ def integrate(
         cpu_applies=lambda: _cpu_applies(recording.images.shape, cameras, cam_view, surface, a),
         check_cpu=lambda: _check_cpu(None, cameras, cam_view, surface, a, h, w),
         is_shift=lambda: _is_shift(recording, surface, cam_view),
-        # Stacks only: for one plane at 300 x 1080^2 on an H100 the gather-free kernel saved 0.73 ms of 2.61, but
-        # the whole call measured 4.46 against 3.84 ms (BENCHMARKS.md); a 10-layer stack 24.0 against 25.8 ms.
-        pallas_shift=lambda: (_surface_batch(surface) is not None and _parallel_cameras(recording, cam_view)
-                              and _is_shift(recording, surface, cam_view)),
+        # One plane or a stack: at 300 x 1080^2 the gather-free kernel's whole call measured 2.25-2.45 against
+        # 2.78-3.06 ms on an H200 (alternated rounds), a 10-layer stack 21.4 against 24.4 ms (BENCHMARKS.md).
+        pallas_shift=lambda: _parallel_cameras(recording, cam_view) and _is_shift(recording, surface, cam_view),
     )
     backend = pick(method, facts, type(surface).__name__)
     if backend is Backend.REFERENCE:

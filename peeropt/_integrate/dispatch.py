@@ -73,8 +73,7 @@ class Facts(NamedTuple):
             for concrete inputs (False for traced ones).
         pallas_shift: () -> bool, `is_shift` for the Pallas kernel's choice, asked only where the kernel
             applies; it may answer False without the full test where translations are out of the question
-            (cameras turned against each other), since the general kernel gives the same sums; `integrate`
-            says False for a single plane (its whole call measured slower there, BENCHMARKS.md).
+            (cameras turned against each other), since the general kernel gives the same sums.
     """
 
     plane: bool
@@ -110,7 +109,7 @@ def pick(method: str | Method, facts: Facts, surface_kind: str = "the surface") 
     4. "plane" runs "shift" when the inputs are concrete and every image is a pure translation, else "plane".
     5. "xla" runs "plane" for a Plane, "points" otherwise.
     6. "auto" runs, for a Plane, "pallas" where it applies (a GPU, packed uint8 pixels, no masks, concrete),
-       in its gather-free form for stacks whose every image is a pure translation (`pallas_shift`); else, for any
+       in its gather-free form where every image is a pure translation (`pallas_shift`); else, for any
        surface, the numba kernel where it applies (the CPU backend, numba, concrete float32 inputs), as in
        rule 3; else rule 4 for a Plane and "points" for other surfaces. A traced (jit, vmap, grad) call thus
        always runs a differentiable XLA sampler.
