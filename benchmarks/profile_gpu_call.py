@@ -146,6 +146,19 @@ def main(argv=None) -> None:
         print(f"| {name} | {t * 1e3:.3f} | {first:.2f} |")
 
 
+def _rounds(what: str, fns: dict, repeat: int, count: int = 5) -> None:
+    """Each of `fns` timed in turn, `count` rounds (host drift hits every form alike): one line, each form's time
+    per round."""
+    for fn in fns.values():
+        fn()
+    rounds = {form: [] for form in fns}
+    for _ in range(count):
+        for form, fn in fns.items():
+            rounds[form].append(timed(fn, max(3, repeat // 2), lambda: None))
+    print(f"{what} rounds (ms), " + "; ".join(
+        f"{form}: " + " ".join(f"{t * 1e3:.3f}" for t in ts) for form, ts in rounds.items()), flush=True)
+
+
 def shifts(images, plane, view, args, add) -> None:
     """The same images on parallel cameras (pure translations of the view): the gather-free form of the kernel
     (`shift=True`, what "auto" takes there) against the general kernel on the same data."""
@@ -159,27 +172,15 @@ def shifts(images, plane, view, args, add) -> None:
         lambda: po.integrate(rec, plane, view, method="pallas").image.block_until_ready())
     # The single plane's whole call with each kernel form, alternated in rounds (host drift hits both alike):
     # `integrate` itself (auto, host test included, against the general kernel), then the core alone.
-    whole = {"auto (shift)": lambda: po.integrate(rec, plane, view).image.block_until_ready(),
-             "pallas": lambda: po.integrate(rec, plane, view, method="pallas").image.block_until_ready()}
-    rounds_whole = {form: [] for form in whole}
-    for _ in range(5):
-        for form, fn in whole.items():
-            rounds_whole[form].append(timed(fn, max(3, args.repeat // 2), lambda: None))
-    print("translations: integrate rounds (ms), " + "; ".join(
-        f"{form}: " + " ".join(f"{t * 1e3:.3f}" for t in ts) for form, ts in rounds_whole.items()), flush=True)
+    _rounds("translations: integrate", {
+        "auto (shift)": lambda: po.integrate(rec, plane, view).image.block_until_ready(),
+        "pallas": lambda: po.integrate(rec, plane, view, method="pallas").image.block_until_ready()}, args.repeat)
     cam_s = _integrate.resolve_view(rec, view)
     src_s, packed_s, cams_s = _integrate._device_arrays(rec)
     core = {form: (lambda form=form: _integrate._integrate_core(src_s, packed_s, s, s, cams_s, cam_s, plane, None, 10,
                                                                form).image.block_until_ready())
             for form in ("pallas", "pallas-shift")}
-    for form, fn in core.items():
-        fn()
-    rounds = {form: [] for form in core}
-    for _ in range(5):
-        for form, fn in core.items():
-            rounds[form].append(timed(fn, max(3, args.repeat // 2), lambda: None))
-    print("translations: _integrate_core rounds (ms), " + "; ".join(
-        f"{form}: " + " ".join(f"{t * 1e3:.3f}" for t in ts) for form, ts in rounds.items()), flush=True)
+    _rounds("translations: _integrate_core", core, args.repeat)
     src, _, cams = _integrate._device_arrays(rec)
     nv, dv = _integrate._view_plane(plane, cam, jnp.float32)
     maps = jax.jit(lambda c, v: _kernels.plane_maps(c, v, nv, dv, jnp.float32))(cams, cam)
