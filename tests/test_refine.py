@@ -278,13 +278,13 @@ def test_cli_refines_refuses_existing_output_and_bad_options(truth, tmp_path, ca
     assert "--view 8" in capsys.readouterr().err
     assert main(args[:-1] + [str(tmp_path / "o.toml"), "--loss", "huber"]) == 2
     assert not (tmp_path / "o.toml").exists()
-    # --loss reaches the options (the default stays charbonnier: docs/refine_poses.md, 2026-12-25)
+    # --loss reaches the options (the default "auto": the bounded loss only where the sweep finds occluders)
     from peeropt._cli.main import build_parser
     from peeropt._cli.refine import _options
 
     parsed = build_parser().parse_args(args + ["--loss", "geman-mcclure"])
     assert _options(parsed).loss == "geman-mcclure"
-    assert _options(build_parser().parse_args(args)).loss == po.RefinePosesOptions().loss == "charbonnier"
+    assert _options(build_parser().parse_args(args)).loss == po.RefinePosesOptions().loss == "auto"
     # --template likewise (the default stays the mean; the median did better without masks, not yet adopted)
     assert _options(build_parser().parse_args(args + ["--template", "median"])).template == "median"
     assert _options(build_parser().parse_args(args)).template == po.RefinePosesOptions().template == "mean"

@@ -4,6 +4,7 @@ recordings with enough views; the report says what ran; bad depth options are na
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -85,6 +86,36 @@ def test_depth_auto_sweeps_only_unmasked_recordings_with_enough_views():
     assert _depth_mode(rec, plane, dataclasses.replace(opts, depth="surface")) == "surface"
     with pytest.raises(po.OptionError, match="stack"):
         _depth_mode(rec, stack, dataclasses.replace(opts, depth="sweep"))
+
+
+def test_auto_loss_is_bounded_only_where_the_sweep_moves_pixels_off_the_surface(monkeypatch):
+    from peeropt._refine import refine as R
+    from peeropt._refine.options import AUTO_BOUNDED_OFF_SURFACE
+
+    assert R.auto_loss("sweep", AUTO_BOUNDED_OFF_SURFACE) == "geman-mcclure"
+    assert R.auto_loss("sweep", 0.5 * AUTO_BOUNDED_OFF_SURFACE) == "charbonnier"
+    assert R.auto_loss("surface", 0.5) == "charbonnier"  # masks, stacks, few views: no sweep, no bounded loss
+    rec, _ = po.plane_recording(width=64, height=48, samples=R.AUTO_SWEEP_VIEWS, aperture=0.25, distance=2.0,
+                                texture=po.random_texture(5, cell=0.05))
+    plane, opts = po.Plane.at_distance(2.0), po.RefinePosesOptions(levels=(4, 2), rounds=1, max_steps=2)
+    seen, real_round = [], R.consistency_round
+
+    def spy(z, b, free, level, pts, hit, fit, *rest):
+        seen.append(fit.loss)
+        return real_round(z, b, free, level, pts, hit, fit, *rest)
+
+    monkeypatch.setattr(R, "consistency_round", spy)
+    # The first level's fraction decides for every level (the sweep's own answer replaced: 40 % or none moved).
+    for first, loss in ((0.4, "geman-mcclure"), (0.0, "charbonnier")):
+        fractions = iter([first, 0.4])
+        monkeypatch.setattr(R, "depth_points", lambda z, b, level, pts, hit, *a: (pts, hit, next(fractions)))
+        seen.clear()
+        _, rep = po.refine_poses(rec, plane, options=opts)
+        assert rep.loss == loss and seen == [loss, loss] and rep.off_surface == (first, 0.4)
+        assert po.RefineReport.from_dict(json.loads(json.dumps(rep.to_dict()))).loss == loss
+    fractions = iter([0.4, 0.4])  # occluders found, but the loss is given
+    _, rep = po.refine_poses(rec, plane, options=dataclasses.replace(opts, loss="charbonnier"))
+    assert rep.loss == "charbonnier" and seen[-2:] == ["charbonnier", "charbonnier"]  # an explicit loss stays
 
 
 @pytest.mark.parametrize("bad, match", [

@@ -68,7 +68,7 @@ def cmd_refine_poses(args) -> int:
     save_poses(refined, args.out, force=args.force)
     moved = np.linalg.norm(report.translation_m, axis=1)
     print(f"refined {len(rec)} poses ({report.objective}, dof {report.dof}, gauge {report.gauge}, depth "
-          f"{report.depth}) in "
+          f"{report.depth}, loss {report.loss}) in "
           f"{report.seconds:.1f} s: objective {report.objective_before[-1]:.4g} -> {report.objective_after[-1]:.4g}"
           f" at the finest level; moves up to {moved.max() * 100:.2f} cm and "
           f"{math.degrees(float(report.rotation.max())):.3f} deg; {len(report.at_bound)} at a bound, "
@@ -76,9 +76,7 @@ def cmd_refine_poses(args) -> int:
     if rec.masks is None:
         print("note: no occluder masks (--masks, --vdvi): occluders the views also agree on can pull the poses; "
               "without masks the refinement made the alignment worse on some scenes (docs/refine_poses.md): "
-              "check the integral before using these poses"
-              + ("; --template median did better without masks on 14 of 20 simulated scenes"
-                 if args.template == "mean" else ""))
+              "check the integral before using these poses")
     return 0
 
 
@@ -119,10 +117,11 @@ def register(subparsers) -> None:
                    help="match: bring every image to the recording's typical median and spread first and fit each "
                    "image's brightness offset (auto exposure, a thermal camera's drifting offset); none: compare the "
                    "values as recorded (default: match)")
-    p.add_argument("--loss", default="charbonnier", choices=LOSSES,
-                   help="the robust residual: charbonnier (a far outlier still pulls, default) or geman-mcclure "
-                        "(bounded: better with occluders and no masks, worse on clean high-contrast texture; "
-                        "docs/refine_poses.md)")
+    p.add_argument("--loss", default="auto", choices=LOSSES,
+                   help="the robust residual: charbonnier (a far outlier still pulls), geman-mcclure (bounded: "
+                        "better with occluders and no masks, worse on clean high-contrast texture) or auto "
+                        "(default: geman-mcclure where the depth sweep finds occluders in front of the surface, "
+                        "else charbonnier; docs/refine_poses.md)")
     p.add_argument("--template", default="mean", choices=TEMPLATES,
                    help="what each view is compared with: mean (of the other views; default) or median (robust "
                         "to occluders left in a minority of the views: without masks it aligned 14 of 20 simulated "

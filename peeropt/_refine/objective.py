@@ -341,7 +341,9 @@ def template(values, weights, min_other_weight, kind: str = "mean") -> Template:
 def robust(e, scale, loss: str = "charbonnier"):
     """The robust residual whose square is the loss: "charbonnier", e / (1 + (e / c)^2)^(1/4) (squared: e^2 for
     |e| << c, about c |e| beyond), or "geman-mcclure", e / (1 + (e / c)^2)^(1/2) (squared: bounded by c^2, so an
-    outlier pulls no more than c however large)."""
+    outlier pulls no more than c however large). "auto" is resolved before (`refine.auto_loss`)."""
+    if loss not in ("charbonnier", "geman-mcclure"):
+        raise ValueError(f"robust: loss {loss!r} is neither 'charbonnier' nor 'geman-mcclure'")
     power = -0.5 if loss == "geman-mcclure" else -0.25
     return e * (1.0 + (e / scale) ** 2) ** power
 

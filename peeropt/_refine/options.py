@@ -13,7 +13,10 @@ DOFS = ("all", "translation", "in-plane")
 OBJECTIVES = ("consistency", "sharpness")
 GAUGES = ("view", "mean")
 SOLVERS = ("gauss-newton", "levenberg-marquardt")
-LOSSES = ("charbonnier", "geman-mcclure")
+LOSSES = ("auto", "charbonnier", "geman-mcclure")
+# loss "auto": the bounded loss where the first level's depth sweep moves at least this fraction of the view's
+# pixels off the surface (occluders in front, no masks); docs/refine_poses.md
+AUTO_BOUNDED_OFF_SURFACE = 0.01
 TEMPLATES = ("mean", "median")
 DEPTHS = ("auto", "surface", "sweep")
 EXPOSURES = ("match", "none")
@@ -46,8 +49,10 @@ class RefinePosesOptions:
             of their bounds, see `corrections`) below `atol + rtol |z|` has converged.
         robust_scale: scale c of the robust residual e / (1 + (e / c)^2)^(1/4) (in units of the mean brightness):
             differences well above c (occluders, specularities) count like |e| rather than e^2.
-        loss: "charbonnier" or "geman-mcclure" (bounded: an occluder pixel pulls no more than c), see
-            `objective.robust`.
+        loss: "charbonnier", "geman-mcclure" (bounded: an occluder pixel pulls no more than c; see
+            `objective.robust`) or "auto" (the default): geman-mcclure where the first level's depth sweep moves
+            at least `AUTO_BOUNDED_OFF_SURFACE` (1 %) of the view's pixels off the surface (occluders in front,
+            no masks), else charbonnier (masks, a clean surface, or no sweep). `RefineReport.loss` says which.
         template: what each view is compared with: "mean" (the mean of the other views) or "median" (the median
             of every view: robust to occluders that masks do not remove).
         blur_px: Gaussian blur (standard deviation, pixels of the level) applied to the images of every level but
@@ -93,7 +98,7 @@ class RefinePosesOptions:
     rtol: float = 1e-3
     atol: float = 1e-3
     robust_scale: float = 0.1
-    loss: str = "charbonnier"
+    loss: str = "auto"
     template: str = "mean"
     blur_px: float = 1.0
     min_other_weight: float = 1.0

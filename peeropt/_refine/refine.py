@@ -7,6 +7,7 @@ imposed after each, the objective before and after; finally the corrected record
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import equinox as eqx
@@ -31,7 +32,7 @@ from .objective import (
     sample_views,
     view_points,
 )
-from .options import RefinePosesOptions
+from .options import AUTO_BOUNDED_OFF_SURFACE, RefinePosesOptions
 from .report import RefineReport
 from .solve import apply_gauge, consistency_round, refine_offset, sharpness, sharpness_solve
 
@@ -85,6 +86,7 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
         times = {"factor": float(factor), "level": time.perf_counter() - t_level}
         z, surface, stats = _run_level(z, bound, free, level, recording, view, surface, opts, depth, aperture,
                                        times)
+        opts = dataclasses.replace(opts, loss=stats[5])  # "auto" resolved at the first level, kept after it
         timings.append(times)
         off_surface.append(stats[4])
         before.append(stats[0])
@@ -96,6 +98,14 @@ def refine_poses(recording: Recording, surface: Surface | None = None, *,
     report = _report(recording, opts, view, factors, before, after, corr, t - recording.translation, bound,
                      converged, steps, surface, time.perf_counter() - t0, depth, off_surface, timings)
     return out, report
+
+
+def auto_loss(depth: str, off_surface: float) -> str:
+    """The loss that `loss="auto"` takes: "geman-mcclure" where the depth sweep ran and moved at least
+    `AUTO_BOUNDED_OFF_SURFACE` of the view's pixels off the surface (occluders in front of it and no masks: the
+    bounded loss ignores what they leave), else "charbonnier" (on a clean high-contrast plane the bounded loss
+    drops the misaligned edges that carry the alignment; docs/refine_poses.md)."""
+    return "geman-mcclure" if depth == "sweep" and off_surface >= AUTO_BOUNDED_OFF_SURFACE else "charbonnier"
 
 
 def _check_inputs(recording: Recording, opts: RefinePosesOptions) -> int:
@@ -147,8 +157,8 @@ def _resolve_surface(recording: Recording, surface, view: int, opts: RefinePoses
 def _run_level(z, bound, free, level: Level, recording: Recording, view: int, surface: Surface, opts,
                depth: str, aperture: float, times: dict):
     """One level: (z, surface, (objective before, after, converged (N,), steps, the fraction of the surface's
-    pixels the depth sweep moved off it (0 for depth "surface"))); `aperture` (m) is the sweep's; `times`
-    receives the seconds of the stages "depth", "objective" and "solve"."""
+    pixels the depth sweep moved off it (0 for depth "surface"), the loss used (`auto_loss` for "auto")));
+    `aperture` (m) is the sweep's; `times` receives the seconds of the stages "depth", "objective" and "solve"."""
     from .._integrate.api import _surface_batch
 
     R_v, c_v = recording.rotation[view], recording.translation[view]
@@ -164,6 +174,8 @@ def _run_level(z, bound, free, level: Level, recording: Recording, view: int, su
                                      float(opts.depth_step_px), float(opts.depth_margin))
         pts, hit = jax.block_until_ready((pts, hit))
     times["depth"] = time.perf_counter() - t
+    if opts.loss == "auto":
+        opts = dataclasses.replace(opts, loss=auto_loss(depth, off))
     free_j = jnp.asarray(free)
     objective = lambda zz, p, h: _objective(zz, b, level, p, h, opts)  # noqa: E731
     t = time.perf_counter()
@@ -191,7 +203,7 @@ def _run_level(z, bound, free, level: Level, recording: Recording, view: int, su
     t = time.perf_counter()
     after = objective(z, pts, hit)
     times["objective"] += time.perf_counter() - t
-    return z, surface, (before, after, converged, steps, off)
+    return z, surface, (before, after, converged, steps, off, opts.loss)
 
 
 def _objective(z, bound, level: Level, pts, hit, opts) -> float:
@@ -238,5 +250,5 @@ def _report(recording, opts, view, factors, before, after, corr, moved, bound, c
         not_converged=not_conv,
         solver="successful" if not not_conv else f"{len(not_conv)} of {len(recording)} images did not converge",
         steps=int(steps), surface=surface, names=recording.names, seconds=float(seconds), depth=depth,
-        off_surface=tuple(float(v) for v in off_surface), timings=tuple(timings),
+        off_surface=tuple(float(v) for v in off_surface), timings=tuple(timings), loss=opts.loss,
     )

@@ -35,6 +35,7 @@ class RefineReport:
             surface's pixels the sweep moved off it (0 with "surface").
         timings: per level, seconds of each stage: "level" (its images made), "depth" (the depth sweep; 0
             with "surface"), "objective" (the objective before and after) and "solve" (the rounds).
+        loss: the robust loss the consistency used ("auto" resolved by the first level's depth sweep).
     """
 
     objective: str
@@ -57,6 +58,7 @@ class RefineReport:
     depth: str = "surface"
     off_surface: tuple[float, ...] = ()
     timings: tuple[dict, ...] = ()
+    loss: str = "charbonnier"
 
     def to_dict(self) -> dict:
         """A JSON-ready description; `RefineReport.from_dict` reads it back."""
@@ -71,7 +73,7 @@ class RefineReport:
             "at_bound": list(self.at_bound), "not_converged": list(self.not_converged), "solver": self.solver,
             "steps": self.steps, "surface": surface_to_dict(self.surface), "seconds": self.seconds,
             "depth": self.depth, "off_surface": list(self.off_surface),
-            "timings": [dict(t) for t in self.timings],
+            "timings": [dict(t) for t in self.timings], "loss": self.loss,
         }
 
     @classmethod
@@ -91,6 +93,7 @@ class RefineReport:
             names=tuple(e["name"] for e in images), seconds=float(d["seconds"]),
             depth=str(d.get("depth", "surface")), off_surface=tuple(float(v) for v in d.get("off_surface", ())),
             timings=tuple({k: float(v) for k, v in t.items()} for t in d.get("timings", ())),
+            loss=str(d.get("loss", "charbonnier")),
         )
 
     @property
