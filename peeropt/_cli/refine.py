@@ -124,8 +124,8 @@ def register(subparsers) -> None:
                         "else charbonnier; docs/refine_poses.md)")
     p.add_argument("--template", default="mean", choices=TEMPLATES,
                    help="what each view is compared with: mean (of the other views; default) or median (robust "
-                        "to occluders left in a minority of the views: without masks it aligned 14 of 20 simulated "
-                        "scenes better, docs/refine_poses.md)")
+                        "to occluders left in a minority of the views: it helped on simulated foliage without masks, "
+                        "not on independent scenes; docs/refine_poses.md)")
     p.add_argument("--report", type=Path, help="also write the report (per level and image) as JSON")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_refine_poses)

@@ -838,8 +838,9 @@ def integrate(
         cpu_applies=lambda: _cpu_applies(recording.images.shape, cameras, cam_view, surface, a),
         check_cpu=lambda: _check_cpu(None, cameras, cam_view, surface, a, h, w),
         is_shift=lambda: _is_shift(recording, surface, cam_view),
-        # One plane or a stack: at 300 x 1080^2 the gather-free kernel's whole call measured 2.25-2.45 against
-        # 2.78-3.06 ms on an H200 (alternated rounds), a 10-layer stack 21.4 against 24.4 ms (BENCHMARKS.md).
+        # One plane or a stack: at 300 x 1080^2 on an H200 (alternated rounds) the gather-free core took 2.16-2.55
+        # against 2.64-2.72 ms, the whole call (this test included) 3.28 against 3.34 ms (medians), a 10-layer
+        # stack 19.2 against 22.5 ms (BENCHMARKS.md).
         pallas_shift=lambda: _parallel_cameras(recording, cam_view) and _is_shift(recording, surface, cam_view),
     )
     backend = pick(method, facts, type(surface).__name__)
