@@ -40,8 +40,10 @@ def main() -> None:
     ap.add_argument("--levels", default="8,4,2")
     ap.add_argument("--depth", default="auto", choices=("auto", "surface", "sweep"),
                     help="RefinePosesOptions.depth (auto: the sweep here, the recording has no masks)")
-    ap.add_argument("--loss", default="charbonnier", choices=LOSSES, help="RefinePosesOptions.loss")
-    ap.add_argument("--template", default="mean", choices=TEMPLATES, help="RefinePosesOptions.template")
+    ap.add_argument("--loss", default=RefinePosesOptions.loss, choices=LOSSES,
+                    help="RefinePosesOptions.loss (default: the library's)")
+    ap.add_argument("--template", default=RefinePosesOptions.template, choices=TEMPLATES,
+                    help="RefinePosesOptions.template (default: the library's)")
     args = ap.parse_args()
     t0 = time.perf_counter()
     rec, _ = plane_recording(width=args.size, height=args.size, samples=args.images, aperture=0.25, distance=4.0,

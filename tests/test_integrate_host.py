@@ -213,8 +213,7 @@ def _translation_error_px(rec, surface, view):
     """The definition `_is_shift` tests, from `xla.plane_maps_np` one image and layer at a time: the largest
     deviation (pixels) of the view's corners, edge midpoints and centre from a translation, inf where one lies
     behind a camera."""
-    K = np.zeros((len(rec), 3, 3))
-    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = rec.fx, rec.fy, rec.cx, rec.cy, 1.0
+    K = _kernels.pinhole_np(rec.fx, rec.fy, rec.cx, rec.cy)
     Kv, Rv, cv = _integrate._host_camera(view)
     w, h = view.intrinsics.width, view.intrinsics.height
     us, vs = np.meshgrid([0.0, (w - 1) / 2, w - 1.0], [0.0, (h - 1) / 2, h - 1.0])

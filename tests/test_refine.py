@@ -285,7 +285,7 @@ def test_cli_refines_refuses_existing_output_and_bad_options(truth, tmp_path, ca
     parsed = build_parser().parse_args(args + ["--loss", "geman-mcclure"])
     assert _options(parsed).loss == "geman-mcclure"
     assert _options(build_parser().parse_args(args)).loss == po.RefinePosesOptions().loss == "auto"
-    # --template likewise (the default stays the mean; the median did better without masks, not yet adopted)
+    # --template likewise (the default is the mean; the median helped on simulated foliage only)
     assert _options(build_parser().parse_args(args + ["--template", "median"])).template == "median"
     assert _options(build_parser().parse_args(args)).template == po.RefinePosesOptions().template == "mean"
     assert main(args[:-1] + [str(tmp_path / "o.toml"), "--template", "trimmed"]) == 2

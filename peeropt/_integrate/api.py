@@ -247,9 +247,7 @@ def _shift_setup(source, view: Camera):
     if got is not None and got[0]() is source:
         return got[1]
     if isinstance(source, Recording):
-        K = np.zeros((len(source), 3, 3))
-        K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = (source.fx, source.fy, source.cx, source.cy,
-                                                                      1.0)
+        K = _kernels.pinhole_np(source.fx, source.fy, source.cx, source.cy)
         R, t = np.asarray(source.rotation, np.float64), np.asarray(source.translation, np.float64)
     else:
         K, R, t = _host_cameras(source)

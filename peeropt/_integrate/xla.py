@@ -205,6 +205,16 @@ def plane_maps_np(K, R, t, Kv, Rv, cv, n, d):
     return np.concatenate([H, front[:, None, :]], axis=1)
 
 
+def pinhole_np(fx, fy, cx, cy):
+    """(N, 3, 3) float64 pinhole matrices of per-image intrinsics (each (N,)), for the host-side maps."""
+    import numpy as np
+
+    fx = np.asarray(fx, np.float64)
+    K = np.zeros(fx.shape + (3, 3))
+    K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2], K[..., 2, 2] = fx, fy, cx, cy, 1.0
+    return K
+
+
 def plane_map_parts(K, R, t, Kv, Rv, cv):
     """(A (N, 3, 4), Kv^-1) in float64: the part of `plane_maps_np` that does not depend on the plane
     (`plane_maps_np` = A @ lift @ Kv^-1), which `is_shift` reuses to test any number of planes with a few array

@@ -87,6 +87,7 @@ def plane_maps_np(z, bound, level: Level, depths) -> np.ndarray:
     the host. Image i sees the view point X at `K_i E_i^T (A_i X + b_i - t_i)` (`objective._sample_one`): in the
     view frame (the view at the origin, unrotated) that is a camera with rotation `A_i^T E_i` and centre
     `-A_i^T (b_i - t_i)`."""
+    from .._integrate.xla import pinhole_np
     from .._integrate.xla import plane_maps_np as maps_of
     from .corrections import rodrigues_np
 
@@ -95,8 +96,7 @@ def plane_maps_np(z, bound, level: Level, depths) -> np.ndarray:
     R = At @ rodrigues_np(corr[:, 3:])
     t = -np.einsum("nij,nj->ni", At, np.asarray(level.b, np.float64) - corr[:, :3])
     k = np.asarray(level.K, np.float64)
-    K = np.zeros((len(k), 3, 3))
-    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = k[:, 0], k[:, 1], k[:, 2], k[:, 3], 1.0
+    K = pinhole_np(k[:, 0], k[:, 1], k[:, 2], k[:, 3])
     fx, fy, cx, cy = (float(v) for v in np.asarray(level.view))
     Kv = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     n = np.array([0.0, 0.0, 1.0])

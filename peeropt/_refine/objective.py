@@ -28,6 +28,7 @@ from .._io.grey import channel_mean
 from .._io.recordings import Recording
 from .._threads import each_index
 from .corrections import rodrigues, to_corrections
+from .options import RESIDUALS
 
 __all__ = ["Level", "Fit", "grey_transform", "grey_images", "matched_exposure", "hard_masks", "make_level",
            "view_points", "sample_views", "template", "robust", "residuals", "consistency", "level_factors"]
@@ -342,8 +343,8 @@ def robust(e, scale, loss: str = "charbonnier"):
     """The robust residual whose square is the loss: "charbonnier", e / (1 + (e / c)^2)^(1/4) (squared: e^2 for
     |e| << c, about c |e| beyond), or "geman-mcclure", e / (1 + (e / c)^2)^(1/2) (squared: bounded by c^2, so an
     outlier pulls no more than c however large). "auto" is resolved before (`refine.auto_loss`)."""
-    if loss not in ("charbonnier", "geman-mcclure"):
-        raise ValueError(f"robust: loss {loss!r} is neither 'charbonnier' nor 'geman-mcclure'")
+    if loss not in RESIDUALS:
+        raise ValueError(f"robust: loss {loss!r} is not one of {', '.join(RESIDUALS)}")
     power = -0.5 if loss == "geman-mcclure" else -0.25
     return e * (1.0 + (e / scale) ** 2) ** power
 

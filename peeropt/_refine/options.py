@@ -13,7 +13,8 @@ DOFS = ("all", "translation", "in-plane")
 OBJECTIVES = ("consistency", "sharpness")
 GAUGES = ("view", "mean")
 SOLVERS = ("gauss-newton", "levenberg-marquardt")
-LOSSES = ("auto", "charbonnier", "geman-mcclure")
+RESIDUALS = ("charbonnier", "geman-mcclure")  # the robust residuals of `objective.robust`
+LOSSES = ("auto",) + RESIDUALS
 # loss "auto": the bounded loss where the first level's depth sweep moves at least this fraction of the view's
 # pixels off the surface (occluders in front, no masks); docs/refine_poses.md
 AUTO_BOUNDED_OFF_SURFACE = 0.01
