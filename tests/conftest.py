@@ -45,7 +45,7 @@ import jaxtyping  # noqa: E402
 
 _PACKAGE = Path(__file__).resolve().parents[1] / "peeropt"
 _UNCHECKED = {"peeropt._errors", "peeropt._integrate.cpu", "peeropt._integrate.pallas",
-              "peeropt._autofocus.spread_cpu"}
+              "peeropt._integrate.triton_source", "peeropt._autofocus.spread_cpu"}
 _UNCHECKED_PACKAGES = ("peeropt._planning", "peeropt._robot")
 _CHECKED = sorted(
     name

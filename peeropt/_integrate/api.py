@@ -29,6 +29,7 @@ from .._geometry.surfaces import Plane, Surface, is_concrete
 from .._io.masks import check_masks
 from .._io.recordings import Recording
 from . import pallas as _pallas
+from . import triton_kernel as _triton
 from . import xla as _kernels
 from .dispatch import METHODS, Backend, Facts, Method, needs_plane, parse_method, pick
 from .robust import REDUCTIONS, robust_sums
@@ -173,6 +174,14 @@ def _view_plane(plane: Plane, view: Camera, dtype):
     return _kernels._mm(n[None, :], R)[0], d - jnp.sum(n * c)
 
 
+def _gpu_plane_sums(src, maps, hit, **kw):
+    """The GPU kernel's plane sums (`pallas.plane_sums`' arguments and result): the Triton kernel called through
+    jax-triton (`triton_kernel`) where it runs, else the Pallas one (JAX's Pallas Triton backend, deprecated)."""
+    if _triton.available():
+        return _triton.plane_sums(src, maps, hit, **kw)
+    return _pallas.plane_sums(src, maps, hit, **kw)
+
+
 def _integrate_one(src, packed_channels, width, height, cameras, view, surface, alpha, chunk, method, dtype):
     """Sums (C of (Hv, Wv)) and weight (Hv, Wv) for one surface, by the plane or the points path."""
     if method == "shift":
@@ -184,8 +193,8 @@ def _integrate_one(src, packed_channels, width, height, cameras, view, surface, 
         _, hit = _view_points(surface, view, dtype)
         n, d = _view_plane(surface, view, dtype)
         maps = _kernels.plane_maps(cameras, view, n, d, dtype)
-        return _pallas.plane_sums(src, maps, hit, channels=packed_channels, width=width, height=height,
-                                  view_width=hit.shape[1], view_height=hit.shape[0], shift=method == "pallas-shift")
+        return _gpu_plane_sums(src, maps, hit, channels=packed_channels, width=width, height=height,
+                               view_width=hit.shape[1], view_height=hit.shape[0], shift=method == "pallas-shift")
     if method == "plane":
         _, hit = _view_points(surface, view, dtype)
         n, d = _view_plane(surface, view, dtype)
@@ -382,9 +391,8 @@ def _integrate_core(src, packed_channels: int, width: int, height: int, cameras:
             return _kernels.plane_maps(cameras, view, n, d, dtype), hit
 
         maps, hit = jax.vmap(layer_maps)(surface)
-        sums, wsum = _pallas.plane_sums(src, maps, hit, channels=packed_channels, width=width, height=height,
-                                        view_width=hit.shape[2], view_height=hit.shape[1],
-                                        shift=method == "pallas-shift")
+        sums, wsum = _gpu_plane_sums(src, maps, hit, channels=packed_channels, width=width, height=height,
+                                     view_width=hit.shape[2], view_height=hit.shape[1], shift=method == "pallas-shift")
     elif method == "shift":
         # One pass per layer: a vmap would turn the shift path's per-image offsets into scatters.
         outs = [run(jax.tree.map(lambda x, k=k: x[k], surface)) for k in range(batch)]
@@ -475,10 +483,11 @@ def integrate_arrays(
             concrete inputs make every image a pure translation of the view, else one homography per image),
             "shift" (gather-free slices; only when every image is a pure translation of the view), "points"
             (per-pixel surface points projected into every image), "reference" (the original formulation,
-            kept as the oracle for the others), "pallas" (a Triton kernel for planes on a GPU, uint8 images
-            without masks) or "cpu" (a numba kernel on the host's cores for any surface, float32, with or
-            without masks; concrete arrays only, needs numba). All give the same integral; all but "pallas"
-            and "cpu" are differentiable in the poses, intrinsics and surface parameters.
+            kept as the oracle for the others), "pallas" (the GPU kernel for planes, uint8 images without masks:
+            written in Triton and called through jax-triton where both are installed, else JAX's Pallas form)
+            or "cpu" (a numba kernel on the host's cores for any surface, float32, with or without masks;
+            concrete arrays only, needs numba). All give the same integral; all but "pallas" and "cpu" are
+            differentiable in the poses, intrinsics and surface parameters.
 
     Returns:
         Integral with image (Hv, Wv, C) and weight (Hv, Wv), or (K, Hv, Wv, ...) for a batch of surfaces.
