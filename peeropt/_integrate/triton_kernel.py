@@ -66,12 +66,13 @@ def available() -> bool:
 
 
 @functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "tile",
-                                             "num_warps", "shift"))
+                                             "num_warps", "num_stages", "shift"))
 def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_width: int, view_height: int,
-               tile: tuple[int, int] = (16, 32), num_warps: int = 4, shift: bool = False):
+               tile: tuple[int, int] = (16, 32), num_warps: int = 4, num_stages: int = 3, shift: bool = False):
     """`pallas.plane_sums` (same arguments and result: (tuple of C sums, weight sum), each (Hv, Wv), or
     (K, Hv, Wv) for a stack of maps (K, N, 4, 3)) by the Triton kernel; `tile`: (rows, columns) of output pixels
-    per program (powers of two); `num_warps`: Triton warps per program."""
+    per program (powers of two); `num_warps`: Triton warps per program; `num_stages`: Triton's pipeline stages
+    (3, as Pallas sets them)."""
     from .pallas import MAX_WORDS
 
     mods = _modules()
@@ -91,7 +92,7 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
     grid = (k_layers, triton.cdiv(view_height, th), triton.cdiv(view_width, tw))
     sums = jt.triton_call(src.reshape(-1), maps4.reshape(-1).astype(jnp.float32),
                           hit3.reshape(-1).astype(jnp.int32), n, width, height, view_width, view_height, k_layers,
-                          kernel=kern, out_shape=out, grid=grid, num_warps=num_warps, num_stages=1,
+                          kernel=kern, out_shape=out, grid=grid, num_warps=num_warps, num_stages=num_stages,
                           CHANNELS=channels, TH=th, TW=tw, SHIFT=bool(shift))
     if not layered:
         sums = sums[:, 0]
