@@ -165,6 +165,7 @@ def test_triton_kernel_equals_the_pallas_kernel_on_the_gpu(case):
 
 @needs_gpu
 def test_integrate_on_the_gpu_takes_the_triton_kernel_and_matches_the_xla_path(monkeypatch):
+    monkeypatch.setenv(_triton.ENV, "triton")
     calls = []
     real = _triton.plane_sums
     monkeypatch.setattr(_triton, "plane_sums", lambda *a, **k: calls.append(1) or real(*a, **k))
@@ -187,9 +188,11 @@ def test_kernel_choice_follows_the_environment(monkeypatch):
     monkeypatch.setenv(_triton.ENV, "cuda")
     with pytest.raises(ValueError, match="'pallas' or 'triton'"):
         _triton.available()
-    monkeypatch.delenv(_triton.ENV)
+    monkeypatch.setenv(_triton.ENV, "triton")
     if not ON_GPU:
         assert not _triton.available()  # the kernel runs on a GPU only
+    monkeypatch.delenv(_triton.ENV)
+    assert _triton.available() == (ON_GPU and _triton.DEFAULT == "triton" and _triton._modules() is not None)
 
 
 @pytest.mark.skipif(HAS_TRITON, reason="triton is installed here")

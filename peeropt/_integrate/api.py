@@ -176,7 +176,8 @@ def _view_plane(plane: Plane, view: Camera, dtype):
 
 def _gpu_plane_sums(src, maps, hit, **kw):
     """The GPU kernel's plane sums (`pallas.plane_sums`' arguments and result): the Triton kernel called through
-    jax-triton (`triton_kernel`) where it runs, else the Pallas one (JAX's Pallas Triton backend, deprecated)."""
+    jax-triton (`triton_kernel`) where `triton_kernel.available()` says so, else the Pallas one (JAX's Pallas
+    Triton backend, deprecated)."""
     if _triton.available():
         return _triton.plane_sums(src, maps, hit, **kw)
     return _pallas.plane_sums(src, maps, hit, **kw)
@@ -484,7 +485,7 @@ def integrate_arrays(
             "shift" (gather-free slices; only when every image is a pure translation of the view), "points"
             (per-pixel surface points projected into every image), "reference" (the original formulation,
             kept as the oracle for the others), "pallas" (the GPU kernel for planes, uint8 images without masks:
-            written in Triton and called through jax-triton where both are installed, else JAX's Pallas form)
+            JAX's Pallas form, or with PEEROPT_GPU_KERNEL=triton the same kernel in Triton through jax-triton)
             or "cpu" (a numba kernel on the host's cores for any surface, float32, with or without masks;
             concrete arrays only, needs numba). All give the same integral; all but "pallas" and "cpu" are
             differentiable in the poses, intrinsics and surface parameters.

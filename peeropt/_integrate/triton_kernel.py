@@ -5,9 +5,10 @@ Same arithmetic as `pallas.plane_sums` in its default configuration (2D tiles of
 loop step, clamped taps, float blend), in both forms: the general one (each pixel's own homography, divide,
 weights and four gathered taps) and, for maps that are pure translations (`shift=True`), one offset and one set
 of weights per image (`xla.accumulate_shift`'s coverage and float arithmetic). A focal stack is one launch, its
-layers an axis of the grid. Forward only; `integrate` takes it for concrete inputs on a GPU where `triton`
-(>= 3.6) and `jax_triton` import (`available`), else the Pallas kernel. `PEEROPT_GPU_KERNEL=pallas` forces the
-Pallas one.
+layers an axis of the grid. Forward only. `integrate` takes it for concrete inputs on a GPU when
+`PEEROPT_GPU_KERNEL=triton` and `triton` (>= 3.6) and `jax_triton` import (`available`); otherwise it runs the
+Pallas kernel (`DEFAULT`: the Triton form becomes the default once it has been measured on a GPU against the
+Pallas one, benchmarks/bench_triton.py).
 
 Both packages are imported on first use only: `import peeropt` never needs them.
 """
@@ -20,9 +21,10 @@ import os
 import jax
 import jax.numpy as jnp
 
-__all__ = ["ENV", "available", "kernel", "plane_sums"]
+__all__ = ["DEFAULT", "ENV", "available", "kernel", "plane_sums"]
 
 ENV = "PEEROPT_GPU_KERNEL"  # "pallas" forces the Pallas kernel, "triton" this one (an error where it cannot run)
+DEFAULT = "pallas"  # the GPU kernel `integrate` runs when ENV is unset
 
 
 @functools.cache
@@ -51,9 +53,9 @@ def _modules():
 
 
 def available() -> bool:
-    """Whether `integrate` runs this kernel instead of the Pallas one (a GPU backend, the packages importable,
-    and `PEEROPT_GPU_KERNEL` not "pallas")."""
-    choice = os.environ.get(ENV, "").strip().lower()
+    """Whether `integrate` runs this kernel instead of the Pallas one: a GPU backend, `PEEROPT_GPU_KERNEL` (else
+    `DEFAULT`) "triton", and the packages importable."""
+    choice = os.environ.get(ENV, "").strip().lower() or DEFAULT
     if choice not in ("", "pallas", "triton"):
         raise ValueError(f"{ENV} must be 'pallas' or 'triton', got {choice!r}")
     if choice == "pallas" or jax.default_backend() != "gpu":
