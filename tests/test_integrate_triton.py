@@ -151,6 +151,33 @@ def test_interpreted_triton_kernel_equals_the_pallas_kernel(case):
         _assert_same(_interpreted(src, maps, hit, packed, vw, vh, shift, tile), ref, N)
 
 
+def _shift_maps(offsets):
+    """(N, 4, 3) plane maps of pure translations by `offsets` (N, 2) pixels (rows x, y, z, front)."""
+    m = np.zeros((len(offsets), 4, 3), np.float32)
+    m[:, 0, 0] = m[:, 1, 1] = m[:, 2, 2] = m[:, 3, 2] = 1.0
+    m[:, 0, 2], m[:, 1, 2] = np.asarray(offsets, np.float32).T
+    return jnp.asarray(m)
+
+
+# Whole-pixel offsets (0 included: the last column and row are then valid with a zero-weight tap), fractional
+# ones, and offsets that leave the image.
+OFFSETS = [(0.0, 0.0), (2.0, -3.0), (0.25, 0.5), (-1.75, 1.0), (3.0, 0.4), (-30.0, 2.0)]
+
+
+@needs_interpreter
+def test_interpreted_shift_form_at_whole_and_fractional_offsets_equals_the_xla_shift_sampler():
+    rng = np.random.default_rng(7)
+    src = jnp.asarray(rng.integers(0, 2**31 - 1, size=(len(OFFSETS), H * W), dtype=np.int64).astype(np.int32))
+    maps = _shift_maps(OFFSETS)
+    hit = jnp.asarray(rng.random((H, W)) > 0.1)
+    ref = _kernels.accumulate_shift(src, 3, maps, hit, W, H, None, jnp.float32)
+    got = _interpreted(src, maps, hit, 3, W, H, True)
+    _assert_same(got, ref, len(OFFSETS))
+    # Offset 0 covers every pixel where the view hits, the last column and row included.
+    one = _interpreted(src[:1], maps[:1], hit, 3, W, H, True)
+    np.testing.assert_array_equal(one[1], np.asarray(hit, np.float32))
+
+
 @needs_gpu
 @pytest.mark.parametrize("case", _cases(), ids=lambda c: c[0])
 def test_triton_kernel_equals_the_pallas_kernel_on_the_gpu(case):

@@ -14,44 +14,33 @@ __all__ = ["plane_sums_kernel"]
 
 
 @triton.jit
+def _channel(t00, t01, t10, t11, fu, fv, BITS: tl.constexpr):
+    # One channel (bits BITS .. BITS + 7 of the packed words) of the four taps, blended bilinearly.
+    a = ((t00 >> BITS) & 255).to(tl.float32)
+    b = ((t01 >> BITS) & 255).to(tl.float32)
+    c = ((t10 >> BITS) & 255).to(tl.float32)
+    d = ((t11 >> BITS) & 255).to(tl.float32)
+    top = a + fu * (b - a)
+    bottom = c + fu * (d - c)
+    return top + fv * (bottom - top)
+
+
+@triton.jit
 def _blend(src_ptr, i00, o01, o10, o11, fu, fv, mf, acc0, acc1, acc2, acc3, CHANNELS: tl.constexpr):
     # Four taps of packed uint8 pixels (channel c in bits 8c .. 8c + 7), blended per channel.
     t00 = tl.load(src_ptr + i00)
     t01 = tl.load(src_ptr + i00 + o01)
     t10 = tl.load(src_ptr + i00 + o10)
     t11 = tl.load(src_ptr + i00 + o11)
-    a = (t00 & 255).to(tl.float32)
-    b = (t01 & 255).to(tl.float32)
-    c = (t10 & 255).to(tl.float32)
-    d = (t11 & 255).to(tl.float32)
-    top = a + fu * (b - a)
-    bottom = c + fu * (d - c)
-    acc0 += (top + fv * (bottom - top)) * mf
+    acc0 += _channel(t00, t01, t10, t11, fu, fv, 0) * mf
     if CHANNELS > 1:
-        a = ((t00 >> 8) & 255).to(tl.float32)
-        b = ((t01 >> 8) & 255).to(tl.float32)
-        c = ((t10 >> 8) & 255).to(tl.float32)
-        d = ((t11 >> 8) & 255).to(tl.float32)
-        top = a + fu * (b - a)
-        bottom = c + fu * (d - c)
-        acc1 += (top + fv * (bottom - top)) * mf
+        acc1 += _channel(t00, t01, t10, t11, fu, fv, 8) * mf
     if CHANNELS > 2:
-        a = ((t00 >> 16) & 255).to(tl.float32)
-        b = ((t01 >> 16) & 255).to(tl.float32)
-        c = ((t10 >> 16) & 255).to(tl.float32)
-        d = ((t11 >> 16) & 255).to(tl.float32)
-        top = a + fu * (b - a)
-        bottom = c + fu * (d - c)
-        acc2 += (top + fv * (bottom - top)) * mf
+        acc2 += _channel(t00, t01, t10, t11, fu, fv, 16) * mf
     if CHANNELS > 3:
-        a = ((t00 >> 24) & 255).to(tl.float32)
-        b = ((t01 >> 24) & 255).to(tl.float32)
-        c = ((t10 >> 24) & 255).to(tl.float32)
-        d = ((t11 >> 24) & 255).to(tl.float32)
-        top = a + fu * (b - a)
-        bottom = c + fu * (d - c)
-        acc3 += (top + fv * (bottom - top)) * mf
+        acc3 += _channel(t00, t01, t10, t11, fu, fv, 24) * mf
     return acc0, acc1, acc2, acc3
+
 
 @triton.jit
 def _sample(src_ptr, maps_ptr, i, use, seen, uo, vo, cc, rc, width, height, view_width, view_height,
