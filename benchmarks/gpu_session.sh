@@ -21,6 +21,8 @@
 #   refine   bench_refine 300 x 1080^2 with its stage lines
 #   refine30 bench_refine 30 x 512^2
 #   refmed   bench_refine 300 x 1080^2 with the median template (its cost against `refine`'s mean)
+#   triton   tests/test_integrate_triton.py and bench_triton.py (the Triton kernel against the Pallas one); with it
+#            in STEPS the jax-triton wheel that fits the machine's triton is picked before the wheels are installed
 set -u
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 OUT=${OUT:-gpu_out}; mkdir -p "$OUT"
@@ -40,6 +42,13 @@ cached() {
 echo "== env"; nvidia-smi -L
 python3 -c "import jax, numpy; print(jax.__version__, jax.devices(), numpy.__version__)"
 WHEELS=${WHEELS:-.whl}
+case " ${STEPS:-} " in *" triton "*)
+  # jax-triton 0.4.1 needs triton >= 3.7 (and jax >= 0.11), 0.3.1 triton >= 3.6: keep the one that fits.
+  TV=$(python3 -c "import triton; print(triton.__version__)" 2>/dev/null); echo "triton ${TV:-not installed}"
+  case $TV in 3.[7-9]*|3.[1-9][0-9]*) if ls "$WHEELS"/alt/jax_triton-0.4*.whl >/dev/null 2>&1; then
+    mkdir -p /tmp/wheels-old; mv "$WHEELS"/jax_triton-0.3*.whl /tmp/wheels-old/ 2>/dev/null
+    cp "$WHEELS"/alt/jax_triton-0.4*.whl "$WHEELS"/; fi ;; esac ;;
+esac
 if ls "$WHEELS"/*.whl >/dev/null 2>&1; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site \
     "$WHEELS"/*.whl && export PYTHONPATH=/tmp/site:$PWD
@@ -52,6 +61,10 @@ for s in ${STEPS:-suite af afc prof refine}; do
   L=$(left); [ "$L" -lt 20 ] && { echo "== skip $s (left $L s)"; continue; }
   echo "== $s (left $L s) $(date +%T)"
   case $s in
+    triton) timeout "$(cap 150)" python3 -m pytest -q -p no:cacheprovider --tb=short tests/test_integrate_triton.py \
+              2>&1 | tail -40 | tee "$OUT/triton_tests.txt"
+            timeout "$(cap 200)" python3 benchmarks/bench_triton.py --repeat 20 --rounds 5 2>&1 | grep -v Warning \
+              | tee "$OUT/triton.txt" ;;
     suite) timeout $((L - 5)) python3 -m pytest -q -n 6 -p no:cacheprovider ${SUITE:-tests} 2>&1 | tail -40 | tee "$OUT/suite.txt" ;;
     af) timeout $((L - 5)) python3 $AF 2>&1 | grep -v Warning | tee "$OUT/af.txt" ;;
     afc) cached afc 200 $AF ;;
