@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -176,6 +177,43 @@ def test_interpreted_shift_form_at_whole_and_fractional_offsets_equals_the_xla_s
     # Offset 0 covers every pixel where the view hits, the last column and row included.
     one = _interpreted(src[:1], maps[:1], hit, 3, W, H, True)
     np.testing.assert_array_equal(one[1], np.asarray(hit, np.float32))
+
+
+_COMPILE = """
+import sys
+from triton.backends.compiler import GPUTarget
+from triton.compiler import ASTSource, compile
+from peeropt._integrate.triton_source import plane_sums_kernel
+sig = {"src_ptr": "*i32", "maps_ptr": "*fp32", "hit_ptr": "*i32", "n": "i32", "width": "i32", "height": "i32",
+       "view_width": "i32", "view_height": "i32", "k_layers": "i32", "out_ptr": "*fp32", "CHANNELS": "constexpr",
+       "TH": "constexpr", "TW": "constexpr", "SHIFT": "constexpr"}
+for channels in (1, 2, 3, 4):
+    for shift in (False, True):
+        src = ASTSource(fn=plane_sums_kernel, signature=sig,
+                        constexprs={"CHANNELS": channels, "TH": 16, "TW": 32, "SHIFT": shift})
+        out = compile(src, target=GPUTarget("cuda", 90, 32), options={"num_warps": 4, "num_stages": 3})
+        assert out.asm["cubin"], (channels, shift)
+        print(channels, shift, out.asm["ptx"].count("ld.global"))
+"""
+
+
+@pytest.mark.skipif(not HAS_TRITON or ON_GPU, reason="compiles with triton's own compiler, on a CPU")
+def test_the_kernel_compiles_for_an_h100_without_a_gpu(tmp_path):
+    """The interpreter runs the kernel's Python, not Triton's compiler: this compiles every form (1-4 channels,
+    general and shift) to an sm_90 cubin (Triton's bundled ptxas, no GPU needed), in a process without the
+    interpreter, so type and lowering errors show before a GPU run."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
+    env.update(TRITON_CACHE_DIR=str(tmp_path), TRITON_DEFAULT_FP_FUSION="1",
+               PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")]))
+    run = subprocess.run([sys.executable, "-c", _COMPILE], env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    lines = run.stdout.split("\n")
+    assert len([x for x in lines if x]) == 8
+    # Each image's four taps per pixel are gathers from global memory (and the map's scalars loads too).
+    assert all(int(x.split()[-1]) >= 4 for x in lines if x)
 
 
 @needs_gpu
