@@ -74,7 +74,7 @@ class _HostTensor:
         return tuple(s // self.a.itemsize for s in self.a.strides)
 
 
-def _interpreted(src, maps, hit, channels, view_width, view_height, shift, tile=(8, 16)):
+def _interpreted(src, maps, hit, channels, view_width, view_height, shift, tile=(8, 16), bitcast=False):
     """(tuple of sums, weight) as `pallas.plane_sums` returns them, from the Triton kernel under the interpreter."""
     maps4 = maps if maps.ndim == 4 else maps[None]
     hit3 = hit if hit.ndim == 3 else hit[None]
@@ -85,7 +85,7 @@ def _interpreted(src, maps, hit, channels, view_width, view_height, shift, tile=
                            _HostTensor(np.asarray(maps4, np.float32).reshape(-1)),
                            _HostTensor(np.asarray(hit3).reshape(-1).astype(np.int32)), int(src.shape[0]), W, H,
                            view_width, view_height, k, _HostTensor(out), CHANNELS=channels, TH=tile[0], TW=tile[1],
-                           SHIFT=shift)
+                           SHIFT=shift, BITCAST=bitcast)
     if maps.ndim == 3:
         out = out[:, 0]
     return tuple(out[:channels]), out[channels]
@@ -149,7 +149,12 @@ def test_interpreted_triton_kernel_equals_the_pallas_kernel(case):
     ref = _pallas.plane_sums(src, maps, hit, channels=packed, width=W, height=H, view_width=vw, view_height=vh,
                              tile=(8, 16), shift=shift, interpret=True)
     for tile in ((8, 16), (4, 32)):  # tiles that do not divide the view (23 x 14): the edge programs are masked
-        _assert_same(_interpreted(src, maps, hit, packed, vw, vh, shift, tile), ref, N)
+        got = _interpreted(src, maps, hit, packed, vw, vh, shift, tile)
+        _assert_same(got, ref, N)
+    # Bytes to floats by their bits: the same sums, bit for bit.
+    bits = _interpreted(src, maps, hit, packed, vw, vh, shift, tile, bitcast=True)
+    for a, b in zip(bits[0] + (bits[1],), got[0] + (got[1],)):
+        np.testing.assert_array_equal(a, b)
 
 
 def _shift_maps(offsets):
@@ -186,21 +191,22 @@ from triton.compiler import ASTSource, compile
 from peeropt._integrate.triton_source import plane_sums_kernel
 sig = {"src_ptr": "*i32", "maps_ptr": "*fp32", "hit_ptr": "*i32", "n": "i32", "width": "i32", "height": "i32",
        "view_width": "i32", "view_height": "i32", "k_layers": "i32", "out_ptr": "*fp32", "CHANNELS": "constexpr",
-       "TH": "constexpr", "TW": "constexpr", "SHIFT": "constexpr"}
+       "TH": "constexpr", "TW": "constexpr", "SHIFT": "constexpr", "BITCAST": "constexpr"}
 for channels in (1, 2, 3, 4):
     for shift in (False, True):
-        src = ASTSource(fn=plane_sums_kernel, signature=sig,
-                        constexprs={"CHANNELS": channels, "TH": 16, "TW": 32, "SHIFT": shift})
-        out = compile(src, target=GPUTarget("cuda", 90, 32), options={"num_warps": 4, "num_stages": 3})
-        assert out.asm["cubin"], (channels, shift)
-        print(channels, shift, out.asm["ptx"].count("ld.global"))
+        for bitcast in (False, True) if channels in (1, 3) else (False,):
+            src = ASTSource(fn=plane_sums_kernel, signature=sig,
+                            constexprs={"CHANNELS": channels, "TH": 16, "TW": 32, "SHIFT": shift, "BITCAST": bitcast})
+            out = compile(src, target=GPUTarget("cuda", 90, 32), options={"num_warps": 4, "num_stages": 3})
+            assert out.asm["cubin"], (channels, shift, bitcast)
+            print(channels, shift, bitcast, out.asm["ptx"].count("cvt.rn.f32"), out.asm["ptx"].count("ld.global"))
 """
 
 
 @pytest.mark.skipif(not HAS_TRITON or ON_GPU, reason="compiles with triton's own compiler, on a CPU")
 def test_the_kernel_compiles_for_an_h100_without_a_gpu(tmp_path):
     """The interpreter runs the kernel's Python, not Triton's compiler: this compiles every form (1-4 channels,
-    general and shift) to an sm_90 cubin (Triton's bundled ptxas, no GPU needed), in a process without the
+    general and shift, bytes converted or bitcast) to an sm_90 cubin (Triton's bundled ptxas, no GPU needed), in a process without the
     interpreter, so type and lowering errors show before a GPU run."""
     import subprocess
     import sys
@@ -210,10 +216,13 @@ def test_the_kernel_compiles_for_an_h100_without_a_gpu(tmp_path):
                PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")]))
     run = subprocess.run([sys.executable, "-c", _COMPILE], env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-3000:]
-    lines = run.stdout.split("\n")
-    assert len([x for x in lines if x]) == 8
-    # Each image's four taps per pixel are gathers from global memory (and the map's scalars loads too).
-    assert all(int(x.split()[-1]) >= 4 for x in lines if x)
+    rows = [x.split() for x in run.stdout.split("\n") if x]
+    assert len(rows) == 12
+    # Each image's four taps per pixel are gathers from global memory (and the map's scalars loads too) ...
+    assert all(int(r[-1]) >= 4 for r in rows)
+    # ... and with bitcast bytes no tap is converted: fewer conversions to float than with them converted.
+    convert = {(r[0], r[1]): int(r[3]) for r in rows if r[2] == "False"}
+    assert all(int(r[3]) < convert[(r[0], r[1])] for r in rows if r[2] == "True")
 
 
 @needs_gpu

@@ -68,13 +68,17 @@ def available() -> bool:
 
 
 @functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "tile",
-                                             "num_warps", "num_stages", "shift"))
+                                             "num_warps", "num_stages", "shift", "bitcast_bytes"))
 def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_width: int, view_height: int,
-               tile: tuple[int, int] = (16, 32), num_warps: int = 4, num_stages: int = 3, shift: bool = False):
+               tile: tuple[int, int] = (16, 32), num_warps: int = 4, num_stages: int = 3, shift: bool = False,
+               bitcast_bytes: bool = False):
     """`pallas.plane_sums` (same arguments and result: (tuple of C sums, weight sum), each (Hv, Wv), or
     (K, Hv, Wv) for a stack of maps (K, N, 4, 3)) by the Triton kernel; `tile`: (rows, columns) of output pixels
     per program (powers of two); `num_warps`: Triton warps per program; `num_stages`: Triton's pipeline stages
-    (3, as Pallas sets them)."""
+    (3, as Pallas sets them); `bitcast_bytes`: the taps' bytes become floats by their bits, without the GPU's
+    conversion instructions (`triton_source._channel`: the same sums bit for bit; on an sm_90 build it removes
+    12 of the 17 conversions per sample for 3 channels and adds about 9 full-rate instructions: to be measured,
+    benchmarks/bench_triton.py)."""
     from .pallas import MAX_WORDS
 
     mods = _modules()
@@ -95,7 +99,8 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
     sums = jt.triton_call(src.reshape(-1), maps4.reshape(-1).astype(jnp.float32),
                           hit3.reshape(-1).astype(jnp.int32), n, width, height, view_width, view_height, k_layers,
                           kernel=kern, out_shape=out, grid=grid, num_warps=num_warps, num_stages=num_stages,
-                          CHANNELS=channels, TH=th, TW=tw, SHIFT=bool(shift))
+                          CHANNELS=channels, TH=th, TW=tw, SHIFT=bool(shift),
+                          BITCAST=bool(bitcast_bytes))
     if not layered:
         sums = sums[:, 0]
     return tuple(sums[c] for c in range(channels)), sums[channels]

@@ -2,9 +2,10 @@
 Imported only where triton is installed (`triton_kernel.kernel`): `import peeropt` never needs it.
 
 `plane_sums_kernel(src, maps, hit, n, width, height, view_width, view_height, k_layers, out, CHANNELS, TH, TW,
-SHIFT)`: `src` (N * H * W,) int32 packed pixels (channel c in bits 8c .. 8c + 7), `maps` (K * N * 12,) float32
+SHIFT, BITCAST)`: `src` (N * H * W,) int32 packed pixels (channel c in bits 8c .. 8c + 7), `maps` (K * N * 12,) float32
 plane maps (`xla.plane_maps`: rows x, y, z, front), `hit` (K * Hv * Wv,) int32, `out` (CHANNELS + 1, K, Hv, Wv)
-float32 (the channel sums, then the weight sum), on a grid (K, cdiv(Hv, TH), cdiv(Wv, TW)).
+float32 (the channel sums, then the weight sum), on a grid (K, cdiv(Hv, TH), cdiv(Wv, TW)); `BITCAST`: bytes
+to floats by their bits (`_channel`), the same sums.
 """
 
 import triton
@@ -14,37 +15,49 @@ __all__ = ["plane_sums_kernel"]
 
 
 @triton.jit
-def _channel(t00, t01, t10, t11, fu, fv, BITS: tl.constexpr):
-    # One channel (bits BITS .. BITS + 7 of the packed words) of the four taps, blended bilinearly.
-    a = ((t00 >> BITS) & 255).to(tl.float32)
-    b = ((t01 >> BITS) & 255).to(tl.float32)
-    c = ((t10 >> BITS) & 255).to(tl.float32)
-    d = ((t11 >> BITS) & 255).to(tl.float32)
-    top = a + fu * (b - a)
-    bottom = c + fu * (d - c)
+def _channel(t00, t01, t10, t11, fu, fv, BITS: tl.constexpr, BITCAST: tl.constexpr):
+    # One channel (bits BITS .. BITS + 7 of the packed words) of the four taps, blended bilinearly. BITCAST: the
+    # bytes become floats without a conversion instruction (a GPU's conversions run at a fraction of its float
+    # rate): the word 0x4B0000XX is the float 2^23 + XX, so a tap is that minus 2^23 and a difference of two taps
+    # is the difference of the two floats, both exact: the same values, the same blend, bit for bit.
+    if BITCAST:
+        a2 = (((t00 >> BITS) & 255) | 0x4B000000).to(tl.float32, bitcast=True)
+        b2 = (((t01 >> BITS) & 255) | 0x4B000000).to(tl.float32, bitcast=True)
+        c2 = (((t10 >> BITS) & 255) | 0x4B000000).to(tl.float32, bitcast=True)
+        d2 = (((t11 >> BITS) & 255) | 0x4B000000).to(tl.float32, bitcast=True)
+        top = (a2 - 8388608.0) + fu * (b2 - a2)
+        bottom = (c2 - 8388608.0) + fu * (d2 - c2)
+    else:
+        a = ((t00 >> BITS) & 255).to(tl.float32)
+        b = ((t01 >> BITS) & 255).to(tl.float32)
+        c = ((t10 >> BITS) & 255).to(tl.float32)
+        d = ((t11 >> BITS) & 255).to(tl.float32)
+        top = a + fu * (b - a)
+        bottom = c + fu * (d - c)
     return top + fv * (bottom - top)
 
 
 @triton.jit
-def _blend(src_ptr, i00, o01, o10, o11, fu, fv, mf, acc0, acc1, acc2, acc3, CHANNELS: tl.constexpr):
+def _blend(src_ptr, i00, o01, o10, o11, fu, fv, mf, acc0, acc1, acc2, acc3, CHANNELS: tl.constexpr,
+           BITCAST: tl.constexpr):
     # Four taps of packed uint8 pixels (channel c in bits 8c .. 8c + 7), blended per channel.
     t00 = tl.load(src_ptr + i00)
     t01 = tl.load(src_ptr + i00 + o01)
     t10 = tl.load(src_ptr + i00 + o10)
     t11 = tl.load(src_ptr + i00 + o11)
-    acc0 += _channel(t00, t01, t10, t11, fu, fv, 0) * mf
+    acc0 += _channel(t00, t01, t10, t11, fu, fv, 0, BITCAST) * mf
     if CHANNELS > 1:
-        acc1 += _channel(t00, t01, t10, t11, fu, fv, 8) * mf
+        acc1 += _channel(t00, t01, t10, t11, fu, fv, 8, BITCAST) * mf
     if CHANNELS > 2:
-        acc2 += _channel(t00, t01, t10, t11, fu, fv, 16) * mf
+        acc2 += _channel(t00, t01, t10, t11, fu, fv, 16, BITCAST) * mf
     if CHANNELS > 3:
-        acc3 += _channel(t00, t01, t10, t11, fu, fv, 24) * mf
+        acc3 += _channel(t00, t01, t10, t11, fu, fv, 24, BITCAST) * mf
     return acc0, acc1, acc2, acc3
 
 
 @triton.jit
 def _sample(src_ptr, maps_ptr, i, use, seen, uo, vo, cc, rc, width, height, view_width, view_height,
-           acc0, acc1, acc2, acc3, accw, CHANNELS: tl.constexpr, SHIFT: tl.constexpr):
+           acc0, acc1, acc2, acc3, accw, CHANNELS: tl.constexpr, SHIFT: tl.constexpr, BITCAST: tl.constexpr):
     # One image's samples at the tile's pixels (`use`: the image is a real one, not the unrolled spare).
     m = maps_ptr + i * 12
     if SHIFT:
@@ -84,12 +97,13 @@ def _sample(src_ptr, maps_ptr, i, use, seen, uo, vo, cc, rc, width, height, view
         o10 = width
     mf = inside.to(tl.float32)
     acc0, acc1, acc2, acc3 = _blend(src_ptr, i00, o01, o10, o01 + o10, fu, fv, mf, acc0, acc1, acc2, acc3,
-                                   CHANNELS)
+                                   CHANNELS, BITCAST)
     return acc0, acc1, acc2, acc3, accw + mf
 
 @triton.jit
 def plane_sums_kernel(src_ptr, maps_ptr, hit_ptr, n, width, height, view_width, view_height, k_layers, out_ptr,
-           CHANNELS: tl.constexpr, TH: tl.constexpr, TW: tl.constexpr, SHIFT: tl.constexpr):
+           CHANNELS: tl.constexpr, TH: tl.constexpr, TW: tl.constexpr, SHIFT: tl.constexpr,
+           BITCAST: tl.constexpr = False):
     # One program: a TH x TW tile of one layer's output pixels, every image in turn, two per step.
     layer = tl.program_id(0)
     rows = tl.program_id(1) * TH + tl.arange(0, TH)[:, None]
@@ -112,11 +126,11 @@ def plane_sums_kernel(src_ptr, maps_ptr, hit_ptr, n, width, height, view_width, 
         i = 2 * j
         acc0, acc1, acc2, acc3, accw = _sample(src_ptr, maps, i, i < n, seen, uo, vo, cc, rc, width, height,
                                               view_width, view_height, acc0, acc1, acc2, acc3, accw,
-                                              CHANNELS, SHIFT)
+                                              CHANNELS, SHIFT, BITCAST)
         k = tl.minimum(i + 1, n - 1)
         acc0, acc1, acc2, acc3, accw = _sample(src_ptr, maps, k, i + 1 < n, seen, uo, vo, cc, rc, width, height,
                                               view_width, view_height, acc0, acc1, acc2, acc3, accw,
-                                              CHANNELS, SHIFT)
+                                              CHANNELS, SHIFT, BITCAST)
     plane = k_layers * npix  # the output is (CHANNELS + 1, layers, Hv, Wv): channel planes, then the weight
     out = out_ptr + layer * npix + pc
     tl.store(out, acc0, mask=live)
