@@ -206,8 +206,8 @@ for channels in (1, 2, 3, 4):
 @pytest.mark.skipif(not HAS_TRITON or ON_GPU, reason="compiles with triton's own compiler, on a CPU")
 def test_the_kernel_compiles_for_an_h100_without_a_gpu(tmp_path):
     """The interpreter runs the kernel's Python, not Triton's compiler: this compiles every form (1-4 channels,
-    general and shift, bytes converted or bitcast) to an sm_90 cubin (Triton's bundled ptxas, no GPU needed), in a process without the
-    interpreter, so type and lowering errors show before a GPU run."""
+    general and shift, bytes converted or bitcast) to an sm_90 cubin (Triton's bundled ptxas, no GPU needed), in a
+    process without the interpreter, so type and lowering errors show before a GPU run."""
     import subprocess
     import sys
 
