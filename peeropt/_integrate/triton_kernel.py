@@ -76,9 +76,9 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
     (K, Hv, Wv) for a stack of maps (K, N, 4, 3)) by the Triton kernel; `tile`: (rows, columns) of output pixels
     per program (powers of two); `num_warps`: Triton warps per program; `num_stages`: Triton's pipeline stages
     (3, as Pallas sets them); `bitcast_bytes`: the taps' bytes become floats by their bits, without the GPU's
-    conversion instructions (`triton_source._channel`: the same sums bit for bit; on an sm_90 build it removes
-    12 of the 17 conversions per sample for 3 channels and adds about 9 full-rate instructions: to be measured,
-    benchmarks/bench_triton.py)."""
+    conversion instructions (`triton_source._channel`: the same sums bit for bit; in an sm_90 build of the general
+    form, 3 channels, the loop has 5.75 conversions per sample instead of 17, and 115 instructions instead of 105:
+    to be measured, benchmarks/bench_triton.py)."""
     from .pallas import MAX_WORDS
 
     mods = _modules()
