@@ -100,10 +100,11 @@ def _sample(src_ptr, maps_ptr, i, use, seen, uo, vo, cc, rc, width, height, view
                                    CHANNELS, BITCAST)
     return acc0, acc1, acc2, acc3, accw + mf
 
+
 @triton.jit
 def plane_sums_kernel(src_ptr, maps_ptr, hit_ptr, n, width, height, view_width, view_height, k_layers, out_ptr,
-           CHANNELS: tl.constexpr, TH: tl.constexpr, TW: tl.constexpr, SHIFT: tl.constexpr,
-           BITCAST: tl.constexpr = False):
+                      CHANNELS: tl.constexpr, TH: tl.constexpr, TW: tl.constexpr, SHIFT: tl.constexpr,
+                      BITCAST: tl.constexpr = False):
     # One program: a TH x TW tile of one layer's output pixels, every image in turn, two per step.
     layer = tl.program_id(0)
     rows = tl.program_id(1) * TH + tl.arange(0, TH)[:, None]
