@@ -148,7 +148,10 @@ def test_interpreted_triton_kernel_equals_the_pallas_kernel(case):
     vw, vh = view.intrinsics.width, view.intrinsics.height
     ref = _pallas.plane_sums(src, maps, hit, channels=packed, width=W, height=H, view_width=vw, view_height=vh,
                              tile=(8, 16), shift=shift, interpret=True)
-    for tile in ((8, 16), (4, 32)):  # tiles that do not divide the view (23 x 14): the edge programs are masked
+    # Tiles that do not divide the view (23 x 14 or 27 x 20): the edge programs are masked. A second tile shape for
+    # the general 3-channel case only (the interpreter is slow).
+    tiles = ((8, 16), (4, 32)) if case[0] == "general c=3" else ((8, 16),)
+    for tile in tiles:
         got = _interpreted(src, maps, hit, packed, vw, vh, shift, tile)
         _assert_same(got, ref, N)
     # Bytes to floats by their bits: the same sums, bit for bit.
