@@ -6,7 +6,8 @@ Data as bench_gpu.py: 300 images of 1080 x 1080 RGB uint8 (random pixels), a fro
 translations: the shift form), (c) a 10-layer focal stack on (a). Each case times both kernels in alternated
 rounds (`--rounds` of `--repeat` calls each, medians), after checking that they give the same sums (float
 rounding) and the same weights. `--configs` adds tile shapes / warps of the Triton kernel (rows x columns x warps,
-with a trailing "b" its bitcast bytes: `triton_kernel.plane_sums(bitcast_bytes=True)`).
+then "b" for its bitcast bytes, `triton_kernel.plane_sums(bitcast_bytes=True)`, and "t" for the shift form's
+whole-tile test, `tile_test=True`).
 
     python benchmarks/bench_triton.py [--n 300 --size 1080 --repeat 20 --rounds 5]
 """
@@ -61,10 +62,12 @@ def _case(name: str, rec, planes, view, shift: bool, args, configs) -> None:
     s = rec.width
     kw = dict(channels=packed, width=s, height=rec.height, view_width=s, view_height=rec.height, shift=shift)
     fns = {"pallas (16x32)": lambda: _pallas.plane_sums(src, maps, hit, **kw)}
-    for th, tw, warps, bits in configs:
-        fns[f"triton ({th}x{tw}, {warps} warps{', bitcast bytes' if bits else ''})"] = (
-            lambda th=th, tw=tw, warps=warps, bits=bits: _triton.plane_sums(
-                src, maps, hit, tile=(th, tw), num_warps=warps, bitcast_bytes=bits, **kw))
+    for th, tw, warps, bits, whole in configs:
+        if whole and not shift:
+            continue
+        label = f"triton ({th}x{tw}, {warps} warps{', bitcast bytes' if bits else ''}{', tile test' if whole else ''})"
+        fns[label] = (lambda th=th, tw=tw, warps=warps, bits=bits, whole=whole: _triton.plane_sums(
+            src, maps, hit, tile=(th, tw), num_warps=warps, bitcast_bytes=bits, tile_test=whole, **kw))
     ref = jax.block_until_ready(fns["pallas (16x32)"]())
     first = {}
     for label, fn in fns.items():
@@ -93,8 +96,10 @@ def main(argv=None) -> None:
     p.add_argument("--repeat", type=int, default=20)
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--layers", type=int, default=10)
-    p.add_argument("--configs", nargs="+", default=["16x32x4", "16x32x4b", "16x32x8", "8x64x4", "8x64x4b"],
-                   help="Triton tile rows x columns x warps, a trailing b: bytes to floats by their bits")
+    p.add_argument("--configs", nargs="+",
+                   default=["16x32x4", "16x32x4b", "16x32x4t", "32x64x8", "32x64x8b", "32x64x8t", "32x64x8bt"],
+                   help="Triton tile rows x columns x warps, then b: bytes to floats by their bits, t: the shift "
+                        "form's whole-tile test (shift cases only)")
     p.add_argument("--only", nargs="+", default=["general", "shift", "stack"])
     args = p.parse_args(argv)
     if jax.default_backend() != "gpu" or _triton._modules() is None:
@@ -105,7 +110,10 @@ def main(argv=None) -> None:
     dev = jax.devices()[0]
     print(f"# {dev.device_kind}, jax {jax.__version__}, triton {triton.__version__}, "
           f"jax-triton {getattr(jax_triton, '__version__', '?')}")
-    configs = [tuple(int(x) for x in c.rstrip("b").split("x")) + (c.endswith("b"),) for c in args.configs]
+    configs = []
+    for c in args.configs:
+        flags = c[len(c.rstrip("bt")):]
+        configs.append(tuple(int(x) for x in c.rstrip("bt").split("x")) + ("b" in flags, "t" in flags))
     rng = np.random.default_rng(1)
     images = rng.integers(0, 256, size=(args.n, args.size, args.size, 3), dtype=np.uint8)
     view = args.n // 2

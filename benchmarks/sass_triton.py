@@ -33,7 +33,7 @@ SLOW = ("I2F.", "F2I", "FRND", "F2F")
 
 
 def loop_body(sass: str) -> list[str]:
-    """The instructions between the kernel's loop label and the branch back to it (the image loop)."""
+    """The lines between the kernel's loop label and the branch back to it (the image loop), labels included."""
     lines = sass.split("\n")
     for k, line in enumerate(lines):
         m = re.search(r"BRA `\((\.L_x_\d+)\)", line)
@@ -41,8 +41,34 @@ def loop_body(sass: str) -> list[str]:
             label = m.group(1)
             start = next((i for i, x in enumerate(lines[:k]) if x.startswith(label + ":")), None)
             if start is not None and start < k:
-                return [x for x in lines[start:k + 1] if re.search(r"/\*[0-9a-f]{4}\*/", x)]
+                return lines[start:k + 1]
     raise SystemExit("no loop found in the disassembly")
+
+
+def fast_path(lines: list[str]) -> list[str]:
+    """The loop's instructions on its shorter side of every if / else (`@P BRA La; <then>; BRA Lb; La: <else>;
+    Lb:`): the whole-tile path of `TILE_TEST`, whose other side holds the per-pixel tests. `lines`: the loop's
+    disassembly lines, labels included."""
+    out, k = [], 0
+    is_instr = lambda x: re.search(r"/\*[0-9a-f]{4}\*/", x) is not None  # noqa: E731
+    while k < len(lines):
+        m = re.search(r"@!?P\w+\s+BRA `\((\.L_x_\d+)\)", lines[k])
+        if m:
+            la = m.group(1)
+            j = next((i for i in range(k + 1, len(lines)) if lines[i].startswith(la + ":")), None)
+            jump = re.search(r"^\s*/\*[0-9a-f]{4}\*/\s+BRA `\((\.L_x_\d+)\)", lines[j - 1]) if j else None
+            if jump:
+                lb = jump.group(1)
+                e = next((i for i in range(j + 1, len(lines)) if lines[i].startswith(lb + ":")), None)
+                if e is not None:
+                    then, other = lines[k + 1:j], lines[j + 1:e]
+                    short = then if sum(map(is_instr, then)) <= sum(map(is_instr, other)) else other
+                    out += [lines[k]] + short
+                    k = e + 1
+                    continue
+        out.append(lines[k])
+        k += 1
+    return [x for x in out if is_instr(x)]
 
 
 def opcode(line: str) -> str:
@@ -67,31 +93,37 @@ def main(argv=None) -> None:
     th, tw = (int(x) for x in args.tile.split("x"))
     sig = {"src_ptr": "*i32", "maps_ptr": "*fp32", "hit_ptr": "*i32", "n": "i32", "width": "i32", "height": "i32",
            "view_width": "i32", "view_height": "i32", "k_layers": "i32", "out_ptr": "*fp32", "CHANNELS": "constexpr",
-           "TH": "constexpr", "TW": "constexpr", "SHIFT": "constexpr", "BITCAST": "constexpr"}
+           "TH": "constexpr", "TW": "constexpr", "SHIFT": "constexpr", "BITCAST": "constexpr",
+           "TILE_TEST": "constexpr"}
     # Samples per loop step and thread: two images at the thread's share of the tile's pixels.
     per_step = 2 * th * tw / (32 * args.warps)
     print(f"# triton {triton.__version__}, sm_90, {args.channels} channels, tile {th}x{tw}, {args.warps} warps: "
           f"{per_step:.0f} samples per loop step and thread")
     print("| form | instructions / sample | conversion unit / sample | I2FP / sample | loads | float | integer |")
     print("|---|---|---|---|---|---|---|")
-    for shift in (False, True):
-        for bitcast in (False, True):
-            src = ASTSource(fn=plane_sums_kernel, signature=sig, constexprs={
-                "CHANNELS": args.channels, "TH": th, "TW": tw, "SHIFT": shift, "BITCAST": bitcast})
-            out = compile(src, target=GPUTarget("cuda", 90, 32), options={"num_warps": args.warps, "num_stages": 3})
-            with tempfile.NamedTemporaryFile(suffix=".cubin") as f:
-                f.write(out.asm["cubin"])
-                f.flush()
-                sass = subprocess.run([str(nvdisasm), "-c", f.name], capture_output=True, text=True, check=True).stdout
-            body = loop_body(sass)
-            ops = collections.Counter(opcode(x) for x in body)
-            slow = sum(1 for x in body if any(opcode(x).startswith(s) for s in SLOW))
-            i2fp = sum(n for o, n in ops.items() if o.startswith("I2FP"))
-            kind = {k: sum(n for o, n in ops.items() if o.split(".")[0] in v) for k, v in KINDS.items()}
-            name = ("shift" if shift else "general") + (", bitcast bytes" if bitcast else "")
-            print(f"| {name} | {len(body) / per_step:.1f} | {slow / per_step:.2f} | {i2fp / per_step:.2f} "
-                  f"| {kind['load'] / per_step:.1f} | {kind['float'] / per_step:.1f} "
-                  f"| {kind['integer'] / per_step:.1f} |")
+    forms = [(False, False, False), (False, True, False), (True, False, False), (True, True, False),
+             (True, False, True), (True, True, True)]
+    for shift, bitcast, tile_test in forms:
+        src = ASTSource(fn=plane_sums_kernel, signature=sig, constexprs={
+            "CHANNELS": args.channels, "TH": th, "TW": tw, "SHIFT": shift, "BITCAST": bitcast,
+            "TILE_TEST": tile_test})
+        out = compile(src, target=GPUTarget("cuda", 90, 32), options={"num_warps": args.warps, "num_stages": 3})
+        with tempfile.NamedTemporaryFile(suffix=".cubin") as f:
+            f.write(out.asm["cubin"])
+            f.flush()
+            sass = subprocess.run([str(nvdisasm), "-c", f.name], capture_output=True, text=True, check=True).stdout
+        lines = loop_body(sass)
+        # With TILE_TEST the loop has two paths: count the whole-tile one (taken away from the images' edges).
+        body = fast_path(lines) if tile_test else [x for x in lines if re.search(r"/\*[0-9a-f]{4}\*/", x)]
+        ops = collections.Counter(opcode(x) for x in body)
+        slow = sum(1 for x in body if any(opcode(x).startswith(s) for s in SLOW))
+        i2fp = sum(n for o, n in ops.items() if o.startswith("I2FP"))
+        kind = {k: sum(n for o, n in ops.items() if o.split(".")[0] in v) for k, v in KINDS.items()}
+        name = (("shift" if shift else "general") + (", bitcast bytes" if bitcast else "")
+                + (", whole-tile path" if tile_test else ""))
+        print(f"| {name} | {len(body) / per_step:.1f} | {slow / per_step:.2f} | {i2fp / per_step:.2f} "
+              f"| {kind['load'] / per_step:.1f} | {kind['float'] / per_step:.1f} "
+              f"| {kind['integer'] / per_step:.1f} |")
 
 
 if __name__ == "__main__":

@@ -74,7 +74,8 @@ class _HostTensor:
         return tuple(s // self.a.itemsize for s in self.a.strides)
 
 
-def _interpreted(src, maps, hit, channels, view_width, view_height, shift, tile=(8, 16), bitcast=False):
+def _interpreted(src, maps, hit, channels, view_width, view_height, shift, tile=(8, 16), bitcast=False,
+                 tile_test=False):
     """(tuple of sums, weight) as `pallas.plane_sums` returns them, from the Triton kernel under the interpreter."""
     maps4 = maps if maps.ndim == 4 else maps[None]
     hit3 = hit if hit.ndim == 3 else hit[None]
@@ -85,7 +86,7 @@ def _interpreted(src, maps, hit, channels, view_width, view_height, shift, tile=
                            _HostTensor(np.asarray(maps4, np.float32).reshape(-1)),
                            _HostTensor(np.asarray(hit3).reshape(-1).astype(np.int32)), int(src.shape[0]), W, H,
                            view_width, view_height, k, _HostTensor(out), CHANNELS=channels, TH=tile[0], TW=tile[1],
-                           SHIFT=shift, BITCAST=bitcast)
+                           SHIFT=shift, BITCAST=bitcast, TILE_TEST=tile_test)
     if maps.ndim == 3:
         out = out[:, 0]
     return tuple(out[:channels]), out[channels]
@@ -154,10 +155,14 @@ def test_interpreted_triton_kernel_equals_the_pallas_kernel(case):
     for tile in tiles:
         got = _interpreted(src, maps, hit, packed, vw, vh, shift, tile)
         _assert_same(got, ref, N)
-    # Bytes to floats by their bits: the same sums, bit for bit.
-    bits = _interpreted(src, maps, hit, packed, vw, vh, shift, tile, bitcast=True)
-    for a, b in zip(bits[0] + (bits[1],), got[0] + (got[1],)):
-        np.testing.assert_array_equal(a, b)
+    # Bytes to floats by their bits, and (shift form) one inside test per tile: the same sums, bit for bit.
+    # (Two cases only: the interpreter is slow; the GPU test runs every variant on every case.)
+    variants = {"general c=3": [dict(bitcast=True)],
+                "shift stack c=3": [dict(bitcast=True, tile_test=True)]}.get(case[0], [])
+    for kw in variants:
+        other = _interpreted(src, maps, hit, packed, vw, vh, shift, tile, **kw)
+        for a, b in zip(other[0] + (other[1],), got[0] + (got[1],)):
+            np.testing.assert_array_equal(a, b, err_msg=str(kw))
 
 
 def _shift_maps(offsets):
@@ -182,6 +187,13 @@ def test_interpreted_shift_form_at_whole_and_fractional_offsets_equals_the_xla_s
     ref = _kernels.accumulate_shift(src, 3, maps, hit, W, H, None, jnp.float32)
     got = _interpreted(src, maps, hit, 3, W, H, True)
     _assert_same(got, ref, len(OFFSETS))
+    # With every pixel seen, tiles wholly inside the shifted image take the whole-tile path: the same sums.
+    everywhere = jnp.ones((H, W), bool)
+    for tile in ((8, 16), (4, 4)):
+        plain = _interpreted(src, maps, everywhere, 3, W, H, True, tile)
+        tested = _interpreted(src, maps, everywhere, 3, W, H, True, tile, tile_test=True)
+        for a, b in zip(tested[0] + (tested[1],), plain[0] + (plain[1],)):
+            np.testing.assert_array_equal(a, b)
     # Offset 0 covers every pixel where the view hits, the last column and row included.
     one = _interpreted(src[:1], maps[:1], hit, 3, W, H, True)
     np.testing.assert_array_equal(one[1], np.asarray(hit, np.float32))
@@ -194,12 +206,12 @@ from triton.compiler import ASTSource, compile
 from peeropt._integrate.triton_source import plane_sums_kernel
 sig = {"src_ptr": "*i32", "maps_ptr": "*fp32", "hit_ptr": "*i32", "n": "i32", "width": "i32", "height": "i32",
        "view_width": "i32", "view_height": "i32", "k_layers": "i32", "out_ptr": "*fp32", "CHANNELS": "constexpr",
-       "TH": "constexpr", "TW": "constexpr", "SHIFT": "constexpr", "BITCAST": "constexpr"}
+       "TH": "constexpr", "TW": "constexpr", "SHIFT": "constexpr", "BITCAST": "constexpr", "TILE_TEST": "constexpr"}
 for channels in (1, 2, 3, 4):
     for shift in (False, True):
         for bitcast in (False, True) if channels in (1, 3) else (False,):
-            src = ASTSource(fn=plane_sums_kernel, signature=sig,
-                            constexprs={"CHANNELS": channels, "TH": 16, "TW": 32, "SHIFT": shift, "BITCAST": bitcast})
+            src = ASTSource(fn=plane_sums_kernel, signature=sig, constexprs={
+                "CHANNELS": channels, "TH": 16, "TW": 32, "SHIFT": shift, "BITCAST": bitcast, "TILE_TEST": shift})
             out = compile(src, target=GPUTarget("cuda", 90, 32), options={"num_warps": 4, "num_stages": 3})
             assert out.asm["cubin"], (channels, shift, bitcast)
             print(channels, shift, bitcast, out.asm["ptx"].count("cvt.rn.f32"), out.asm["ptx"].count("ld.global"))
@@ -237,7 +249,13 @@ def test_triton_kernel_equals_the_pallas_kernel_on_the_gpu(case):
               view_height=view.intrinsics.height, shift=shift)
     ref = _pallas.plane_sums(src, maps, hit, tile=(8, 16), **kw)
     for tile, warps in (((16, 32), 4), ((8, 16), 2), ((4, 32), 8)):
-        _assert_same(_triton.plane_sums(src, maps, hit, tile=tile, num_warps=warps, **kw), ref, N)
+        got = _triton.plane_sums(src, maps, hit, tile=tile, num_warps=warps, **kw)
+        _assert_same(got, ref, N)
+        # The bitcast bytes and (shift form) the whole-tile test give the same sums bit for bit.
+        for extra in (dict(bitcast_bytes=True), dict(tile_test=True), dict(bitcast_bytes=True, tile_test=True)):
+            other = _triton.plane_sums(src, maps, hit, tile=tile, num_warps=warps, **extra, **kw)
+            for a, b in zip(other[0] + (other[1],), got[0] + (got[1],)):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=str(extra))
 
 
 @needs_gpu

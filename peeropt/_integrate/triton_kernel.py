@@ -68,17 +68,20 @@ def available() -> bool:
 
 
 @functools.partial(jax.jit, static_argnames=("channels", "width", "height", "view_width", "view_height", "tile",
-                                             "num_warps", "num_stages", "shift", "bitcast_bytes"))
+                                             "num_warps", "num_stages", "shift", "bitcast_bytes",
+                                             "tile_test"))
 def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_width: int, view_height: int,
                tile: tuple[int, int] = (16, 32), num_warps: int = 4, num_stages: int = 3, shift: bool = False,
-               bitcast_bytes: bool = False):
+               bitcast_bytes: bool = False, tile_test: bool = False):
     """`pallas.plane_sums` (same arguments and result: (tuple of C sums, weight sum), each (Hv, Wv), or
     (K, Hv, Wv) for a stack of maps (K, N, 4, 3)) by the Triton kernel; `tile`: (rows, columns) of output pixels
     per program (powers of two); `num_warps`: Triton warps per program; `num_stages`: Triton's pipeline stages
     (3, as Pallas sets them); `bitcast_bytes`: the taps' bytes become floats by their bits, without the GPU's
     conversion instructions (`triton_source._channel`: the same sums bit for bit; in an sm_90 build of the general
     form, 3 channels, the loop has 5.75 conversions per sample instead of 17, and 115 instructions instead of 105:
-    to be measured, benchmarks/bench_triton.py)."""
+    to be measured, benchmarks/bench_triton.py); `tile_test` (shift form): where a tile lies wholly inside an
+    image, its pixels skip their own inside tests and index computations (the same sums bit for bit; the sm_90
+    loop's instructions per sample, `benchmarks/sass_triton.py`, in BENCHMARKS.md)."""
     from .pallas import MAX_WORDS
 
     mods = _modules()
@@ -100,7 +103,7 @@ def plane_sums(src, maps, hit, *, channels: int, width: int, height: int, view_w
                           hit3.reshape(-1).astype(jnp.int32), n, width, height, view_width, view_height, k_layers,
                           kernel=kern, out_shape=out, grid=grid, num_warps=num_warps, num_stages=num_stages,
                           CHANNELS=channels, TH=th, TW=tw, SHIFT=bool(shift),
-                          BITCAST=bool(bitcast_bytes))
+                          BITCAST=bool(bitcast_bytes), TILE_TEST=bool(tile_test) and bool(shift))
     if not layered:
         sums = sums[:, 0]
     return tuple(sums[c] for c in range(channels)), sums[channels]

@@ -2,10 +2,12 @@
 Imported only where triton is installed (`triton_kernel.kernel`): `import peeropt` never needs it.
 
 `plane_sums_kernel(src, maps, hit, n, width, height, view_width, view_height, k_layers, out, CHANNELS, TH, TW,
-SHIFT, BITCAST)`: `src` (N * H * W,) int32 packed pixels (channel c in bits 8c .. 8c + 7), `maps` (K * N * 12,) float32
-plane maps (`xla.plane_maps`: rows x, y, z, front), `hit` (K * Hv * Wv,) int32, `out` (CHANNELS + 1, K, Hv, Wv)
-float32 (the channel sums, then the weight sum), on a grid (K, cdiv(Hv, TH), cdiv(Wv, TW)); `BITCAST`: bytes
-to floats by their bits (`_channel`), the same sums.
+SHIFT, BITCAST, TILE_TEST)`: `src` (N * H * W,) int32 packed pixels (channel c in bits 8c .. 8c + 7), `maps`
+(K * N * 12,) float32 plane maps (`xla.plane_maps`: rows x, y, z, front), `hit` (K * Hv * Wv,) int32, `out`
+(CHANNELS + 1, K, Hv, Wv) float32 (the channel sums, then the weight sum), on a grid (K, cdiv(Hv, TH),
+cdiv(Wv, TW)). `BITCAST`: bytes to floats by their bits (`_channel`), the same sums. `TILE_TEST` (shift form):
+one inside test per tile and image, the per-pixel tests only where the tile is not wholly inside (`_sample`),
+the same sums.
 """
 
 import triton
@@ -56,9 +58,13 @@ def _blend(src_ptr, i00, o01, o10, o11, fu, fv, mf, acc0, acc1, acc2, acc3, CHAN
 
 
 @triton.jit
-def _sample(src_ptr, maps_ptr, i, use, seen, uo, vo, cc, rc, width, height, view_width, view_height,
-           acc0, acc1, acc2, acc3, accw, CHANNELS: tl.constexpr, SHIFT: tl.constexpr, BITCAST: tl.constexpr):
-    # One image's samples at the tile's pixels (`use`: the image is a real one, not the unrolled spare).
+def _sample(src_ptr, maps_ptr, i, use, seen, uo, vo, cc, rc, width, height, view_width, view_height, tile_box,
+            acc0, acc1, acc2, acc3, accw, CHANNELS: tl.constexpr, SHIFT: tl.constexpr, BITCAST: tl.constexpr,
+            TILE_TEST: tl.constexpr):
+    # One image's samples at the tile's pixels (`use`: the image is a real one, not the unrolled spare;
+    # `tile_box`: the tile's first and last view column and row, its pixels' word offsets and whether the view
+    # sees all of them, for the shift form's whole-tile test).
+    c_lo, c_hi, r_lo, r_hi, pix, all_seen = tile_box
     m = maps_ptr + i * 12
     if SHIFT:
         # `xla.accumulate_shift`: one integer offset and one pair of fractions for the whole image.
@@ -69,14 +75,27 @@ def _sample(src_ptr, maps_ptr, i, use, seen, uo, vo, cc, rc, width, height, view
         fy = tl.floor(ty)
         fu = tx - fx
         fv = ty - fy
-        x = cc + tl.minimum(tl.maximum(fx, -view_width - 1.0), width + 1.0).to(tl.int32)
-        y = rc + tl.minimum(tl.maximum(fy, -view_height - 1.0), height + 1.0).to(tl.int32)
+        ix = tl.minimum(tl.maximum(fx, -view_width - 1.0), width + 1.0).to(tl.int32)
+        iy = tl.minimum(tl.maximum(fy, -view_height - 1.0), height + 1.0).to(tl.int32)
         right = (fu > 0).to(tl.int32)
         down = (fv > 0).to(tl.int32)
-        inside = seen & use & (x >= 0) & (x <= width - 1 - right) & (y >= 0) & (y <= height - 1 - down)
-        i00 = tl.where(inside, i * (width * height) + y * width + x, 0)
         o01 = right
         o10 = down * width
+        full = False
+        if TILE_TEST:
+            # The whole tile inside the image (and seen): no pixel needs a test, and its taps' words are the
+            # tile's own offsets (`pix`, the same in every image) plus one number per image.
+            full = (all_seen & use & (c_lo + ix >= 0) & (c_hi + ix <= width - 1 - right) & (r_lo + iy >= 0)
+                    & (r_hi + iy <= height - 1 - down))
+        if full:
+            i00 = pix + (i * (width * height) + iy * width + ix)
+            mf = tl.full(pix.shape, 1.0, tl.float32)
+        else:
+            x = cc + ix
+            y = rc + iy
+            inside = seen & use & (x >= 0) & (x <= width - 1 - right) & (y >= 0) & (y <= height - 1 - down)
+            i00 = tl.where(inside, i * (width * height) + y * width + x, 0)
+            mf = inside.to(tl.float32)
     else:
         x = tl.load(m) * uo + tl.load(m + 1) * vo + tl.load(m + 2)
         y = tl.load(m + 3) * uo + tl.load(m + 4) * vo + tl.load(m + 5)
@@ -95,7 +114,7 @@ def _sample(src_ptr, maps_ptr, i, use, seen, uo, vo, cc, rc, width, height, view
         i00 = i * (width * height) + v0.to(tl.int32) * width + u0.to(tl.int32)
         o01 = 1
         o10 = width
-    mf = inside.to(tl.float32)
+        mf = inside.to(tl.float32)
     acc0, acc1, acc2, acc3 = _blend(src_ptr, i00, o01, o10, o01 + o10, fu, fv, mf, acc0, acc1, acc2, acc3,
                                    CHANNELS, BITCAST)
     return acc0, acc1, acc2, acc3, accw + mf
@@ -104,7 +123,7 @@ def _sample(src_ptr, maps_ptr, i, use, seen, uo, vo, cc, rc, width, height, view
 @triton.jit
 def plane_sums_kernel(src_ptr, maps_ptr, hit_ptr, n, width, height, view_width, view_height, k_layers, out_ptr,
                       CHANNELS: tl.constexpr, TH: tl.constexpr, TW: tl.constexpr, SHIFT: tl.constexpr,
-                      BITCAST: tl.constexpr = False):
+                      BITCAST: tl.constexpr = False, TILE_TEST: tl.constexpr = False):
     # One program: a TH x TW tile of one layer's output pixels, every image in turn, two per step.
     layer = tl.program_id(0)
     rows = tl.program_id(1) * TH + tl.arange(0, TH)[:, None]
@@ -118,6 +137,10 @@ def plane_sums_kernel(src_ptr, maps_ptr, hit_ptr, n, width, height, view_width, 
     uo = cc.to(tl.float32)
     vo = rc.to(tl.float32)
     maps = maps_ptr + layer * (n * 12)
+    c_lo = tl.minimum(tl.program_id(2) * TW, view_width - 1)
+    r_lo = tl.minimum(tl.program_id(1) * TH, view_height - 1)
+    tile_box = (c_lo, tl.minimum(c_lo + TW - 1, view_width - 1), r_lo, tl.minimum(r_lo + TH - 1, view_height - 1),
+                rc * width + cc, tl.min(seen.to(tl.int32)) > 0)
     acc0 = tl.zeros((TH, TW), tl.float32)
     acc1 = tl.zeros((TH, TW), tl.float32)
     acc2 = tl.zeros((TH, TW), tl.float32)
@@ -126,12 +149,12 @@ def plane_sums_kernel(src_ptr, maps_ptr, hit_ptr, n, width, height, view_width, 
     for j in range(0, tl.cdiv(n, 2)):
         i = 2 * j
         acc0, acc1, acc2, acc3, accw = _sample(src_ptr, maps, i, i < n, seen, uo, vo, cc, rc, width, height,
-                                              view_width, view_height, acc0, acc1, acc2, acc3, accw,
-                                              CHANNELS, SHIFT, BITCAST)
+                                              view_width, view_height, tile_box, acc0, acc1, acc2, acc3, accw,
+                                              CHANNELS, SHIFT, BITCAST, TILE_TEST)
         k = tl.minimum(i + 1, n - 1)
         acc0, acc1, acc2, acc3, accw = _sample(src_ptr, maps, k, i + 1 < n, seen, uo, vo, cc, rc, width, height,
-                                              view_width, view_height, acc0, acc1, acc2, acc3, accw,
-                                              CHANNELS, SHIFT, BITCAST)
+                                              view_width, view_height, tile_box, acc0, acc1, acc2, acc3, accw,
+                                              CHANNELS, SHIFT, BITCAST, TILE_TEST)
     plane = k_layers * npix  # the output is (CHANNELS + 1, layers, Hv, Wv): channel planes, then the weight
     out = out_ptr + layer * npix + pc
     tl.store(out, acc0, mask=live)
