@@ -21,8 +21,8 @@
 #   refine   bench_refine 300 x 1080^2 with its stage lines
 #   refine30 bench_refine 30 x 512^2
 #   refmed   bench_refine 300 x 1080^2 with the median template (its cost against `refine`'s mean)
-#   triton   tests/test_integrate_triton.py and bench_triton.py (the Triton kernel against the Pallas one); with it
-#            in STEPS the jax-triton wheel that fits the machine's triton is picked before the wheels are installed
+#   triton   tests/test_integrate_triton.py and bench_triton.py (the Triton kernel against the Pallas one; the
+#            jax-triton wheel that fits the machine's triton is the one installed)
 set -u
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 OUT=${OUT:-gpu_out}; mkdir -p "$OUT"
@@ -42,16 +42,15 @@ cached() {
 echo "== env"; nvidia-smi -L
 python3 -c "import jax, numpy; print(jax.__version__, jax.devices(), numpy.__version__)"
 WHEELS=${WHEELS:-.whl}
-case " ${STEPS:-} " in *" triton "*)
-  # jax-triton 0.4.1 needs triton >= 3.7 (and jax >= 0.11), 0.3.1 triton >= 3.6: keep the one that fits.
-  TV=$(python3 -c "import triton; print(triton.__version__)" 2>/dev/null); echo "triton ${TV:-not installed}"
-  case $TV in 3.[7-9]*|3.[1-9][0-9]*) if ls "$WHEELS"/alt/jax_triton-0.4*.whl >/dev/null 2>&1; then
-    mkdir -p /tmp/wheels-old; mv "$WHEELS"/jax_triton-0.3*.whl /tmp/wheels-old/ 2>/dev/null
-    cp "$WHEELS"/alt/jax_triton-0.4*.whl "$WHEELS"/; fi ;; esac ;;
-esac
-if ls "$WHEELS"/*.whl >/dev/null 2>&1; then
+# jax-triton 0.4.1 ($WHEELS/alt/) needs triton >= 3.7 (and jax >= 0.11), 0.3.1 triton >= 3.6: install the one
+# that fits the machine's triton (the `triton` step's kernel; the wheels on disk stay as they are).
+TV=$(python3 -c "import triton; print(triton.__version__)" 2>/dev/null); echo "triton ${TV:-not installed}"
+LIST=$(ls "$WHEELS"/*.whl 2>/dev/null)
+case $TV in 3.[7-9]*|3.[1-9][0-9]*) if ls "$WHEELS"/alt/jax_triton-0.4*.whl >/dev/null 2>&1; then
+  LIST="$(echo "$LIST" | grep -v '/jax_triton-') $(ls "$WHEELS"/alt/jax_triton-0.4*.whl)"; fi ;; esac
+if [ -n "$LIST" ]; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site \
-    "$WHEELS"/*.whl && export PYTHONPATH=/tmp/site:$PWD
+    $LIST && export PYTHONPATH=/tmp/site:$PWD
 else
   export PYTHONPATH=$PWD
 fi
