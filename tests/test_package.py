@@ -1,4 +1,4 @@
-"""The package: `import peeropt` and the integrator work without mujoco or matplotlib."""
+"""The package: `import peeropt` and the integrator work without mujoco, matplotlib, triton or jax-triton."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ SCRIPT = textwrap.dedent(
 
     class Block:
         def find_spec(self, name, path=None, target=None):
-            if name.split(".")[0] in ("mujoco", "matplotlib"):
+            if name.split(".")[0] in ("mujoco", "matplotlib", "triton", "jax_triton"):
                 raise ModuleNotFoundError(f"No module named {name!r} (blocked)", name=name)
             return None
 
@@ -30,7 +30,7 @@ SCRIPT = textwrap.dedent(
     assert out.image.shape == (24, 32, 1) and float(out.weight.max()) == 3.0
     m = po.horizontal_shift(0.2, 5)
     assert np.asarray(m.offsets).shape == (5, 2)
-    assert not any(k.split(".")[0] in ("mujoco", "matplotlib") for k in sys.modules)
+    assert not any(k.split(".")[0] in ("mujoco", "matplotlib", "triton", "jax_triton") for k in sys.modules)
     print("OK")
     """
 )
