@@ -87,14 +87,10 @@ def main(argv=None) -> None:
     from triton.backends.compiler import GPUTarget
     from triton.compiler import ASTSource, compile
 
-    from peeropt._integrate.triton_source import plane_sums_kernel
+    from peeropt._integrate.triton_source import SIGNATURE, plane_sums_kernel
 
     nvdisasm = Path(triton.__file__).parent / "backends" / "nvidia" / "bin" / "nvdisasm"
     th, tw = (int(x) for x in args.tile.split("x"))
-    sig = {"src_ptr": "*i32", "maps_ptr": "*fp32", "hit_ptr": "*i32", "n": "i32", "width": "i32", "height": "i32",
-           "view_width": "i32", "view_height": "i32", "k_layers": "i32", "out_ptr": "*fp32", "CHANNELS": "constexpr",
-           "TH": "constexpr", "TW": "constexpr", "SHIFT": "constexpr", "BITCAST": "constexpr",
-           "TILE_TEST": "constexpr"}
     # Samples per loop step and thread: two images at the thread's share of the tile's pixels.
     per_step = 2 * th * tw / (32 * args.warps)
     print(f"# triton {triton.__version__}, sm_90, {args.channels} channels, tile {th}x{tw}, {args.warps} warps: "
@@ -104,7 +100,7 @@ def main(argv=None) -> None:
     forms = [(False, False, False), (False, True, False), (True, False, False), (True, True, False),
              (True, False, True), (True, True, True)]
     for shift, bitcast, tile_test in forms:
-        src = ASTSource(fn=plane_sums_kernel, signature=sig, constexprs={
+        src = ASTSource(fn=plane_sums_kernel, signature=SIGNATURE, constexprs={
             "CHANNELS": args.channels, "TH": th, "TW": tw, "SHIFT": shift, "BITCAST": bitcast,
             "TILE_TEST": tile_test})
         out = compile(src, target=GPUTarget("cuda", 90, 32), options={"num_warps": args.warps, "num_stages": 3})

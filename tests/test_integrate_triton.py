@@ -203,14 +203,11 @@ _COMPILE = """
 import sys
 from triton.backends.compiler import GPUTarget
 from triton.compiler import ASTSource, compile
-from peeropt._integrate.triton_source import plane_sums_kernel
-sig = {"src_ptr": "*i32", "maps_ptr": "*fp32", "hit_ptr": "*i32", "n": "i32", "width": "i32", "height": "i32",
-       "view_width": "i32", "view_height": "i32", "k_layers": "i32", "out_ptr": "*fp32", "CHANNELS": "constexpr",
-       "TH": "constexpr", "TW": "constexpr", "SHIFT": "constexpr", "BITCAST": "constexpr", "TILE_TEST": "constexpr"}
+from peeropt._integrate.triton_source import SIGNATURE, plane_sums_kernel
 for channels in (1, 2, 3, 4):
     for shift in (False, True):
         for bitcast in (False, True) if channels in (1, 3) else (False,):
-            src = ASTSource(fn=plane_sums_kernel, signature=sig, constexprs={
+            src = ASTSource(fn=plane_sums_kernel, signature=SIGNATURE, constexprs={
                 "CHANNELS": channels, "TH": 16, "TW": 32, "SHIFT": shift, "BITCAST": bitcast, "TILE_TEST": shift})
             out = compile(src, target=GPUTarget("cuda", 90, 32), options={"num_warps": 4, "num_stages": 3})
             assert out.asm["cubin"], (channels, shift, bitcast)

@@ -13,7 +13,14 @@ the same sums.
 import triton
 import triton.language as tl
 
-__all__ = ["plane_sums_kernel"]
+__all__ = ["SIGNATURE", "plane_sums_kernel"]
+
+# `plane_sums_kernel`'s argument types as Triton's ahead-of-time compiler takes them (`triton.compiler.ASTSource`:
+# the tests and benchmarks/sass_triton.py build it for sm_90 without a GPU); the constexprs are given with it.
+SIGNATURE = {"src_ptr": "*i32", "maps_ptr": "*fp32", "hit_ptr": "*i32", "n": "i32", "width": "i32", "height": "i32",
+             "view_width": "i32", "view_height": "i32", "k_layers": "i32", "out_ptr": "*fp32", "CHANNELS": "constexpr",
+             "TH": "constexpr", "TW": "constexpr", "SHIFT": "constexpr", "BITCAST": "constexpr",
+             "TILE_TEST": "constexpr"}
 
 
 @triton.jit

@@ -98,7 +98,7 @@ def plane_maps_np(z, bound, level: Level, depths) -> np.ndarray:
     k = np.asarray(level.K, np.float64)
     K = pinhole_np(k[:, 0], k[:, 1], k[:, 2], k[:, 3])
     fx, fy, cx, cy = (float(v) for v in np.asarray(level.view))
-    Kv = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    Kv = pinhole_np(fx, fy, cx, cy)
     n = np.array([0.0, 0.0, 1.0])
     return np.stack([maps_of(K, R, t, Kv, np.eye(3), np.zeros(3), n, float(d))
                      for d in np.asarray(depths, np.float64)]).astype(np.float32)
