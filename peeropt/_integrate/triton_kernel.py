@@ -8,7 +8,8 @@ of weights per image (`xla.accumulate_shift`'s coverage and float arithmetic). A
 layers an axis of the grid. Forward only. `integrate` takes it for concrete inputs on a GPU when
 `PEEROPT_GPU_KERNEL=triton` and `triton` (>= 3.6) and `jax_triton` import (`available`); otherwise it runs the
 Pallas kernel (`DEFAULT`: the Triton form becomes the default once it has been measured on a GPU against the
-Pallas one, benchmarks/bench_triton.py).
+Pallas one, benchmarks/bench_triton.py). The variable is read when `integrate`'s program is traced: set it before
+the first call of a process (a program already compiled keeps its kernel).
 
 Both packages are imported on first use only: `import peeropt` never needs them.
 """
